@@ -1,0 +1,180 @@
+"""Middlebury multi-view datasets (Seitz et al. 2006): ``*_par.txt`` folders.
+
+The par file's first line is the view count, then one line per image:
+``name k11..k33 r11..r33 t1 t2 t3`` with projection ``K [R | t]``, image origin at
+the top-left pixel centre (used as given). Masks come from ``masks/`` when present,
+else from the dataset authors' threshold recipe; ``*_good_silhouette_images.txt``
+marks the views whose silhouettes are reliable; the bounding box is parsed from
+README.txt.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import ROTATION_WARN, Camera, orthonormalize
+from ..dataset import Dataset, View
+from ..errors import DatasetError, InputError
+from .images import image_size, read_image
+from .masks import MaskRecipe, mask_loader, masks_from_folder
+from .paths import inside
+
+_FLOAT = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_BOX = re.compile(
+    rf"bounding\s+box.*?\(\s*({_FLOAT})[\s,]+({_FLOAT})[\s,]+({_FLOAT})\s*\)\s*"
+    rf"(?:and|to|-)?\s*\(\s*({_FLOAT})[\s,]+({_FLOAT})[\s,]+({_FLOAT})\s*\)",
+    re.IGNORECASE | re.DOTALL,
+)
+
+
+def find_par_file(folder: Path) -> Path | None:
+    """The ``*_par.txt`` file in ``folder`` (None when there is none)."""
+    pars = sorted(folder.glob("*_par.txt"))
+    if len(pars) > 1:
+        raise DatasetError(f"{folder}: several par files ({', '.join(p.name for p in pars)}); pass one of them")
+    return pars[0] if pars else None
+
+
+def parse_par(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, int]]:
+    """Parse a par file into ``(name, K, R, t, line_number)`` tuples (R not yet orthonormalised)."""
+    try:
+        text = path.read_text(errors="strict")
+    except (OSError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: cannot read par file ({e})") from None
+    lines = [(i + 1, ln.strip()) for i, ln in enumerate(text.splitlines()) if ln.strip()]
+    if not lines:
+        raise DatasetError(f"{path}: empty par file")
+    try:
+        count = int(lines[0][1])
+    except ValueError:
+        raise DatasetError(
+            f"{path}:{lines[0][0]}: first line must be the view count, got {lines[0][1][:40]!r}"
+        ) from None
+    entries = lines[1:]
+    if count != len(entries) or count <= 0:
+        raise DatasetError(f"{path}: header says {count} views but the file has {len(entries)} camera lines")
+    out = []
+    for lineno, ln in entries:
+        parts = ln.split()
+        if len(parts) != 22:
+            raise DatasetError(f"{path}:{lineno}: expected an image name and 21 numbers, got {len(parts)} fields")
+        try:
+            nums = np.array([float(x) for x in parts[1:]])
+        except ValueError:
+            raise DatasetError(f"{path}:{lineno}: camera line has a field that is not a number") from None
+        if not np.all(np.isfinite(nums)):
+            raise DatasetError(f"{path}:{lineno}: camera line has non-finite numbers (nan/inf)")
+        out.append((parts[0], nums[:9].reshape(3, 3), nums[9:18].reshape(3, 3), nums[18:21], lineno))
+    return out
+
+
+def parse_readme_bbox(path: Path):
+    """Bounding box ``(min_xyz, max_xyz)`` from a Middlebury README.txt, or None."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return None
+    m = _BOX.search(text)
+    if not m:
+        return None
+    v = np.array([float(x) for x in m.groups()])
+    lo, hi = np.minimum(v[:3], v[3:]), np.maximum(v[:3], v[3:])
+    return (lo, hi) if np.all(hi > lo) else None
+
+
+def load_middlebury(
+    path: str | Path,
+    *,
+    masks: str | Path | None = None,
+    mask_threshold: float = 0.19,
+    mask_dilate: float = 10.0,
+    mask_erode: float = 7.0,
+) -> Dataset:
+    """Load a Middlebury multi-view folder (or its ``*_par.txt`` file).
+
+    Parameters
+    ----------
+    path : path
+        The folder holding ``*_par.txt`` and the images, or the par file.
+    masks : path, optional
+        Folder of mask images named like the views; wins over ``masks/`` and the recipe.
+    mask_threshold, mask_dilate, mask_erode : float
+        The threshold recipe used when no mask folder exists (see :class:`MaskRecipe`).
+    """
+    path = Path(path)
+    par = path if path.is_file() else find_par_file(path)
+    if par is None:
+        raise DatasetError(f"{path}: no *_par.txt file")
+    root = par.parent
+    entries = parse_par(par)
+    try:
+        recipe = MaskRecipe(mask_threshold, mask_dilate, mask_erode)
+    except InputError:
+        raise
+    good_files = sorted(root.glob("*_good_silhouette_images.txt"))
+    good = None
+    if good_files:
+        good = {ln.strip() for ln in good_files[0].read_text(errors="replace").splitlines() if ln.strip()}
+
+    names = [e[0] for e in entries]
+    mask_dir = Path(masks) if masks is not None else (root / "masks" if (root / "masks").is_dir() else None)
+    mask_paths = masks_from_folder(mask_dir, names) if mask_dir is not None else None
+    if mask_dir is not None:
+        mask_source = f"{mask_dir} folder"
+    else:
+        mask_source = recipe.describe()
+
+    views = []
+    worst = 0.0
+    for i, (name, K, R, t, lineno) in enumerate(entries):
+        where = f"{par}:{lineno}"
+        img_path = inside(root, name, where)
+        if not img_path.is_file():
+            raise DatasetError(f"{where}: image {name} not found in {root}")
+        w, h = image_size(img_path)
+        try:
+            R, err = orthonormalize(R, where)
+            cam = Camera(K, R, t, w, h)
+        except InputError as e:
+            raise DatasetError(str(e)) from None
+        worst = max(worst, err)
+        _check_principal_point(cam, where)
+        image = _image_loader(img_path)
+        if mask_paths is not None:
+            mask = mask_loader(mask_paths[i]) if mask_paths[i] is not None else None
+        else:
+            mask = _recipe_loader(img_path, recipe)
+        reliable = good is None or name in good
+        views.append(View(name, cam, image=image, mask=mask, mask_reliable=reliable))
+    if worst > ROTATION_WARN:
+        warnings.warn(f"{par}: rotations were off by up to {worst:.2g}; re-orthonormalised", stacklevel=2)
+    ds = Dataset(views, root=root, format="middlebury", mask_source=mask_source)
+    readme = root / "README.txt"
+    box = parse_readme_bbox(readme) if readme.is_file() else None
+    if box is not None:
+        ds.set_bbox(box, "file (README.txt)")
+    ds.meta["par_file"] = par.name
+    if good is not None:
+        ds.meta["good_silhouettes"] = good_files[0].name
+    return ds
+
+
+def _check_principal_point(cam: Camera, where: str) -> None:
+    cx, cy = cam.K[0, 2], cam.K[1, 2]
+    if not (-cam.width <= cx <= 2 * cam.width and -cam.height <= cy <= 2 * cam.height):
+        raise DatasetError(
+            f"{where}: principal point ({cx:.1f}, {cy:.1f}) is far outside the {cam.width}x{cam.height} "
+            "image; the calibration does not belong to this image size"
+        )
+
+
+def _image_loader(p: Path):
+    return lambda: read_image(p)
+
+
+def _recipe_loader(p: Path, recipe: MaskRecipe):
+    return lambda: recipe(read_image(p))

@@ -1,0 +1,45 @@
+"""Shared fixtures: the real datasets (skipped when absent) and tiny synthetic scenes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def data_root() -> Path | None:
+    """``$MVRECON_DATA`` or ``../shared/datasets`` beside the checkout, when present."""
+    env = os.environ.get("MVRECON_DATA")
+    for cand in ([Path(env)] if env else []) + [ROOT.parent / "shared" / "datasets"]:
+        if cand.is_dir():
+            return cand
+    return None
+
+
+def need_data(rel: str) -> Path:
+    """Path of a shared dataset, or skip the test saying where it was looked for."""
+    root = data_root()
+    if root is None or not (root / rel).exists():
+        pytest.skip(f"real dataset {rel} not found (set MVRECON_DATA or place ../shared/datasets)")
+    return root / rel
+
+
+#: Overrides that make a turntable scene small enough for unit tests.
+SMALL = {"rig.views": 12, "rig.second_ring_views": 6, "rig.width": 160, "rig.height": 120, "object.mesh_spacing": 0.008}
+
+
+@pytest.fixture(scope="session")
+def small_sphere():
+    from mvrecon.scenes import build_scene
+
+    return build_scene("sphere", {k: v for k, v in SMALL.items() if k != "object.mesh_spacing"})
+
+
+@pytest.fixture(scope="session")
+def small_dimple_box():
+    from mvrecon.scenes import build_scene
+
+    return build_scene("dimple-box", SMALL)

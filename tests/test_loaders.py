@@ -1,0 +1,249 @@
+import json
+
+import numpy as np
+import pytest
+from conftest import need_data
+from PIL import Image
+
+import mvrecon as mv
+from mvrecon.io.images import read_image
+from mvrecon.io.middlebury import parse_par
+
+
+# -- Middlebury multi-view ---------------------------------------------------------------
+@pytest.mark.parametrize("folder,count,prefix", [("dinoSparseRing", 16, "dinoSR"), ("dinoRing", 48, "dinoR")])
+def test_middlebury_dino(folder, count, prefix):
+    root = need_data(f"middlebury-mvs/{folder}")
+    ds = mv.load(root)
+    assert ds.format == "middlebury" and len(ds) == count
+    entries = parse_par(root / f"{prefix}_par.txt")
+    for v, (name, K, R, t, _) in zip(ds.views, entries, strict=True):
+        assert v.name == name
+        assert np.array_equal(v.camera.K, K)
+        assert np.allclose(v.camera.R, R, atol=1e-5)
+        assert np.array_equal(v.camera.t, t)
+    good = (root / f"{prefix}_good_silhouette_images.txt").read_text().split()
+    assert [v.name for v in ds.silhouette_views()] == good
+    v = ds.views[0]
+    img = v.image
+    assert img.dtype == np.float32 and img.shape == (480, 640, 3)
+    assert 0 <= img.min() and img.max() <= 1
+    m = v.mask
+    assert m.dtype == bool and 0.05 < m.mean() < 0.8
+    # The README's box, with its source.
+    assert ds.bbox_source == "file (README.txt)"
+    lo, hi = ds.bbox
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    centre = (lo + hi) / 2
+    inside_counts = []
+    for view in ds.views:
+        uv, z = view.camera.project(corners)
+        assert np.all(z > 0)
+        inside_counts.append(view.camera.in_image(uv).sum())
+        # The box centre is seen by every view, and lies inside the silhouette of reliable ones.
+        c_uv, _ = view.camera.project(centre[None])
+        assert view.camera.in_image(c_uv)[0]
+    # The object leaves the field of view in some images: corners are mostly, not always, inside.
+    assert np.mean(inside_counts) > 4
+
+
+def test_middlebury_mask_recipe_options(tmp_path):
+    root = need_data("middlebury-mvs/dinoSparseRing")
+    wide = mv.load(root, mask_dilate=15, mask_erode=5).views[0].mask
+    default = mv.load(root).views[0].mask
+    assert wide.sum() > default.sum()
+    # A masks/ folder wins over the recipe.
+    mdir = tmp_path / "m"
+    mdir.mkdir()
+    Image.fromarray(np.full((480, 640), 255, np.uint8)).save(mdir / "dinoSR0001.png")
+    with pytest.warns(UserWarning, match="15 of 16 views have no mask"):
+        ds = mv.load(root, masks=mdir)
+    assert ds.views[0].mask.all() and ds.views[1].mask is None
+    assert not ds.views[1].mask_reliable
+
+
+# -- COLMAP ------------------------------------------------------------------------------
+def test_colmap_dense_workspace():
+    import pycolmap
+
+    root = need_data("colmap-video/dense")
+    ds = mv.load(root)
+    assert ds.format == "colmap" and len(ds) == 7
+    rec = pycolmap.Reconstruction(str(root / "sparse"))
+    by_name = {im.name: im for im in rec.images.values()}
+    for v in ds.views:
+        im = by_name[v.name]
+        cam = rec.cameras[im.camera_id]
+        fx, fy, cx, cy = cam.params
+        # COLMAP's top-left pixel centre is (0.5, 0.5): the loader subtracts 0.5.
+        assert np.allclose(v.camera.K, [[fx, 0, cx - 0.5], [0, fy, cy - 0.5], [0, 0, 1]])
+        assert (v.camera.width, v.camera.height) == (cam.width, cam.height)
+        # A sparse point projects where COLMAP projects it, less half a pixel.
+        X = np.array([rec.points3D[p.point3D_id].xyz for p in im.points2D if p.has_point3D()][:20])
+        pose = im.cam_from_world()
+        Xc = X @ pose.rotation.matrix().T + pose.translation
+        expect = np.asarray(cam.img_from_cam(Xc)) - 0.5
+        uv, _ = v.camera.project(X)
+        assert np.allclose(uv, expect, atol=1e-6)
+    assert v.image.shape == (v.camera.height, v.camera.width, 3)
+    assert ds.bbox_source == "estimated from sparse points"
+    lo, hi = ds.bbox
+    inside = np.all((ds.points >= lo) & (ds.points <= hi), axis=1)
+    assert inside.mean() > 0.9
+
+
+def test_colmap_distorted_model_is_undistorted():
+    import pycolmap
+    from scipy.ndimage import map_coordinates
+
+    root = need_data("colmap-video")
+    ds = mv.load(root)
+    assert ds.meta.get("undistorted") == ["SIMPLE_RADIAL"]
+    rec = pycolmap.Reconstruction(str(root / "sparse" / "0"))
+    v = ds.views[0]
+    im = next(i for i in rec.images.values() if i.name == v.name)
+    cam = rec.cameras[im.camera_id]
+    X = np.array([rec.points3D[p.point3D_id].xyz for p in im.points2D if p.has_point3D()])
+    pose = im.cam_from_world()
+    dist_uv = np.asarray(cam.img_from_cam(X @ pose.rotation.matrix().T + pose.translation)) - 0.5
+    uv, _ = v.camera.project(X)
+    ok = v.camera.in_image(uv, margin=-20)
+    raw = read_image(root / "images" / v.name)
+    und = v.image
+    a = map_coordinates(und[..., 1], [uv[ok, 1], uv[ok, 0]], order=1)
+    b = map_coordinates(raw[..., 1], [dist_uv[ok, 1], dist_uv[ok, 0]], order=1)
+    assert ok.sum() > 50
+    assert np.median(np.abs(a - b)) < 0.01
+    with pytest.raises(mv.DatasetError, match="image_undistorter"):
+        mv.load(root, undistort=False)
+
+
+def test_colmap_text_model_convention(tmp_path):
+    (tmp_path / "sparse").mkdir()
+    (tmp_path / "images").mkdir()
+    (tmp_path / "sparse" / "cameras.txt").write_text("1 PINHOLE 64 48 100 110 32 24\n")
+    (tmp_path / "sparse" / "images.txt").write_text("1 1 0 0 0 0 0 1 1 a.png\n\n")
+    (tmp_path / "sparse" / "points3D.txt").write_text("")
+    Image.fromarray(np.zeros((48, 64, 3), np.uint8)).save(tmp_path / "images" / "a.png")
+    cam = mv.load(tmp_path).views[0].camera
+    # COLMAP's principal point (32, 24) is the image centre in its (0.5, 0.5) convention.
+    uv, z = cam.project([[0.0, 0.0, 1.0]])
+    assert np.allclose(uv, [[31.5, 23.5]]) and np.allclose(z, [2.0])
+
+
+# -- RGB-D -------------------------------------------------------------------------------
+def test_rgbd_7scenes():
+    root = need_data("rgbd-7scenes")
+    with pytest.warns(UserWarning, match="re-orthonormalised"):
+        ds = mv.load(root)
+    assert ds.format == "rgbd" and len(ds) == 50
+    v = ds.views[0]
+    pose = np.loadtxt(root / "frames" / "frame-000150.pose.txt")
+    assert np.allclose(v.camera.center, pose[:3, 3])
+    assert np.allclose(v.camera.R.T, pose[:3, :3], atol=1e-3)
+    d = v.depth
+    assert d.dtype == np.float32 and d.shape == (480, 640)
+    raw = np.asarray(Image.open(root / "frames" / "frame-000150.depth.png"))
+    valid = (raw > 0) & (raw < 65535)
+    assert np.allclose(d[valid], raw[valid] / 1000.0)
+    assert np.all(d[~valid] == 0)
+    assert 0.3 < np.median(d[valid]) < 5
+    assert ds.bbox_source == "estimated from depth maps"
+    # A point seen by two frames back-projects to nearly the same place (the poses agree).
+    w = ds.views[1]
+    uv = np.array([[320.0, 240.0]])
+    X = v.camera.unproject(uv, d[240, 320])
+    uv2, z2 = w.camera.project(X)
+    u2, v2 = np.round(uv2[0]).astype(int)
+    assert abs(w.depth[v2, u2] - z2[0]) < 0.05
+
+
+# -- NeRF --------------------------------------------------------------------------------
+def _write_nerf(tmp_path, frames_meta, W=40, H=30, alpha=True, name="transforms_train.json"):
+    (tmp_path / "train").mkdir(exist_ok=True)
+    rgba = np.zeros((H, W, 4), np.uint8)
+    rgba[..., :3] = 200
+    rgba[5:25, 10:30, 3] = 255 if alpha else 0
+    if not alpha:
+        rgba[..., 3] = 255
+    Image.fromarray(rgba).save(tmp_path / "train" / "r_0.png")
+    (tmp_path / name).write_text(json.dumps(frames_meta))
+
+
+def test_nerf_convention_and_alpha(tmp_path):
+    W = 40
+    ang = 2 * np.arctan(W / 2 / 50.0)  # fx = 50
+    c2w = np.eye(4)
+    c2w[:3, 3] = [1.0, 2.0, 3.0]
+    _write_nerf(
+        tmp_path, {"camera_angle_x": ang, "frames": [{"file_path": "./train/r_0", "transform_matrix": c2w.tolist()}]}
+    )
+    (tmp_path / "transforms_test.json").write_text(json.dumps({"camera_angle_x": ang, "frames": []}))
+    ds = mv.load(tmp_path)
+    assert ds.format == "nerf" and ds.views[0].name == "train/r_0.png"
+    cam = ds.views[0].camera
+    assert np.allclose(cam.K[0, 0], 50.0)
+    # OpenGL camera looks down -z with y up: a point straight ahead lands on the image centre
+    # ((W-1)/2, (H-1)/2 with pixel centres at integers), a point above it lands higher (smaller v).
+    uv, z = cam.project([[1.0, 2.0, 1.0], [1.0, 2.2, 1.0], [1.2, 2.0, 1.0]])
+    assert np.allclose(uv[0], [19.5, 14.5]) and np.allclose(z, 2.0)
+    assert np.isclose(uv[1, 1], 14.5 - 50 * 0.1) and np.isclose(uv[2, 0], 19.5 + 50 * 0.1)
+    m = ds.views[0].mask
+    assert m.sum() == 20 * 20 and m[10, 15] and not m[0, 0]
+    img = ds.views[0].image
+    assert np.allclose(img[0, 0], 0) and np.allclose(img[10, 15], 200 / 255)
+    assert ds.mask_source == "alpha channel"
+
+
+def test_nerf_explicit_intrinsics(tmp_path):
+    c2w = np.eye(4)
+    meta = {
+        "fl_x": 60.0,
+        "fl_y": 62.0,
+        "cx": 20.0,
+        "cy": 15.0,
+        "w": 40,
+        "h": 30,
+        "frames": [{"file_path": "train/r_0.png", "transform_matrix": c2w.tolist()}],
+    }
+    _write_nerf(tmp_path, meta, name="transforms.json")
+    cam = mv.load(tmp_path / "transforms.json").views[0].camera
+    assert np.allclose(cam.K, [[60, 0, 19.5], [0, 62, 14.5], [0, 0, 1]])
+
+
+# -- native ------------------------------------------------------------------------------
+def test_native_round_trip(tmp_path, small_sphere):
+    ds, _ = small_sphere
+    out = mv.save_dataset(ds, tmp_path / "s")
+    back = mv.load(out)
+    assert back.format == "native" and len(back) == len(ds)
+    for a, b in zip(ds.views, back.views, strict=True):
+        assert a.camera == b.camera
+        assert np.array_equal(a.image, b.image)
+        assert np.array_equal(a.mask, b.mask)
+        assert np.array_equal(a.depth, b.depth)
+    assert np.array_equal(back.bbox[0], ds.bbox[0]) and back.bbox_source == ds.bbox_source
+    with pytest.raises(mv.InputError, match="exists"):
+        mv.save_dataset(ds, out)
+    # Non-8-bit images survive exactly too (stored as .npy).
+    v = ds.views[0]
+    odd = mv.Dataset([mv.View("x.png", v.camera, image=v.image * 0.3337)])
+    again = mv.load(mv.save_dataset(odd, tmp_path / "odd"))
+    assert np.array_equal(again.views[0].image, odd.views[0].image)
+
+
+def test_bbox_estimated_from_masks(small_sphere):
+    ds, _ = small_sphere
+    est = mv.Dataset(ds.views)
+    lo, hi = est.bbox
+    assert est.bbox_source == "estimated from masks"
+    # The sphere (radius 0.5 at the origin) is inside, and the box is not much larger.
+    assert np.all(lo < -0.5) and np.all(hi > 0.5)
+    assert np.all(hi - lo < 1.6)
+
+
+def test_detect_format_errors(tmp_path):
+    with pytest.raises(mv.DatasetError, match="no such file"):
+        mv.load(tmp_path / "missing")
+    with pytest.raises(mv.DatasetError, match="no recognisable dataset"):
+        mv.load(tmp_path)
