@@ -1,9 +1,12 @@
 """mvrecon: multi-view volumetric 3D reconstruction from calibrated images."""
 
 from .camera import Camera
+from .carving import space_carving, visual_hull, voxel_coloring
 from .dataset import Dataset, View
 from .errors import ConfigurationError, DatasetError, InputError, MemoryLimitError, MvreconError
 from .io import load, save_dataset
+from .io.mesh import load_mesh, save_mesh
+from .volume import VoxelGrid
 
 __version__ = "0.1.0"
 
@@ -16,6 +19,12 @@ __all__ = [
     "MemoryLimitError",
     "MvreconError",
     "View",
+    "VoxelGrid",
     "load",
+    "load_mesh",
     "save_dataset",
+    "save_mesh",
+    "space_carving",
+    "visual_hull",
+    "voxel_coloring",
 ]

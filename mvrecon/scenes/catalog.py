@@ -111,10 +111,15 @@ def build_scene(name_or_spec: str | dict, overrides: dict | None = None, progres
         views.append(View(f"images/{i:03d}.png", cam, image=img, mask=mask, depth=depth))
     mesh = trimesh.util.concatenate([s.mesh for s in surfaces]) if len(surfaces) > 1 else obj_mesh
     lo, hi = shape.bounds if len(surfaces) == 1 else mesh.bounds
-    pad = 0.05 * float(np.max(hi - lo))
+    pad = np.full(3, 0.05 * float(np.max(hi - lo)))
+    lo_pad = lo - pad
+    if spec.get("rig", {}).get("kind", "turntable") == "turntable":
+        # Turntable objects stand on the box floor: no camera sees below them, so
+        # padding there would only add volume that no method can observe.
+        lo_pad[2] = lo[2]
     ds = Dataset(
         views,
-        bbox=(lo - pad, hi + pad),
+        bbox=(lo_pad, hi + pad),
         bbox_source="file (scene spec)",
         format="memory",
         mask_source="rendered (exact)",

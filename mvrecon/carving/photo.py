@@ -1,0 +1,264 @@
+"""Photo-consistency of a voxel: footprint sampling and the consistency measures.
+
+A voxel's footprint in a view is the square of pixels whose centres fall within
+the voxel's projected half-width (at least the nearest pixel). Only pixels not yet
+explained by a nearer voxel (the occlusion bitmap) and, when masks exist, inside
+the silhouette are used. :func:`voxel_views` returns per view the mean colour of
+those pixels, their count and their colour variance; the measures compare them:
+
+``"std"`` (Seitz & Dyer 1997)
+    Standard deviation of all footprint pixels pooled over the views (averaged
+    over the colour channels) at most ``threshold``.
+``"between"``
+    Standard deviation of the views' mean footprint colours at most ``threshold``:
+    texture inside one footprint does not count against the voxel.
+``"robust"`` (default)
+    At least ``agree`` (60 %) of the views have a mean colour within ``threshold``
+    (max over channels) of the views' median colour. A voxel on a sharp edge is
+    seen as one face by some views and as the other face by the rest; the pooled
+    measures call it inconsistent, carving erodes the edge, and every carved edge
+    voxel exposes another. The robust measure keeps such voxels while voxels in
+    free space, whose views see unrelated surface points, still disagree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..errors import InputError
+
+MEASURES = {"std": 0, "between": 1, "robust": 2}
+
+#: Default thresholds (colour values in [0, 1]) per measure.
+DEFAULT_THRESHOLD = {"std": 0.12, "between": 0.08, "robust": 0.1}
+#: Share of views that must agree for the robust measure.
+AGREE = 0.6
+#: Views seeing a voxel more than this far from its outward normal (degrees) are not used:
+#: at grazing angles a voxel whose centre lies a fraction of a voxel below the surface
+#: samples surface points far away from it.
+MAX_ANGLE = 70.0
+#: Radius of the tested footprint in projected half voxel edges (1 = inscribed square, sqrt(3) = circumscribed).
+FOOTPRINT = 1.0
+
+
+def measure_code(name: str) -> int:
+    """Kernel code of a consistency measure name."""
+    if name not in MEASURES:
+        raise InputError(f"unknown photo-consistency measure {name!r}; choose one of {', '.join(MEASURES)}")
+    return MEASURES[name]
+
+
+@njit(cache=True, inline="always")
+def project(P, k, x, y, z):
+    """Pixel (u, v) and depth of a point in view k; depth <= 0 when behind the camera."""
+    zc = P[k, 2, 0] * x + P[k, 2, 1] * y + P[k, 2, 2] * z + P[k, 2, 3]
+    if zc <= 0:
+        return 0.0, 0.0, zc
+    u = (P[k, 0, 0] * x + P[k, 0, 1] * y + P[k, 0, 2] * z + P[k, 0, 3]) / zc
+    v = (P[k, 1, 0] * x + P[k, 1, 1] * y + P[k, 1, 2] * z + P[k, 1, 3]) / zc
+    return u, v, zc
+
+
+@njit(cache=True, inline="always")
+def footprint(u, v, r, w, h):
+    """Pixel ranges [x0, x1) x [y0, y1) of a footprint of radius r around (u, v), clipped to the image."""
+    if r < 0.5:
+        x0 = int(np.floor(u + 0.5))
+        y0 = int(np.floor(v + 0.5))
+        x1, y1 = x0 + 1, y0 + 1
+    else:
+        x0 = int(np.ceil(u - r))
+        x1 = int(np.floor(u + r)) + 1
+        y0 = int(np.ceil(v - r))
+        y1 = int(np.floor(v + r)) + 1
+    return max(x0, 0), min(x1, w), max(y0, 0), min(y1, h)
+
+
+@njit(cache=True)
+def outward_normal(occ, i, j, k):
+    """Unit outward normal of a voxel from its empty 26-neighbours (zero when none is empty).
+
+    Neighbours outside the grid count as empty.
+    """
+    nx, ny, nz = occ.shape
+    n0 = n1 = n2 = 0.0
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            for dk in (-1, 0, 1):
+                a, b, c = i + di, j + dj, k + dk
+                if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz or not occ[a, b, c]:
+                    w = 1.0 / np.sqrt(di * di + dj * dj + dk * dk + 1e-12) if (di or dj or dk) else 0.0
+                    n0 += di * w
+                    n1 += dj * w
+                    n2 += dk * w
+    L = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    if L < 1e-9:
+        return 0.0, 0.0, 0.0
+    return n0 / L, n1 / L, n2 / L
+
+
+@njit(cache=True)
+def facing_views(x, y, z, nrm, centers, cos_min, active, out):
+    """``out[k]``: view k is active and sees the voxel within ``acos(cos_min)`` of its normal ``nrm``."""
+    n = 0
+    has = nrm[0] != 0.0 or nrm[1] != 0.0 or nrm[2] != 0.0
+    for k in range(centers.shape[0]):
+        ok = active[k]
+        if ok and has:
+            dx, dy, dz = centers[k, 0] - x, centers[k, 1] - y, centers[k, 2] - z
+            L = np.sqrt(dx * dx + dy * dy + dz * dz)
+            ok = (dx * nrm[0] + dy * nrm[1] + dz * nrm[2]) >= cos_min * L
+        out[k] = ok
+        n += ok
+    return n
+
+
+@njit(cache=True)
+def voxel_views(x, y, z, half, P, f, wh, images, valid, occl, use_occl, active, means, counts, var):
+    """Footprint statistics of a voxel in each active view.
+
+    Parameters
+    ----------
+    x, y, z : float
+        Voxel centre; ``half`` half its edge (scene units).
+    P, f, wh : projection matrices (V, 3, 4), focal lengths (V,), sizes (V, 2) as (W, H)
+    images : (V, H, W, 3) float32
+    valid : (V, H, W) bool
+        Pixels that may be used (inside the silhouette, or everywhere without masks).
+    occl : (V, H, W) bool
+        Occlusion bitmaps (True = explained by a nearer voxel); ignored unless ``use_occl``.
+    active : (V,) bool
+        Views taking part.
+    means, counts, var : (V, 3), (V,), (V,) outputs
+        Mean footprint colour, pixel count (0 = not seen), mean per-channel variance.
+
+    Returns
+    -------
+    int : number of views with at least one usable pixel.
+    """
+    seen = 0
+    for k in range(P.shape[0]):
+        counts[k] = 0
+        if not active[k]:
+            continue
+        u, v, zc = project(P, k, x, y, z)
+        if zc <= 0:
+            continue
+        r = FOOTPRINT * half * f[k] / zc
+        x0, x1, y0, y1 = footprint(u, v, r, wh[k, 0], wh[k, 1])
+        s0 = s1 = s2 = q = 0.0
+        n = 0
+        for yy in range(y0, y1):
+            for xx in range(x0, x1):
+                if (use_occl and occl[k, yy, xx]) or not valid[k, yy, xx]:
+                    continue
+                c0 = images[k, yy, xx, 0]
+                c1 = images[k, yy, xx, 1]
+                c2 = images[k, yy, xx, 2]
+                s0 += c0
+                s1 += c1
+                s2 += c2
+                q += c0 * c0 + c1 * c1 + c2 * c2
+                n += 1
+        if n == 0:
+            continue
+        m0, m1, m2 = s0 / n, s1 / n, s2 / n
+        means[k, 0], means[k, 1], means[k, 2] = m0, m1, m2
+        counts[k] = n
+        var[k] = max(q / n - (m0 * m0 + m1 * m1 + m2 * m2), 0.0) / 3.0
+        seen += 1
+    return seen
+
+
+@njit(cache=True)
+def inconsistent(means, counts, var, measure, threshold, agree=AGREE):
+    """Whether the views' footprint statistics disagree (see the module docstring for the measures)."""
+    V = counts.shape[0]
+    nv = 0
+    npx = 0.0
+    mu = np.zeros(3)
+    for k in range(V):
+        if counts[k] > 0:
+            nv += 1
+            npx += counts[k]
+            for c in range(3):
+                mu[c] += means[k, c] * (counts[k] if measure == 0 else 1.0)
+    if nv < 2:
+        return False
+    if measure == 0:
+        mu /= npx
+        tot = 0.0
+        for k in range(V):
+            if counts[k] > 0:
+                d = 0.0
+                for c in range(3):
+                    d += (means[k, c] - mu[c]) ** 2
+                tot += counts[k] * (var[k] + d / 3.0)
+        return np.sqrt(tot / npx) > threshold
+    if measure == 1:
+        mu /= nv
+        tot = 0.0
+        for k in range(V):
+            if counts[k] > 0:
+                for c in range(3):
+                    tot += (means[k, c] - mu[c]) ** 2
+        return np.sqrt(tot / (3.0 * nv)) > threshold
+    # robust: share of views within threshold of the per-channel median
+    ref = np.empty(3)
+    vals = np.empty(nv)
+    for c in range(3):
+        j = 0
+        for k in range(V):
+            if counts[k] > 0:
+                vals[j] = means[k, c]
+                j += 1
+        ref[c] = np.median(vals)
+    n_agree = 0
+    for k in range(V):
+        if counts[k] > 0:
+            d = 0.0
+            for c in range(3):
+                d = max(d, abs(means[k, c] - ref[c]))
+            if d <= threshold:
+                n_agree += 1
+    return n_agree < max(2.0, agree * nv)
+
+
+@njit(cache=True, inline="always")
+def consensus_color(means, counts):
+    """Pixel-weighted mean colour of the views (0..1)."""
+    s = np.zeros(3)
+    n = 0.0
+    for k in range(counts.shape[0]):
+        if counts[k] > 0:
+            for c in range(3):
+                s[c] += means[k, c] * counts[k]
+            n += counts[k]
+    return s / max(n, 1.0)
+
+
+@njit(cache=True)
+def mark_footprint(x, y, z, half, P, f, wh, occl, active):
+    """Mark a voxel's footprint as explained in the occlusion bitmaps of the active views.
+
+    Marks the circumscribed square (radius ``sqrt(3) * half`` projected), larger than the
+    tested footprint: gaps between the marks of neighbouring voxels would let voxels
+    behind the surface see the surface's pixels, fail the test and be carved.
+    """
+    for k in range(P.shape[0]):
+        if not active[k]:
+            continue
+        u, v, zc = project(P, k, x, y, z)
+        if zc <= 0:
+            continue
+        r = 1.7320508 * half * f[k] / zc
+        x0, x1, y0, y1 = footprint(u, v, max(r, 0.5), wh[k, 0], wh[k, 1])
+        for yy in range(y0, y1):
+            for xx in range(x0, x1):
+                occl[k, yy, xx] = True
+
+
+def to_uint8(rgb: np.ndarray) -> np.ndarray:
+    """Colours in [0, 1] to uint8."""
+    return np.clip(np.round(np.asarray(rgb) * 255), 0, 255).astype(np.uint8)

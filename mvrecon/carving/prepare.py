@@ -1,0 +1,83 @@
+"""What voxel coloring and space carving share: arrays for the kernels and the starting volume."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..dataset import Dataset
+from ..errors import InputError
+from ..memory import array_bytes, check_memory
+from ..volume import VoxelGrid, grid_bytes, grid_shape
+from .photo import DEFAULT_THRESHOLD, measure_code
+from .silhouette import visual_hull
+from .views import image_stack, projection_stack
+
+
+@dataclass
+class PhotoSetup:
+    """Arrays the photo-consistency kernels take."""
+
+    P: np.ndarray
+    f: np.ndarray
+    wh: np.ndarray
+    centers: np.ndarray
+    images: np.ndarray
+    valid: np.ndarray
+    measure: int
+    threshold: float
+    names: list[str]
+
+
+def photo_setup(ds: Dataset, measure: str, threshold: float | None, use_masks: bool) -> PhotoSetup:
+    """Pack the views for the kernels; ``valid`` is the silhouette where masks are used, else everything."""
+    code = measure_code(measure)
+    thr = DEFAULT_THRESHOLD[measure] if threshold is None else float(threshold)
+    if not thr > 0:
+        raise InputError(f"photo-consistency threshold must be positive (got {threshold})")
+    views = ds.views
+    H = max(v.camera.height for v in views)
+    W = max(v.camera.width for v in views)
+    check_memory(
+        array_bytes((len(views), H, W, 3), np.float32) + 2 * array_bytes((len(views), H, W), bool),
+        f"{len(views)} views of {W}x{H} (images, masks, occlusion bitmaps)",
+        "use fewer or smaller views",
+    )
+    P, f, wh = projection_stack(views)
+    images = image_stack(views, "image")
+    valid = np.ones(images.shape[:3], bool)
+    if use_masks:
+        for i, v in enumerate(views):
+            if v.mask_reliable:
+                valid[i, : v.camera.height, : v.camera.width] = v.mask
+    return PhotoSetup(P, f, wh, ds.centers, images, valid, code, thr, [v.name for v in views])
+
+
+def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> tuple[VoxelGrid, bool]:
+    """The visual hull when reliable masks exist (or ``use_hull``), else a full grid; and whether masks are used."""
+    box = bbox if bbox is not None else ds.bbox
+    if box is None:
+        raise InputError("no bounding box: give --bbox (x0 y0 z0 x1 y1 z1) or masks to estimate one")
+    have_masks = len(ds.silhouette_views()) >= 2
+    if use_hull is None:
+        use_hull = have_masks
+    shape, _ = grid_shape(box, resolution)
+    # colours, sdf, occupancy + the kernels' slot map and per-voxel statistics (estimate)
+    need = grid_bytes(shape) + array_bytes(shape, np.int32) + int(0.3 * np.prod(shape)) * 14 * 8
+    check_memory(need, f"carving grid {shape[0]}x{shape[1]}x{shape[2]}", "use a lower --resolution")
+    if use_hull:
+        grid = visual_hull(ds, resolution, bbox=box)
+    else:
+        grid = VoxelGrid.empty(box, resolution, fill=True)
+    grid.colors = np.zeros((*grid.shape, 3), np.uint8)
+    return grid, use_hull
+
+
+def finish_sdf(grid: VoxelGrid) -> None:
+    """Signed distance after photo carving: the hull's where untouched, half a voxel across carved faces."""
+    h = 0.5 * grid.size
+    if grid.sdf is None:
+        grid.sdf = np.where(grid.occupancy, -h, h).astype(np.float32)
+    else:
+        grid.sdf = np.where(grid.occupancy, np.maximum(grid.sdf, -h), np.maximum(grid.sdf, h)).astype(np.float32)

@@ -1,0 +1,335 @@
+"""Silhouette carving: the visual hull (Laurentini 1994) with a sub-voxel surface.
+
+Each reliable view's silhouette becomes a signed distance image (pixels, negative
+inside). A voxel's signed distance to the hull is approximated by the largest of
+its per-view distances, each sampled bilinearly at the voxel's projection and
+scaled from pixels to scene units at the voxel's depth (``d * z / f``): the hull is
+the intersection of the silhouette cones, so its distance function is the maximum
+of theirs. Marching cubes on this field puts the surface between voxel centres,
+not on the staircase of a binary hull.
+
+Evaluation is coarse to fine: cells of a coarse lattice whose centre lies farther
+from the surface than the cell's half diagonal (with a margin) are filled whole;
+only cells near the surface are subdivided, so the cost follows the surface area,
+not the volume.
+
+A voxel that projects outside an image (or behind its camera) gets no evidence from
+that view: the Middlebury dino leaves the field of view in some images, and the
+object is not carved there.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from numba import njit, prange
+
+from ..dataset import Dataset
+from ..errors import ConfigurationError, InputError
+from ..volume import VoxelGrid
+from .views import image_stack, projection_stack
+
+#: Value given to points that no view sees (and to the far field).
+FAR = np.float32(1e9)
+
+
+_SQ2 = np.float32(np.sqrt(2.0))
+
+
+@njit(cache=True)
+def _chamfer_sdt(m, out):
+    """Signed chamfer distance (pixels, negative inside) to the silhouette boundary.
+
+    Boundary pixels (a 4-neighbour of the other label) are 0.5 from the boundary,
+    which runs along pixel edges; two raster passes with 3x3 weights (1, sqrt 2)
+    propagate the distance (within 8 % of Euclidean; exact along rows and columns).
+    Works in a buffer with a one-pixel border so that the inner loops need no bounds tests.
+    """
+    h, w = m.shape
+    big = np.float32(1e9)
+    half = np.float32(0.5)
+    one = np.float32(1.0)
+    sq2 = np.float32(_SQ2)
+    buf = np.full((h + 2, w + 2), big, np.float32)
+    for y in range(h):
+        for x in range(w - 1):
+            if m[y, x] != m[y, x + 1]:
+                buf[y + 1, x + 1] = half
+                buf[y + 1, x + 2] = half
+    for y in range(h - 1):
+        for x in range(w):
+            if m[y, x] != m[y + 1, x]:
+                buf[y + 1, x + 1] = half
+                buf[y + 2, x + 1] = half
+    # Pixels that touch the other label only at a corner are sqrt(2)/2 from it.
+    corner = np.float32(np.sqrt(0.5))
+    for y in range(h - 1):
+        for x in range(w - 1):
+            if m[y, x] != m[y + 1, x + 1]:
+                buf[y + 1, x + 1] = min(buf[y + 1, x + 1], corner)
+                buf[y + 2, x + 2] = min(buf[y + 2, x + 2], corner)
+            if m[y, x + 1] != m[y + 1, x]:
+                buf[y + 1, x + 2] = min(buf[y + 1, x + 2], corner)
+                buf[y + 2, x + 1] = min(buf[y + 2, x + 1], corner)
+    # Each pass: the terms from the previous row vectorise; only the in-row scan is serial.
+    for y in range(1, h + 1):
+        prev = buf[y - 1]
+        row = buf[y]
+        for x in range(1, w + 1):
+            row[x] = min(row[x], prev[x] + one, min(prev[x - 1], prev[x + 1]) + sq2)
+        for x in range(1, w + 1):
+            row[x] = min(row[x], row[x - 1] + one)
+    for y in range(h, 0, -1):
+        nxt = buf[y + 1]
+        row = buf[y]
+        for x in range(1, w + 1):
+            row[x] = min(row[x], nxt[x] + one, min(nxt[x - 1], nxt[x + 1]) + sq2)
+        for x in range(w, 0, -1):
+            row[x] = min(row[x], row[x + 1] + one)
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = -buf[y + 1, x + 1] if m[y, x] else buf[y + 1, x + 1]
+
+
+@njit(cache=True, parallel=True)
+def _chamfer_sdt_stack(masks, sizes, out):
+    for k in prange(masks.shape[0]):
+        w, h = sizes[k, 0], sizes[k, 1]
+        _chamfer_sdt(masks[k, :h, :w], out[k, :h, :w])
+
+
+def silhouette_sdt(mask: np.ndarray) -> np.ndarray:
+    """Signed distance (pixels) from each pixel centre to the silhouette boundary, negative inside.
+
+    The boundary lies half-way between inside and outside pixel centres, so a
+    bilinear sample crosses zero at the pixel edge (chamfer approximation of the
+    Euclidean distance, see :func:`_chamfer_sdt`).
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+
+    Returns
+    -------
+    (H, W) float32
+    """
+    m = np.ascontiguousarray(mask, dtype=np.bool_)
+    out = np.empty(m.shape, np.float32)
+    if not m.any() or m.all():
+        out[:] = -FAR if m.all() else FAR
+        return out
+    _chamfer_sdt(m, out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _bilinear(img, u, v):
+    h, w = img.shape
+    x0 = int(np.floor(u))
+    y0 = int(np.floor(v))
+    fx = u - x0
+    fy = v - y0
+    x1 = min(max(x0 + 1, 0), w - 1)
+    y1 = min(max(y0 + 1, 0), h - 1)
+    x0 = min(max(x0, 0), w - 1)
+    y0 = min(max(y0, 0), h - 1)
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return top * (1 - fy) + bot * fy
+
+
+@njit(cache=True, parallel=True)
+def hull_sdf_points(points, P, f, wh, sdts, cap=FAR):
+    """Signed distance (scene units) of points to the visual hull of the views.
+
+    Parameters
+    ----------
+    points : (N, 3) float64
+    P : (V, 3, 4) float64 projection matrices
+    f : (V,) focal lengths (pixels)
+    wh : (V, 2) int64 image sizes (W, H)
+    sdts : (V, Hmax, Wmax) float32 silhouette signed distance images (pixels)
+
+    cap : float
+        Values above ``cap`` are reported as ``cap`` (lets the loop stop at the first
+        view that puts the point clearly outside).
+
+    Returns
+    -------
+    (N,) float32: max over views that see the point of ``sdt(u, v) * z / f``; ``-FAR`` where none does.
+    """
+    n = points.shape[0]
+    out = np.empty(n, np.float32)
+    for i in prange(n):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        best = -1e9
+        for k in range(P.shape[0]):
+            zc = P[k, 2, 0] * x + P[k, 2, 1] * y + P[k, 2, 2] * z + P[k, 2, 3]
+            if zc <= 0:
+                continue
+            u = (P[k, 0, 0] * x + P[k, 0, 1] * y + P[k, 0, 2] * z + P[k, 0, 3]) / zc
+            v = (P[k, 1, 0] * x + P[k, 1, 1] * y + P[k, 1, 2] * z + P[k, 1, 3]) / zc
+            if u < -0.5 or v < -0.5 or u >= wh[k, 0] - 0.5 or v >= wh[k, 1] - 0.5:
+                continue  # outside this image: no evidence
+            d = _bilinear(sdts[k, : wh[k, 1], : wh[k, 0]], u, v) * zc / f[k]
+            if d > best:
+                best = d
+                if best >= cap:
+                    best = cap
+                    break
+        out[i] = best
+    return out
+
+
+@njit(cache=True)
+def _fill_cells(sdf, cells, b, values):
+    nx, ny, nz = sdf.shape
+    for n in range(cells.shape[0]):
+        i0, j0, k0 = cells[n, 0], cells[n, 1], cells[n, 2]
+        for i in range(i0, min(i0 + b, nx)):
+            for j in range(j0, min(j0 + b, ny)):
+                for k in range(k0, min(k0 + b, nz)):
+                    sdf[i, j, k] = values[n]
+
+
+def hull_sdf_dense(grid_origin, size, shape, P, f, wh, sdts):
+    """Reference: the hull distance at every voxel centre (no hierarchy)."""
+    ijk = np.indices(shape).reshape(3, -1).T
+    pts = grid_origin + (ijk + 0.5) * size
+    return hull_sdf_points(pts, P, f, wh, sdts).reshape(shape)
+
+
+@njit(cache=True, parallel=True)
+def _hierarchical_kernel(origin, size, P, f, wh, sdts, block, margin, sdf):
+    """Coarse-to-fine hull distance into ``sdf``; returns the number of points evaluated."""
+    nx, ny, nz = sdf.shape
+    bx, by, bz = -(-nx // block), -(-ny // block), -(-nz // block)
+    cells = np.empty((bx * by * bz, 3), np.int64)
+    n = 0
+    for i in range(bx):
+        for j in range(by):
+            for k in range(bz):
+                cells[n, 0], cells[n, 1], cells[n, 2] = i * block, j * block, k * block
+                n += 1
+    evaluated = 0
+    b = block
+    while n > 0:
+        half = 0.5 * b
+        pts = np.empty((n, 3))
+        for c in range(n):
+            for a in range(3):
+                pts[c, a] = origin[a] + (cells[c, a] + half) * size
+        reach = margin * 0.5 * np.sqrt(3.0) * b * size
+        cap = np.float32(max(reach, 2.0 * size) * 1.01)
+        d = hull_sdf_points(pts, P, f, wh, sdts, cap)
+        evaluated += n
+        if b == 1:
+            for c in prange(n):
+                sdf[cells[c, 0], cells[c, 1], cells[c, 2]] = d[c]
+            break
+        near = np.abs(d) <= reach
+        for c in prange(n):
+            if not near[c]:
+                i0, j0, k0 = cells[c, 0], cells[c, 1], cells[c, 2]
+                for i in range(i0, min(i0 + b, nx)):
+                    for j in range(j0, min(j0 + b, ny)):
+                        for k in range(k0, min(k0 + b, nz)):
+                            sdf[i, j, k] = d[c]
+        h = b // 2
+        new = np.empty((int(near.sum()) * 8, 3), np.int64)
+        m = 0
+        for c in range(n):
+            if near[c]:
+                for di in (0, h):
+                    for dj in (0, h):
+                        for dk in (0, h):
+                            i, j, k = cells[c, 0] + di, cells[c, 1] + dj, cells[c, 2] + dk
+                            if i < nx and j < ny and k < nz:
+                                new[m, 0], new[m, 1], new[m, 2] = i, j, k
+                                m += 1
+        cells = new
+        n = m
+        b = h
+    return evaluated
+
+
+def visual_hull(
+    ds: Dataset,
+    resolution: int = 128,
+    *,
+    bbox=None,
+    block: int = 16,
+    hierarchical: bool = True,
+    min_views: int = 2,
+    progress: bool = False,
+) -> VoxelGrid:
+    """Visual hull of the reliable silhouettes, with a sub-voxel signed distance.
+
+    Parameters
+    ----------
+    ds : Dataset
+        Views with masks; only those with ``mask_reliable`` are used.
+    resolution : int
+        Voxels along the longest side of the box.
+    bbox : (min_xyz, max_xyz), optional
+        Working volume (default ``ds.bbox``).
+    block : int
+        Coarsest cell size of the hierarchy (voxels, a power of two).
+    hierarchical : bool
+        Coarse-to-fine evaluation (False evaluates every voxel; same result up to the clamped far field).
+    min_views : int
+        Fewest reliable silhouettes accepted.
+
+    Returns
+    -------
+    VoxelGrid
+        ``occupancy`` (inside every silhouette that sees the voxel) and ``sdf`` (scene units).
+
+    Notes
+    -----
+    Voxels that project outside an image are not carved by it (no evidence). The hull
+    contains the object only when the masks do: masks that cut into the object carve it.
+
+    References
+    ----------
+    A. Laurentini, "The visual hull concept for silhouette-based image understanding", PAMI 1994.
+    """
+    t0 = time.perf_counter()
+    views = ds.silhouette_views()
+    if len(views) < min_views:
+        raise ConfigurationError(
+            f"visual hull needs at least {min_views} views with reliable masks; this dataset has {len(views)} "
+            "(give --masks DIR)"
+        )
+    box = bbox if bbox is not None else ds.bbox
+    if box is None:
+        raise InputError("no bounding box: give --bbox or masks to estimate one")
+    if block < 1 or block & (block - 1):
+        raise InputError(f"block must be a power of two (got {block})")
+    grid = VoxelGrid.empty(box, resolution, sdf=True, fill=False)
+    P, f, wh = projection_stack(views)
+    H, W = int(wh[:, 1].max()), int(wh[:, 0].max())
+    sdts = np.full((len(views), H, W), FAR, np.float32)
+    _chamfer_sdt_stack(image_stack(views, "mask"), wh, sdts)
+    t1 = time.perf_counter()
+    if hierarchical:
+        sdf = np.empty(grid.shape, np.float32)
+        evaluated = _hierarchical_kernel(grid.origin, grid.size, P, f, wh, sdts, block, 1.15, sdf)
+    else:
+        sdf = hull_sdf_dense(grid.origin, grid.size, grid.shape, P, f, wh, sdts)
+        evaluated = sdf.size
+    grid.sdf = sdf
+    grid.occupancy = sdf < 0
+    grid.info.update(
+        method="silhouette",
+        views=len(views),
+        resolution=resolution,
+        shape=list(grid.shape),
+        voxel_size=grid.size,
+        evaluated_points=int(evaluated),
+        occupied=int(grid.occupancy.sum()),
+        time_prepare_s=t1 - t0,
+        time_carve_s=time.perf_counter() - t1,
+    )
+    return grid

@@ -1,0 +1,1 @@
+"""Evaluation against ground truth: stereo (bad pixels), surfaces (accuracy/completeness), volumes (IoU)."""

@@ -1,0 +1,1 @@
+"""Depth-map fusion (TSDF) and meshing."""

@@ -1,0 +1,264 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+from conftest import need_data
+from scipy.ndimage import distance_transform_edt, map_coordinates
+
+import mvrecon as mv
+from mvrecon.carving.photo import MEASURES, inconsistent, voxel_views
+from mvrecon.carving.prepare import photo_setup
+from mvrecon.carving.silhouette import FAR, hull_sdf_points, silhouette_sdt
+from mvrecon.carving.views import projection_stack
+from mvrecon.carving.voxel_coloring import sweep_direction
+from mvrecon.evaluate.surface import surface_metrics
+from mvrecon.scenes import build_scene, scene_shape
+
+
+def test_chamfer_sdt_matches_euclidean_reference():
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:80, 0:100]
+    m = (xx - 50) ** 2 / 900 + (yy - 40) ** 2 / 400 < 1
+    m |= rng.random(m.shape) > 0.995
+    got = silhouette_sdt(m)
+    ref = np.where(m, -(distance_transform_edt(m) - 0.5), distance_transform_edt(~m) - 0.5)
+    err = np.abs(got - ref)
+    assert np.all(np.sign(got) == np.where(m, -1, 1))
+    assert err[np.abs(ref) < 3].max() <= 0.21
+    assert np.all(err <= 0.085 * np.maximum(np.abs(ref), 1) + 0.21)
+
+
+def _numpy_hull_sdf(points, views):
+    """Slow reference: per view projection, bilinear sample of the SDT, scale to scene units, max."""
+    best = np.full(len(points), -FAR, np.float64)
+    for v in views:
+        sdt = silhouette_sdt(v.mask).astype(np.float64)
+        uv, z = v.camera.project(points)
+        ok = (z > 0) & v.camera.in_image(uv)
+        s = map_coordinates(sdt, [uv[ok, 1], uv[ok, 0]], order=1, mode="nearest")
+        f = np.sqrt(v.camera.K[0, 0] * v.camera.K[1, 1])
+        d = np.full(len(points), -FAR)
+        d[ok] = s * z[ok] / f
+        best = np.maximum(best, d)
+    return best
+
+
+def test_hull_kernel_matches_numpy_reference(small_sphere):
+    ds, _ = small_sphere
+    views = ds.silhouette_views()
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-0.6, 0.6, size=(3000, 3))
+    P, f, wh = projection_stack(views)
+    sdts = np.stack([silhouette_sdt(v.mask) for v in views])
+    got = hull_sdf_points(pts, P, f, wh, sdts)
+    ref = _numpy_hull_sdf(pts, views)
+    assert np.allclose(got, ref, atol=1e-5)
+
+
+def test_hierarchy_matches_dense_evaluation(small_sphere):
+    ds, _ = small_sphere
+    a = mv.visual_hull(ds, 48)
+    b = mv.visual_hull(ds, 48, hierarchical=False)
+    assert np.array_equal(a.occupancy, b.occupancy)
+    # Voxels within a voxel of the surface (all that marching cubes interpolates) are evaluated exactly.
+    near = np.abs(b.sdf) < 1.0 * a.size
+    assert np.allclose(a.sdf[near], b.sdf[near], atol=1e-6)
+    assert a.info["evaluated_points"] < 0.5 * a.occupancy.size
+
+
+def test_visual_hull_of_sphere(small_sphere):
+    ds, _ = small_sphere
+    g = mv.visual_hull(ds, 64)
+    true_vol = 4 / 3 * np.pi * 0.5**3
+    # A hull from 18 views is slightly larger than the sphere, never smaller.
+    assert true_vol * 0.99 < g.volume < true_vol * 1.12
+    mesh = g.to_mesh()
+    assert mesh.is_watertight and mesh.volume > 0
+    assert abs(mesh.volume - true_vol) / true_vol < 0.12
+    # Never removes a voxel whose centre is inside the sphere by more than half a voxel diagonal.
+    c = g.centers()
+    deep = np.linalg.norm(c, axis=1) < 0.5 - 0.5 * np.sqrt(3) * g.size
+    assert g.occupancy.reshape(-1)[deep].all()
+    # The sub-voxel surface lies closer to the sphere than the binary staircase.
+    binary = mv.VoxelGrid(g.origin, g.size, g.occupancy).to_mesh(smooth=False)
+    r_sdf = np.abs(np.linalg.norm(mesh.vertices, axis=1) - 0.5).mean()
+    r_bin = np.abs(np.linalg.norm(binary.vertices, axis=1) - 0.5).mean()
+    assert r_sdf < r_bin
+
+
+def test_mesh_has_no_degenerate_faces_and_outward_normals(small_sphere):
+    ds, _ = small_sphere
+    mesh = mv.visual_hull(ds, 40).to_mesh()
+    assert mesh.is_watertight and mesh.volume > 0
+    assert (mesh.area_faces > 0).all()
+    # outward: face normals point away from the centre
+    assert (np.einsum("ij,ij->i", mesh.face_normals, mesh.triangles_center) > 0).mean() > 0.99
+
+
+def _numpy_footprint_means(X, half, views, valid, active):
+    out = {}
+    for k, v in enumerate(views):
+        if not active[k]:
+            continue
+        uv, z = v.camera.project(X[None])
+        u, vv = uv[0]
+        r = half * np.sqrt(v.camera.K[0, 0] * v.camera.K[1, 1]) / z[0]
+        if r < 0.5:
+            xs, ys = [int(np.floor(u + 0.5))], [int(np.floor(vv + 0.5))]
+        else:
+            xs = list(range(int(np.ceil(u - r)), int(np.floor(u + r)) + 1))
+            ys = list(range(int(np.ceil(vv - r)), int(np.floor(vv + r)) + 1))
+        px = [
+            v.image[y, x]
+            for y in ys
+            for x in xs
+            if 0 <= x < v.camera.width and 0 <= y < v.camera.height and valid[k, y, x]
+        ]
+        if px:
+            out[k] = np.mean(px, axis=0)
+    return out
+
+
+@pytest.mark.parametrize("measure", list(MEASURES))
+def test_photo_kernels_match_numpy_reference(small_dimple_box, measure):
+    ds, _ = small_dimple_box
+    s = photo_setup(ds, measure, None, True)
+    rng = np.random.default_rng(2)
+    V = len(ds)
+    occl = np.zeros(s.valid.shape, bool)
+    for _ in range(20):
+        X = rng.uniform(-0.4, 0.4, 3)
+        active = rng.random(V) > 0.3
+        means, counts, var = np.zeros((V, 3)), np.zeros(V), np.zeros(V)
+        voxel_views(*X, 0.02, s.P, s.f, s.wh, s.images, s.valid, occl, True, active, means, counts, var)
+        ref = _numpy_footprint_means(X, 0.02, ds.views, s.valid, active)
+        assert set(np.flatnonzero(counts > 0)) == set(ref)
+        for k, m in ref.items():
+            assert np.allclose(means[k], m, atol=1e-5)
+        if len(ref) >= 2:
+            M = np.array(list(ref.values()))
+            if measure == "between":
+                expect = np.sqrt(((M - M.mean(0)) ** 2).mean()) > 0.05
+            elif measure == "robust":
+                med = np.median(M, axis=0)
+                expect = (np.abs(M - med).max(axis=1) <= 0.05).sum() < max(2, 0.6 * len(M))
+            else:
+                continue  # pooled std needs the pixels: checked through the between/robust paths
+            assert inconsistent(means, counts, var, MEASURES[measure], 0.05) == expect
+
+
+def test_sweep_direction_for_rings():
+    root = need_data("middlebury-mvs/dinoSparseRing")
+    ds = mv.load(root)
+    n, ok, margin = sweep_direction(ds.centers, ds.bbox)
+    assert ok.all() and margin > 0
+    assert abs(n[2]) < 0.9  # the dino's cameras are not above the world z axis
+
+
+def test_voxel_coloring_refuses_surrounding_cameras():
+    cams = mv.scenes.turntable(8, 3.0, 0.0, second_ring_views=8, second_ring_elevation=-60, width=32, height=24)
+    views = [mv.View(f"{i}.png", c, image=np.zeros((24, 32, 3), np.float32)) for i, c in enumerate(cams)]
+    ds = mv.Dataset(views, bbox=([-0.5] * 3, [0.5] * 3))
+    with pytest.raises(mv.ConfigurationError, match="space carving"):
+        mv.voxel_coloring(ds, 16, subset=False)
+
+
+@pytest.fixture(scope="module")
+def cake():
+    over = {
+        "rig.views": 12,
+        "rig.second_ring_views": 6,
+        "rig.width": 160,
+        "rig.height": 120,
+        "object.mesh_spacing": 0.008,
+    }
+    return build_scene("wedding-cake", over)
+
+
+def test_photo_methods_carve_concavities_the_hull_cannot(cake):
+    """Voxel coloring and space carving remove most of the hull's excess and keep the object."""
+    ds, mesh = cake
+    shape = scene_shape(ds)
+    res = 64
+    hull = mv.visual_hull(ds, res)
+    inside = shape.contains(hull.centers()).reshape(hull.shape)
+    excess = (hull.occupancy & ~inside).sum()
+    obj = inside.sum()
+    hm = surface_metrics(hull.to_mesh(), mesh, ds.views, n_points=40_000)
+    for fn in (mv.voxel_coloring, mv.space_carving):
+        g = fn(ds, res)
+        removed = 1 - (g.occupancy & ~inside).sum() / excess
+        lost = (~g.occupancy & inside).sum() / obj
+        m = surface_metrics(g.to_mesh(), mesh, ds.views, n_points=40_000)
+        assert removed >= 0.5, (fn.__name__, removed)
+        assert lost <= 0.03, (fn.__name__, lost)
+        assert m["accuracy"] <= hm["accuracy"] + g.size
+        assert m["completeness"] > hm["completeness"]
+        # surface voxels that cameras see are coloured (the floor of the box is never seen)
+        assert g.colors[g.surface_mask()].any(axis=-1).mean() > 0.3
+
+
+def test_carving_is_deterministic(cake):
+    ds, _ = cake
+    a = mv.space_carving(ds, 32)
+    b = mv.space_carving(ds, 32)
+    assert np.array_equal(a.occupancy, b.occupancy) and np.array_equal(a.colors, b.colors)
+
+
+def test_voxel_grid_exports(tmp_path, small_sphere):
+    ds, _ = small_sphere
+    g = mv.visual_hull(ds, 32)
+    g.save(tmp_path / "g.npz")
+    back = mv.VoxelGrid.load(tmp_path / "g.npz")
+    assert np.array_equal(back.occupancy, g.occupancy) and np.array_equal(back.sdf, g.sdf)
+    g.save(tmp_path / "s.ply")
+    pc = trimesh.load(tmp_path / "s.ply")
+    assert len(pc.vertices) == g.surface_mask().sum()
+    for ext in (".ply", ".obj", ".glb", ".stl"):
+        mv.save_mesh(g.to_mesh(), tmp_path / f"m{ext}")
+        m = trimesh.load(tmp_path / f"m{ext}", force="mesh")
+        assert len(m.faces) > 100
+
+
+def test_memory_guard_refuses_huge_grid(small_sphere, monkeypatch):
+    ds, _ = small_sphere
+    monkeypatch.setenv("MVRECON_MEMORY_LIMIT", str(50 << 20))
+    with pytest.raises(mv.MemoryLimitError, match=r"voxel grid 2048x2048x\d+ needs an estimated [0-9.]+ GiB"):
+        mv.visual_hull(ds, 2048)
+
+
+def test_cli_carve_end_to_end(tmp_path):
+    d = tmp_path / "scene"
+    base = [sys.executable, "-m", "mvrecon.cli"]
+    sets = [
+        "--set",
+        "rig.views=8",
+        "--set",
+        "rig.second_ring_views=4",
+        "--set",
+        "rig.width=96",
+        "--set",
+        "rig.height=72",
+        "--set",
+        "object.mesh_spacing=0.02",
+    ]
+    r = subprocess.run([*base, "scene", "dimple-box", "-o", str(d), "--quiet", *sets], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "hull.glb"
+    r = subprocess.run(
+        [*base, "carve", str(d), "--resolution", "32", "-o", str(out), "--quiet"], capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"wrote {out}" in r.stdout
+    m = trimesh.load(out, force="mesh")
+    assert len(m.faces) > 100
+    # existing output is kept without --overwrite; bad values give one line and status 2
+    r = subprocess.run([*base, "carve", str(d), "-o", str(out)], capture_output=True, text=True)
+    assert r.returncode == 2 and "exists" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = subprocess.run(
+        [*base, "carve", str(d), "--resolution", "-3", "-o", str(tmp_path / "x.ply")], capture_output=True, text=True
+    )
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.ply").exists()
