@@ -31,7 +31,8 @@ def mesh_from_field(field: np.ndarray, level: float, origin, spacing: float, out
     padded = np.pad(field, 1, constant_values=outside)
     # Marching cubes in index units; scikit-image returns shared vertices already, so
     # no merging (which, at fine spacings, would fuse distinct nearby vertices).
-    verts, faces, _, _ = marching_cubes(padded, level, gradient_direction="ascent", allow_degenerate=False)
+    # "descent": for a field negative inside, the triangles then face outwards (towards larger values).
+    verts, faces, _, _ = marching_cubes(padded, level, gradient_direction="descent", allow_degenerate=False)
     verts = (verts - 1.0) * spacing + np.asarray(origin, float)
     mesh = trimesh.Trimesh(verts, faces, process=False)
     return clean_mesh(mesh)
@@ -50,6 +51,6 @@ def clean_mesh(mesh: trimesh.Trimesh, min_component_faces: int = 0) -> trimesh.T
         keep = [p for p in parts if len(p.faces) >= min_component_faces]
         if keep and len(keep) < len(parts):
             mesh = trimesh.util.concatenate(keep)
-    if len(mesh.faces) and mesh.volume < 0:
+    if len(mesh.faces) and mesh.is_watertight and mesh.volume < 0:
         mesh.invert()
     return mesh

@@ -1,0 +1,348 @@
+"""TSDF fusion (Curless & Levoy 1996) in a sparse block grid.
+
+Each voxel keeps a truncated signed distance to the nearest observed surface along
+the camera's viewing direction, positive in front of the surface (towards the
+camera) and negative behind, as a weighted running average over the depth maps:
+``D <- (W D + w d) / (W + w)``, ``W <- W + w``. Only blocks of 8^3 voxels near
+observed surfaces are allocated, so fine voxels fit in memory over large volumes;
+the mesh is the zero level set, extracted by marching cubes over the allocated
+blocks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from numba import njit, prange
+
+from ..camera import Camera
+from ..errors import InputError
+from ..memory import array_bytes, check_memory
+from .mesh import clean_mesh
+
+BLOCK = 8
+
+
+@njit(cache=True)
+def _touch_blocks(depth, Kinv, Rt, C, origin, block_len, nb, trunc, stride, block_ids, order, n_alloc, flag):
+    """Allocate (and flag) the blocks within ``trunc`` of the back-projected depth pixels.
+
+    Samples each pixel's ray every half block between ``d - trunc`` and ``d + trunc``.
+    Returns the new number of allocated blocks, or -1 when ``order`` is full.
+    """
+    h, w = depth.shape
+    step = 0.5 * block_len
+    for y in range(0, h, stride):
+        for x in range(0, w, stride):
+            d = depth[y, x]
+            if not (d > 0) or not np.isfinite(d):
+                continue
+            # ray direction with camera-z 1, in world coordinates: its parameter is the depth
+            rx = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
+            ry = Kinv[1, 1] * y + Kinv[1, 2]
+            dx = Rt[0, 0] * rx + Rt[0, 1] * ry + Rt[0, 2]
+            dy = Rt[1, 0] * rx + Rt[1, 1] * ry + Rt[1, 2]
+            dz = Rt[2, 0] * rx + Rt[2, 1] * ry + Rt[2, 2]
+            norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+            n_steps = int(np.ceil(2 * trunc * norm / step)) + 1
+            for s in range(n_steps):
+                t = max(d - trunc + s * (2 * trunc) / max(n_steps - 1, 1), 1e-6)
+                bi = int(np.floor((C[0] + dx * t - origin[0]) / block_len))
+                bj = int(np.floor((C[1] + dy * t - origin[1]) / block_len))
+                bk = int(np.floor((C[2] + dz * t - origin[2]) / block_len))
+                if bi < 0 or bj < 0 or bk < 0 or bi >= nb[0] or bj >= nb[1] or bk >= nb[2]:
+                    continue
+                b = block_ids[bi, bj, bk]
+                if b < 0:
+                    if n_alloc >= order.shape[0]:
+                        return -1
+                    b = n_alloc
+                    block_ids[bi, bj, bk] = b
+                    order[b, 0], order[b, 1], order[b, 2] = bi, bj, bk
+                    n_alloc += 1
+                flag[b] = True
+    return n_alloc
+
+
+@njit(cache=True, parallel=True)
+def _integrate(active, order, origin, voxel, trunc, depth, weight_map, image, has_color, P, w_max, tsdf, weight, color):
+    """Update the voxels of the ``active`` blocks with one depth map (weighted running average)."""
+    h, w = depth.shape
+    for a in prange(active.shape[0]):
+        b = active[a]
+        bi, bj, bk = order[b, 0], order[b, 1], order[b, 2]
+        for i in range(8):
+            x = origin[0] + ((bi * 8 + i) + 0.5) * voxel
+            for j in range(8):
+                y = origin[1] + ((bj * 8 + j) + 0.5) * voxel
+                for k in range(8):
+                    z = origin[2] + ((bk * 8 + k) + 0.5) * voxel
+                    zc = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+                    if zc <= 0:
+                        continue
+                    u = (P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / zc
+                    v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / zc
+                    # pixel centres at integer coordinates: nearest pixel
+                    ui = int(np.floor(u + 0.5))
+                    vi = int(np.floor(v + 0.5))
+                    if ui < 0 or vi < 0 or ui >= w or vi >= h:
+                        continue
+                    d = depth[vi, ui]
+                    if not (d > 0) or not np.isfinite(d):
+                        continue
+                    sdf = d - zc
+                    if sdf < -trunc:
+                        continue
+                    ws = weight_map[vi, ui]
+                    if not (ws > 0):
+                        continue
+                    val = min(1.0, sdf / trunc)
+                    W = weight[b, i, j, k]
+                    nw = W + ws
+                    tsdf[b, i, j, k] = (tsdf[b, i, j, k] * W + val * ws) / nw
+                    weight[b, i, j, k] = min(nw, w_max)
+                    if has_color:
+                        for c in range(3):
+                            color[b, i, j, k, c] = (color[b, i, j, k, c] * W + image[vi, ui, c] * ws) / nw
+
+
+class TSDFVolume:
+    """Truncated signed distance volume with sparse 8^3 blocks.
+
+    Parameters
+    ----------
+    bbox : (min_xyz, max_xyz)
+        Volume that may be allocated (scene units).
+    voxel_size : float
+        Voxel edge (scene units), required.
+    truncation : float, optional
+        Truncation distance (scene units); default 4 voxels.
+    max_weight : float
+        Cap on a voxel's accumulated weight (lets later frames still move the surface).
+    max_blocks : int, optional
+        Cap on allocated blocks (default: what the memory guard allows).
+
+    Examples
+    --------
+    >>> vol = TSDFVolume(ds.bbox, voxel_size=0.005)              # doctest: +SKIP
+    >>> for v in ds.views: vol.integrate(v.depth, v.camera, v.image)
+    >>> mesh = vol.extract_mesh()
+
+    References
+    ----------
+    B. Curless and M. Levoy, "A Volumetric Method for Building Complex Models from Range Images", SIGGRAPH 1996.
+    """
+
+    def __init__(
+        self,
+        bbox,
+        voxel_size: float,
+        truncation: float | None = None,
+        *,
+        max_weight: float = 1e4,
+        max_blocks: int | None = None,
+    ) -> None:
+        from ..dataset import _as_bbox
+
+        lo, hi = _as_bbox(bbox)
+        if not (isinstance(voxel_size, int | float | np.floating) and voxel_size > 0 and np.isfinite(voxel_size)):
+            raise InputError(f"voxel_size must be a positive number of scene units (got {voxel_size!r})")
+        self.voxel_size = float(voxel_size)
+        self.truncation = 4 * self.voxel_size if truncation is None else float(truncation)
+        if not self.truncation > 0:
+            raise InputError(f"truncation must be positive (got {truncation})")
+        self.origin = lo
+        self.block_len = BLOCK * self.voxel_size
+        self.nb = np.maximum(np.ceil((hi - lo) / self.block_len).astype(np.int64), 1)
+        check_memory(
+            array_bytes(tuple(self.nb), np.int32),
+            f"TSDF block index {tuple(self.nb)}",
+            "use a larger voxel size or a smaller box",
+        )
+        self.block_ids = np.full(tuple(self.nb), -1, np.int32)
+        per_block = BLOCK**3 * (4 + 4 + 12)
+        if max_blocks is None:
+            from ..memory import memory_limit
+
+            max_blocks = int(min(np.prod(self.nb), memory_limit() // per_block))
+        self.max_blocks = int(max_blocks)
+        self.max_weight = float(max_weight)
+        self.n_blocks = 0
+        cap = min(self.max_blocks, 1024)
+        self.order = np.zeros((cap, 3), np.int64)
+        self.tsdf = np.ones((cap, BLOCK, BLOCK, BLOCK), np.float32)
+        self.weight = np.zeros((cap, BLOCK, BLOCK, BLOCK), np.float32)
+        self.color = np.zeros((cap, BLOCK, BLOCK, BLOCK, 3), np.float32)
+        self.frames = 0
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the allocated blocks and the block index."""
+        n = self.n_blocks * BLOCK**3 * (4 + 4 + 12)
+        return n + self.block_ids.nbytes
+
+    def _grow(self, need: int) -> None:
+        cap = self.order.shape[0]
+        if need <= cap:
+            return
+        new = min(max(need, 2 * cap), self.max_blocks)
+        check_memory(
+            (new - cap) * BLOCK**3 * 20,
+            f"TSDF blocks ({new} of {BLOCK}^3 voxels)",
+            "use a larger voxel size or a smaller box",
+        )
+        self.order = np.concatenate([self.order, np.zeros((new - cap, 3), np.int64)])
+        self.tsdf = np.concatenate([self.tsdf, np.ones((new - cap, BLOCK, BLOCK, BLOCK), np.float32)])
+        self.weight = np.concatenate([self.weight, np.zeros((new - cap, BLOCK, BLOCK, BLOCK), np.float32)])
+        self.color = np.concatenate([self.color, np.zeros((new - cap, BLOCK, BLOCK, BLOCK, 3), np.float32)])
+
+    def integrate(
+        self,
+        depth: np.ndarray,
+        camera: Camera,
+        image: np.ndarray | None = None,
+        weight: np.ndarray | float | None = None,
+        *,
+        stride: int = 1,
+    ) -> None:
+        """Fuse one depth map.
+
+        Parameters
+        ----------
+        depth : (H, W) float
+            Camera-z depth in scene units; 0 or non-finite = no data.
+        camera : Camera
+        image : (H, W, 3) float in [0, 1], optional
+            Colours to fuse.
+        weight : (H, W) float or float, optional
+            Per-pixel weight of this frame's samples (e.g. confidence); default 1.
+        stride : int
+            Pixel stride for block allocation (1 is exact; 2 is faster for dense maps).
+        """
+        depth = np.asarray(depth, dtype=np.float32)
+        if depth.shape != (camera.height, camera.width):
+            raise InputError(
+                f"depth map is {depth.shape[1]}x{depth.shape[0]}, the camera {camera.width}x{camera.height}"
+            )
+        if image is not None and np.asarray(image).shape[:2] != depth.shape:
+            raise InputError("image and depth map sizes differ")
+        if weight is None:
+            wmap = np.ones(depth.shape, np.float32)
+        elif np.isscalar(weight):
+            wmap = np.full(depth.shape, float(weight), np.float32)
+        else:
+            wmap = np.asarray(weight, np.float32)
+            if wmap.shape != depth.shape:
+                raise InputError("weight map and depth map sizes differ")
+        Kinv = np.linalg.inv(camera.K)
+        Rt = camera.R.T.copy()
+        C = camera.center
+        while True:
+            flag = np.zeros(self.order.shape[0], np.bool_)
+            n = _touch_blocks(
+                depth,
+                Kinv,
+                Rt,
+                C,
+                self.origin,
+                self.block_len,
+                self.nb,
+                self.truncation,
+                stride,
+                self.block_ids,
+                self.order,
+                self.n_blocks,
+                flag,
+            )
+            self.n_blocks = int((self.block_ids >= 0).sum())
+            if n >= 0:
+                break
+            if self.order.shape[0] >= self.max_blocks:
+                raise InputError(f"TSDF needs more than {self.max_blocks} blocks; use a larger voxel size")
+            self._grow(2 * self.order.shape[0])
+        active = np.flatnonzero(flag[: self.n_blocks]).astype(np.int64)
+        img = np.zeros((1, 1, 3), np.float32) if image is None else np.ascontiguousarray(image, np.float32)
+        _integrate(
+            active,
+            self.order,
+            self.origin,
+            self.voxel_size,
+            self.truncation,
+            depth,
+            wmap,
+            img,
+            image is not None,
+            camera.P,
+            self.max_weight,
+            self.tsdf,
+            self.weight,
+            self.color,
+        )
+        self.frames += 1
+
+    def extract_mesh(self, *, min_weight: float = 0.0, min_component: float = 0.0) -> trimesh.Trimesh:
+        """The zero level set by marching cubes over the allocated blocks, with vertex colours.
+
+        Parameters
+        ----------
+        min_weight : float
+            Voxels with less accumulated weight are treated as unobserved.
+        min_component : float
+            Drop connected components with fewer than this share of the faces (clean-up of floaters).
+        """
+        from skimage.measure import marching_cubes
+
+        if self.n_blocks == 0:
+            raise InputError("TSDF volume is empty: no depth was integrated inside the box")
+        order = self.order[: self.n_blocks]
+        lo_b = order.min(axis=0)
+        hi_b = order.max(axis=0) + 1
+        shape = tuple((hi_b - lo_b) * BLOCK)
+        check_memory(array_bytes(shape, np.float32) * 3, f"TSDF extraction grid {shape}", "use a larger voxel size")
+        D = np.ones(shape, np.float32)
+        Wt = np.zeros(shape, np.float32)
+        for b, (i, j, k) in enumerate(order - lo_b):
+            sl = (
+                slice(i * BLOCK, (i + 1) * BLOCK),
+                slice(j * BLOCK, (j + 1) * BLOCK),
+                slice(k * BLOCK, (k + 1) * BLOCK),
+            )
+            D[sl] = self.tsdf[b]
+            Wt[sl] = self.weight[b]
+        observed = Wt > min_weight
+        if not (observed & (D < 0)).any() or not (observed & (D > 0)).any():
+            raise InputError("TSDF volume holds no surface (no zero crossing among observed voxels)")
+        # Exact zeros make degenerate triangles: nudge them to the front side.
+        D[D == 0] = 1e-6
+        verts, faces, _, _ = marching_cubes(D, 0.0, gradient_direction="descent", allow_degenerate=False)
+        # Keep triangles of cubes whose eight corners were all observed: unobserved voxels
+        # (behind the truncation band, or never seen) would make false crossings.
+        o = observed
+        cube_ok = (
+            o[:-1, :-1, :-1]
+            & o[1:, :-1, :-1]
+            & o[:-1, 1:, :-1]
+            & o[:-1, :-1, 1:]
+            & o[1:, 1:, :-1]
+            & o[1:, :-1, 1:]
+            & o[:-1, 1:, 1:]
+            & o[1:, 1:, 1:]
+        )
+        cube = np.floor(verts[faces].mean(axis=1)).astype(np.int64)
+        cube = np.minimum(np.maximum(cube, 0), np.array(cube_ok.shape) - 1)
+        faces = faces[cube_ok[cube[:, 0], cube[:, 1], cube[:, 2]]]
+        origin = self.origin + (lo_b * BLOCK + 0.5) * self.voxel_size
+        mesh = trimesh.Trimesh(verts * self.voxel_size + origin, faces, process=False)
+        keep = np.unique(faces)
+        verts = verts[keep] if len(keep) else verts[:0]
+        mesh.remove_unreferenced_vertices()
+        # Colours: trilinear-free nearest voxel lookup.
+        if self.frames and self.color.any():
+            C = np.zeros((*shape, 3), np.float32)
+            for b, (i, j, k) in enumerate(order - lo_b):
+                C[i * BLOCK : (i + 1) * BLOCK, j * BLOCK : (j + 1) * BLOCK, k * BLOCK : (k + 1) * BLOCK] = self.color[b]
+            idx = np.clip(np.round(verts).astype(np.int64), 0, np.array(shape) - 1)
+            rgb = np.clip(C[idx[:, 0], idx[:, 1], idx[:, 2]] * 255, 0, 255).astype(np.uint8)
+            mesh.visual.vertex_colors = np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
+        min_faces = int(min_component * len(mesh.faces))
+        return clean_mesh(mesh, min_faces)

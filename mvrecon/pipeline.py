@@ -1,0 +1,368 @@
+"""End-to-end recipes behind the CLI: depth maps, fusion, carving, and the reconstruct pipeline."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from tqdm import tqdm
+
+from .dataset import Dataset
+from .errors import DatasetError, InputError
+
+#: Median gradient energy (see :func:`texture_score`) above which a dataset counts as textured.
+TEXTURE_THRESHOLD = 0.03
+
+
+@dataclass
+class DepthResult:
+    """Per-view depth and confidence maps from the plane sweep, with the neighbours used."""
+
+    depths: list[np.ndarray]
+    confs: list[np.ndarray]
+    neighbors: list[list[int]]
+    options: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+def texture_score(ds: Dataset, max_views: int = 8) -> float:
+    """Median over views of the mean gradient magnitude inside the masks (or the whole image).
+
+    Untextured objects (the Middlebury dino: about 0.01) score far below textured ones
+    (the synthetic scenes: about 0.06); :data:`TEXTURE_THRESHOLD` separates them.
+    """
+    step = max(1, len(ds) // max_views)
+    scores = []
+    for v in ds.views[::step][:max_views]:
+        g = v.image.mean(axis=2)
+        gy, gx = np.gradient(g)
+        mag = np.hypot(gx, gy)
+        m = v.mask if v.mask is not None else np.ones(g.shape, bool)
+        if m.sum() > 100:
+            scores.append(float(mag[m].mean()))
+        v.release()
+    return float(np.median(scores)) if scores else 0.0
+
+
+def choose_method(ds: Dataset) -> tuple[str, str]:
+    """Default method for a dataset and the reason, as printed by ``mvrecon reconstruct``.
+
+    RGB-D (sensor depth in every view) -> TSDF of the sensor depth; textured images
+    (:func:`texture_score` above :data:`TEXTURE_THRESHOLD`) -> plane sweep + TSDF;
+    untextured with reliable masks -> silhouette carving; otherwise plane sweep + TSDF.
+    """
+    if all(v.has_depth for v in ds.views) and ds.format == "rgbd":
+        return "tsdf", "the views carry sensor depth: fuse it directly"
+    score = texture_score(ds)
+    masks = len(ds.silhouette_views()) >= 2
+    if score >= TEXTURE_THRESHOLD:
+        return "tsdf", f"textured images (gradient energy {score:.3f} >= {TEXTURE_THRESHOLD}): plane sweep + TSDF"
+    if masks:
+        return "silhouette", (
+            f"little texture (gradient energy {score:.3f} < {TEXTURE_THRESHOLD}) and reliable masks: silhouette carving"
+        )
+    return "tsdf", f"little texture ({score:.3f}) and no masks: plane sweep + TSDF is the only option"
+
+
+def compute_depths(
+    ds: Dataset, *, planes: int = 128, neighbors: int = 4, cost: str = "sad", window: int = 5, progress: bool = True
+) -> DepthResult:
+    """Plane-sweep depth and confidence for every view."""
+    from .stereo.plane_sweep import plane_sweep, select_neighbors
+
+    t = time.perf_counter()
+    depths, confs, nbrs = [], [], []
+    for i in tqdm(range(len(ds)), desc="plane sweep", unit="view", disable=not progress):
+        nb = select_neighbors(ds, i, neighbors)
+        if not nb:
+            v = ds.views[i]
+            depths.append(np.zeros((v.camera.height, v.camera.width), np.float32))
+            confs.append(np.zeros_like(depths[-1]))
+            nbrs.append([])
+            continue
+        d, c = plane_sweep(ds, i, nb, planes, cost=cost, window=window, return_confidence=True)
+        depths.append(d)
+        confs.append(c)
+        nbrs.append(select_neighbors(ds, i, max(6, neighbors)))
+        ds.views[i].release()
+    opts = dict(planes=planes, neighbors=neighbors, cost=cost, window=window)
+    return DepthResult(depths, confs, nbrs, opts, time.perf_counter() - t)
+
+
+def write_depths(ds: Dataset, res: DepthResult, out: str | Path, overwrite: bool = False) -> Path:
+    """Write a depth folder (``<stem>.pfm``, ``<stem>.conf.pfm``, ``depth.json``), atomically."""
+    from .io.images import write_pfm
+
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise InputError(f"{out} exists; pass --overwrite to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
+    try:
+        entries = []
+        for v, d, c, nb in zip(ds.views, res.depths, res.confs, res.neighbors, strict=True):
+            write_pfm(tmp / f"{v.stem}.pfm", d)
+            write_pfm(tmp / f"{v.stem}.conf.pfm", c)
+            entries.append(
+                {
+                    "view": v.name,
+                    "depth": f"{v.stem}.pfm",
+                    "confidence": f"{v.stem}.conf.pfm",
+                    "width": v.camera.width,
+                    "height": v.camera.height,
+                    "neighbors": nb,
+                }
+            )
+        meta = {
+            "dataset": str(ds.root) if ds.root else None,
+            "views": entries,
+            "options": res.options,
+            "seconds": res.seconds,
+            "versions": versions(),
+        }
+        (tmp / "depth.json").write_text(json.dumps(meta, indent=1))
+        replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def read_depths(ds: Dataset, folder: str | Path) -> DepthResult:
+    """Read a depth folder written by ``mvrecon depth``; refuse one that does not match the dataset's views."""
+    from .io.images import read_depth, read_pfm
+
+    folder = Path(folder)
+    meta_p = folder / "depth.json"
+    if not meta_p.is_file():
+        raise DatasetError(f"{folder}: no depth.json (write depth folders with `mvrecon depth`)")
+    try:
+        meta = json.loads(meta_p.read_text())
+        entries = meta["views"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise DatasetError(f"{meta_p}: not a depth manifest ({e})") from None
+    by_name = {e.get("view"): e for e in entries if isinstance(e, dict)}
+    missing = [v.name for v in ds.views if v.name not in by_name]
+    if missing:
+        raise DatasetError(
+            f"{folder}: no depth map for {len(missing)} of the dataset's {len(ds)} views "
+            f"(e.g. {missing[0]!r}); was it made from this dataset?"
+        )
+    depths, confs, nbrs = [], [], []
+    for v in ds.views:
+        e = by_name[v.name]
+        d = read_depth(folder / Path(e["depth"]).name)
+        if d.shape != (v.camera.height, v.camera.width):
+            raise DatasetError(
+                f"{folder / e['depth']}: depth map is {d.shape[1]}x{d.shape[0]}, view {v.name} is "
+                f"{v.camera.width}x{v.camera.height}"
+            )
+        c_p = folder / Path(e.get("confidence", "")).name
+        c = read_pfm(c_p) if e.get("confidence") and c_p.is_file() else np.ones_like(d)
+        depths.append(d)
+        confs.append(np.nan_to_num(c, nan=0.0))
+        nbrs.append([int(i) for i in e.get("neighbors", []) if 0 <= int(i) < len(ds)])
+    return DepthResult(depths, confs, nbrs, meta.get("options", {}))
+
+
+def default_voxel_size(ds: Dataset, voxels: int = 256) -> float:
+    """Voxel size giving ``voxels`` voxels along the longest side of the box."""
+    if ds.bbox is None:
+        raise InputError("no bounding box: give --voxel-size and --bbox")
+    return float(np.max(ds.bbox[1] - ds.bbox[0])) / voxels
+
+
+def fuse(
+    ds: Dataset,
+    depths: DepthResult | None = None,
+    *,
+    voxel_size: float | None = None,
+    truncation: float | None = None,
+    min_conf: float = 0.1,
+    min_agree: int = 2,
+    progress: bool = True,
+    min_component: float = 0.01,
+) -> tuple[trimesh.Trimesh, dict]:
+    """TSDF fusion of plane-sweep depth (filtered) or of the views' own (sensor) depth."""
+    from .fusion.filtering import filter_depths
+    from .fusion.tsdf import TSDFVolume
+
+    vs = voxel_size or default_voxel_size(ds)
+    box = ds.bbox
+    if box is None:
+        raise InputError("no bounding box for the TSDF: give --bbox")
+    t = time.perf_counter()
+    if depths is None:
+        maps = [v.depth for v in ds.views]
+        if any(m is None for m in maps):
+            raise InputError("some views have no depth: run `mvrecon depth` first, or use --method with carving")
+        weights = [None] * len(maps)
+        filtered = maps
+    else:
+        filtered = filter_depths(
+            depths.depths, depths.confs, ds.cameras, depths.neighbors, min_conf=min_conf, min_agree=min_agree
+        )
+        weights = [np.maximum(c, 0.05) for c in depths.confs]
+    t_filter = time.perf_counter() - t
+    vol = TSDFVolume(box, vs, truncation)
+    t = time.perf_counter()
+    for v, d, w in tqdm(
+        list(zip(ds.views, filtered, weights, strict=True)), desc="TSDF", unit="view", disable=not progress
+    ):
+        vol.integrate(d, v.camera, v.image, weight=w)
+        v.release()
+    t_int = time.perf_counter() - t
+    t = time.perf_counter()
+    mesh = vol.extract_mesh(min_component=min_component)
+    info = dict(
+        voxel_size=vs,
+        truncation=vol.truncation,
+        blocks=vol.n_blocks,
+        memory_bytes=vol.nbytes,
+        min_conf=min_conf,
+        min_agree=min_agree,
+        time_filter_s=t_filter,
+        time_integrate_s=t_int,
+        time_extract_s=time.perf_counter() - t,
+    )
+    return mesh, info
+
+
+def versions() -> dict:
+    """Versions of Python, mvrecon and its main dependencies."""
+    import numba
+    import open3d
+    import skimage
+
+    from . import __version__
+
+    return {
+        "mvrecon": __version__,
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "scikit-image": skimage.__version__,
+        "trimesh": trimesh.__version__,
+        "open3d": open3d.__version__,
+        "platform": platform.platform(),
+        "threads": int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
+    }
+
+
+def replace_dir(tmp: Path, out: Path) -> None:
+    """Move a finished temporary folder to ``out``, replacing what was there."""
+    if out.exists():
+        old = out.with_name(f".{out.name}.old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def evaluate_mesh(ds: Dataset, mesh: trimesh.Trimesh) -> dict:
+    """Surface metrics against the dataset's ground-truth mesh (synthetic scenes), or silhouette IoU."""
+    from .evaluate.surface import surface_metrics
+    from .evaluate.volume import silhouette_iou
+    from .scenes import ground_truth_mesh
+
+    out = {}
+    gt = ground_truth_mesh(ds)
+    if gt is not None:
+        out.update(surface_metrics(mesh, gt, ds.views, region=ds.bbox))
+    sil = ds.silhouette_views()
+    if sil:
+        ious = silhouette_iou(mesh, sil)
+        out["silhouette_iou"] = float(np.mean(ious))
+    return out
+
+
+def reconstruct(
+    ds: Dataset,
+    out: str | Path,
+    *,
+    method: str | None = None,
+    resolution: int = 128,
+    voxel_size: float | None = None,
+    planes: int = 128,
+    overwrite: bool = False,
+    progress: bool = True,
+    command: list[str] | None = None,
+) -> dict:
+    """The full pipeline: writes ``mesh.ply``, ``mesh.glb``, ``report.html`` and ``run.json`` in ``out``."""
+    from .commands import CARVE_METHODS, carve_grid
+    from .io.mesh import save_mesh
+    from .report import write_report
+
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise InputError(f"{out} exists; pass --overwrite to replace it")
+    reason = "chosen with --method"
+    if method is None:
+        method, reason = choose_method(ds)
+    if method not in ("tsdf", *CARVE_METHODS):
+        raise InputError(f"unknown method {method!r}; choose tsdf or one of {', '.join(CARVE_METHODS)}")
+    timings, params, extra = {}, {"method": method, "reason": reason}, {}
+    t0 = time.perf_counter()
+    depth_res = None
+    if method == "tsdf":
+        sensor = ds.format == "rgbd" and all(v.has_depth for v in ds.views)
+        if not sensor:
+            depth_res = compute_depths(ds, planes=planes, progress=progress)
+            timings["plane sweep"] = depth_res.seconds
+            params.update(depth_res.options)
+        mesh, info = fuse(ds, depth_res, voxel_size=voxel_size, progress=progress)
+        timings["filter"] = info.pop("time_filter_s")
+        timings["TSDF integration"] = info.pop("time_integrate_s")
+        timings["mesh extraction"] = info.pop("time_extract_s")
+        params.update(info)
+    else:
+        t = time.perf_counter()
+        grid = carve_grid(ds, method, resolution, progress=progress)
+        timings[method] = time.perf_counter() - t
+        t = time.perf_counter()
+        mesh = grid.to_mesh()
+        timings["mesh extraction"] = time.perf_counter() - t
+        params.update({k: v for k, v in grid.info.items() if not k.startswith("time")})
+        extra["grid"] = grid
+    t = time.perf_counter()
+    metrics = evaluate_mesh(ds, mesh)
+    timings["evaluation"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
+    try:
+        save_mesh(mesh, tmp / "mesh.ply")
+        save_mesh(mesh, tmp / "mesh.glb")
+        run = {
+            "command": command or [],
+            "dataset": str(ds.root),
+            "params": params,
+            "timings_s": timings,
+            "metrics": metrics,
+            "versions": versions(),
+            "faces": int(len(mesh.faces)),
+        }
+        write_report(
+            tmp / "report.html",
+            ds,
+            {method: {"mesh": mesh, "metrics": metrics, "timings": timings, "params": params, "depths": depth_res}},
+            run,
+        )
+        (tmp / "run.json").write_text(json.dumps(run, indent=1, default=float))
+        replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {"method": method, "reason": reason, "metrics": metrics, "timings": timings, "mesh": mesh, "out": out}

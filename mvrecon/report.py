@@ -1,0 +1,231 @@
+"""Self-contained HTML report: inputs, intermediate maps, renders of the meshes, metrics, timings, parameters.
+
+Images are PNGs embedded as data URIs, so the file opens anywhere without a network
+or neighbouring files. Meshes are rendered by the project's own ray casting (no display needed).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from PIL import Image
+
+from .camera import Camera
+from .dataset import Dataset
+from .evaluate.raycast import MeshCaster
+from .io.atomic import write_text
+
+# Viridis anchors (matplotlib's colormap sampled at 9 points), interpolated linearly.
+_VIRIDIS = (
+    np.array(
+        [
+            [68, 1, 84],
+            [71, 44, 122],
+            [59, 81, 139],
+            [44, 113, 142],
+            [33, 144, 141],
+            [39, 173, 129],
+            [92, 200, 99],
+            [170, 220, 50],
+            [253, 231, 37],
+        ],
+        float,
+    )
+    / 255
+)
+
+
+def colormap(
+    values: np.ndarray, lo: float | None = None, hi: float | None = None, invalid=(0.15, 0.15, 0.15)
+) -> tuple[np.ndarray, float, float]:
+    """Viridis colours (H, W, 3) of a scalar map; non-finite or non-positive-where-invalid pixels grey."""
+    v = np.asarray(values, float)
+    ok = np.isfinite(v)
+    if lo is None or hi is None:
+        vals = v[ok]
+        lo, hi = (float(np.percentile(vals, 1)), float(np.percentile(vals, 99))) if vals.size else (0.0, 1.0)
+    if hi <= lo:
+        hi = lo + 1e-9
+    t = np.clip((np.where(ok, v, lo) - lo) / (hi - lo), 0, 1) * (len(_VIRIDIS) - 1)
+    i = np.minimum(t.astype(int), len(_VIRIDIS) - 2)
+    f = (t - i)[..., None]
+    rgb = _VIRIDIS[i] * (1 - f) + _VIRIDIS[i + 1] * f
+    rgb[~ok] = invalid
+    return rgb, lo, hi
+
+
+def png_uri(img: np.ndarray, max_side: int = 480) -> str:
+    """A float [0, 1] or uint8 image as a base64 PNG data URI, downscaled to ``max_side``."""
+    a = np.asarray(img)
+    if a.dtype != np.uint8:
+        a = (np.clip(a, 0, 1) * 255).round().astype(np.uint8)
+    im = Image.fromarray(a)
+    s = max(im.size)
+    if s > max_side:
+        im = im.resize((max(1, im.size[0] * max_side // s), max(1, im.size[1] * max_side // s)), Image.LANCZOS)
+    buf = io.BytesIO()
+    im.save(buf, format="PNG", optimize=True)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def render_mesh(mesh: trimesh.Trimesh, camera: Camera, light=(0.3, -0.4, 0.85)) -> np.ndarray:
+    """Shaded render (H, W, 3) of a mesh: vertex colours (or grey) times Lambert and a head light."""
+    caster = MeshCaster(mesh)
+    r = caster.cast(camera)
+    face = r["face"]
+    hit = face >= 0
+    n = r["normal"]
+    ldir = np.asarray(light, float) / np.linalg.norm(light)
+    view = -camera.axis
+    lam = 0.25 + 0.45 * np.abs(n @ ldir) + 0.3 * np.abs(n @ view)
+    img = np.full((*face.shape, 3), 1.0)
+    col = np.full((len(mesh.faces), 3), 0.75)
+    vc = getattr(mesh.visual, "vertex_colors", None)
+    if vc is not None and len(vc) == len(mesh.vertices) and mesh.visual.kind == "vertex":
+        col = vc[:, :3][mesh.faces].mean(axis=1) / 255.0
+    img[hit] = np.clip(col[face[hit]] * lam[hit, None], 0, 1)
+    return img
+
+
+def mesh_views(bbox, n: int = 4, width: int = 360, height: int = 270, up=(0, 0, 1)) -> list[Camera]:
+    """Cameras around the box looking at its centre, from above the equator."""
+    lo, hi = (np.asarray(b, float) for b in bbox)
+    c = (lo + hi) / 2
+    r = 1.6 * float(np.linalg.norm(hi - lo))
+    cams = []
+    for k in range(n):
+        a = 2 * np.pi * (k + 0.125) / n
+        eye = c + r * np.array([np.cos(a) * 0.8, np.sin(a) * 0.8, 0.6])
+        cams.append(Camera.look_at(eye, c, up, width=width, height=height, fov_deg=40))
+    return cams
+
+
+def _table(rows: list[tuple], header: tuple) -> str:
+    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(x))}</td>" for x in r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def _fmt(x) -> str:
+    if isinstance(x, float | np.floating):
+        return f"{x:.4g}"
+    return str(x)
+
+
+def _figure(uri: str, caption: str) -> str:
+    return f'<figure><img src="{uri}" alt="{html.escape(caption)}"><figcaption>{html.escape(caption)}</figcaption></figure>'
+
+
+def _colorbar(lo: float, hi: float, label: str) -> str:
+    bar = colormap(np.tile(np.linspace(lo, hi, 256), (12, 1)), lo, hi)[0]
+    return (
+        f'<div class="bar"><span>{lo:.4g}</span><img src="{png_uri(bar, 256)}" alt="colour bar {label}">'
+        f"<span>{hi:.4g}</span> {html.escape(label)}</div>"
+    )
+
+
+def write_report(path: str | Path, ds: Dataset, results: dict, run: dict, max_views: int = 12) -> Path:
+    """Write ``report.html``.
+
+    Parameters
+    ----------
+    results : dict
+        Per method name: ``{"mesh", "metrics", "timings", "params", "depths" (DepthResult or None)}``.
+    run : dict
+        ``run.json`` content (command, versions, ...).
+    """
+    parts = [
+        f"<h1>mvrecon report</h1><p>Dataset <code>{html.escape(str(ds.root))}</code> ({ds.format}), "
+        f"{len(ds)} views, box from {html.escape(ds.bbox_source)}, masks from "
+        f"{html.escape(ds.mask_source)}.</p>"
+    ]
+    step = max(1, len(ds) // max_views)
+    sel = list(range(0, len(ds), step))[:max_views]
+    parts.append("<h2>Input views</h2><div class='grid'>")
+    for i in sel:
+        v = ds.views[i]
+        parts.append(_figure(png_uri(v.image, 240), v.name))
+    parts.append("</div>")
+    if any(ds.views[i].mask is not None for i in sel):
+        parts.append("<h2>Masks</h2><div class='grid'>")
+        for i in sel:
+            m = ds.views[i].mask
+            if m is not None:
+                tag = "" if ds.views[i].mask_reliable else " (unreliable)"
+                parts.append(_figure(png_uri(m.astype(np.float32), 240), ds.views[i].name + tag))
+        parts.append("</div>")
+    metric_rows, timing_rows = [], []
+    for name, r in results.items():
+        m = r.get("metrics", {})
+        metric_rows.append(
+            (
+                name,
+                m.get("accuracy", "-"),
+                m.get("completeness", "-"),
+                m.get("fscore", "-"),
+                m.get("chamfer", "-"),
+                m.get("silhouette_iou", "-"),
+                len(r["mesh"].faces),
+            )
+        )
+        for stage, sec in r.get("timings", {}).items():
+            timing_rows.append((name, stage, sec))
+        dres = r.get("depths")
+        if dres is not None:
+            parts.append(f"<h2>{html.escape(name)}: depth maps</h2><div class='grid'>")
+            for i in sel[:4]:
+                d = np.where(dres.depths[i] > 0, dres.depths[i], np.nan)
+                rgb, lo, hi = colormap(d)
+                parts.append(_figure(png_uri(rgb, 320), f"depth {ds.views[i].name}") + _colorbar(lo, hi, "depth"))
+                crgb, _, _ = colormap(dres.confs[i], 0.0, 1.0)
+                parts.append(
+                    _figure(png_uri(crgb, 320), f"confidence {ds.views[i].name}") + _colorbar(0.0, 1.0, "confidence")
+                )
+                gt = ds.views[i].depth
+                if gt is not None:
+                    err = np.where((gt > 0) & (dres.depths[i] > 0), np.abs(dres.depths[i] - gt), np.nan)
+                    hi_e = float(np.nanpercentile(err, 95)) if np.isfinite(err).any() else 1.0
+                    ergb, lo_e, hi_e = colormap(err, 0.0, max(hi_e, 1e-6))
+                    parts.append(
+                        _figure(png_uri(ergb, 320), f"|depth error| {ds.views[i].name}")
+                        + _colorbar(lo_e, hi_e, "error")
+                    )
+            parts.append("</div>")
+        parts.append(f"<h2>{html.escape(name)}: mesh</h2><div class='grid'>")
+        box = ds.bbox if ds.bbox is not None else r["mesh"].bounds
+        for k, cam in enumerate(mesh_views(box)):
+            parts.append(_figure(png_uri(render_mesh(r["mesh"], cam)), f"{name} view {k + 1}"))
+        parts.append("</div>")
+        params = sorted((k, v) for k, v in r.get("params", {}).items() if not isinstance(v, dict | list))
+        parts.append(f"<h3>{html.escape(name)}: parameters</h3>" + _table(params, ("parameter", "value")))
+    parts.insert(
+        1,
+        "<h2>Metrics</h2>"
+        + _table(
+            metric_rows, ("method", "accuracy (90 %)", "completeness", "F-score", "Chamfer", "silhouette IoU", "faces")
+        )
+        + "<p>Accuracy: distance within which 90 % of the reconstruction lies from the ground truth; "
+        "completeness: share of the ground truth seen by two or more views within "
+        "1.25 % of the object size (Seitz et al. 2006).</p>",
+    )
+    parts.insert(2, "<h2>Timings (s)</h2>" + _table(timing_rows, ("method", "stage", "seconds")))
+    vers = sorted(run.get("versions", {}).items())
+    parts.append("<h2>Versions</h2>" + _table(vers, ("package", "version")))
+    if run.get("command"):
+        parts.append(f"<h2>Command</h2><pre>{html.escape(' '.join(run['command']))}</pre>")
+    style = (
+        "body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;margin:1em 0}"
+        "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}.grid{display:flex;flex-wrap:wrap;gap:8px}"
+        "figure{margin:0}figcaption{font-size:12px;color:#555}.bar{font-size:12px;display:flex;gap:4px;"
+        "align-items:center}.bar img{width:160px;height:10px}"
+    )
+    doc = (
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>mvrecon report</title><style>{style}"
+        f"</style></head><body>{''.join(parts)}</body></html>"
+    )
+    return write_text(path, doc)

@@ -1,0 +1,60 @@
+"""Voxel coloring and space carving at 128^3 on the synthetic concavity scenes (used by bench_carving.py).
+
+Prints per scene and method: time, voxels tested per second (Seitz & Dyer 1997: 7.6 M voxels
+tested in 7 minutes, about 18 K/s), share of the visual hull's excess volume removed, share of
+the object's volume lost, accuracy (90 %) and completeness against the ground-truth mesh.
+"""
+
+from __future__ import annotations
+
+import time
+
+
+def bench_photo(resolution: int = 128, scenes=("dimple-box", "wedding-cake")) -> list[dict]:
+    import mvrecon as mv
+    from mvrecon.evaluate.surface import surface_metrics
+    from mvrecon.scenes import build_scene, scene_shape
+
+    rows = []
+    for name in scenes:
+        ds, truth = build_scene(name)
+        shape = scene_shape(ds)
+        mv.visual_hull(ds, 32)  # compile
+        mv.voxel_coloring(ds, 32)
+        mv.space_carving(ds, 32, max_rounds=1)
+        base = None
+        for method, fn in (
+            ("visual hull", mv.visual_hull),
+            ("voxel coloring", mv.voxel_coloring),
+            ("space carving", mv.space_carving),
+        ):
+            t = time.perf_counter()
+            g = fn(ds, resolution)
+            dt = time.perf_counter() - t
+            inside = shape.contains(g.centers()).reshape(g.shape)
+            excess = int((g.occupancy & ~inside).sum())
+            lost = int((~g.occupancy & inside).sum())
+            m = surface_metrics(g.to_mesh(), truth, ds.views)
+            if base is None:
+                base = excess
+            row = dict(
+                scene=name,
+                method=method,
+                time_s=dt,
+                excess_removed=1 - excess / base,
+                object_lost=lost / inside.sum(),
+                accuracy=m["accuracy"],
+                accuracy_voxels=m["accuracy"] / g.size,
+                completeness=m["completeness"],
+                tested=g.info.get("voxels_tested"),
+                tested_per_s=g.info.get("voxels_tested_per_s"),
+                rounds=g.info.get("rounds"),
+            )
+            rows.append(row)
+            tps = f", {row['tested']:,} tested = {row['tested_per_s'] / 1e6:.2f} M/s" if row["tested"] else ""
+            print(
+                f"{name:13s} {method:15s} {dt:6.2f} s  excess removed {row['excess_removed']:6.1%}  "
+                f"object lost {row['object_lost']:5.2%}  accuracy {m['accuracy']:.4f} "
+                f"({row['accuracy_voxels']:.2f} vox)  completeness {m['completeness']:.3f}{tps}"
+            )
+    return rows
