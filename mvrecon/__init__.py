@@ -1,17 +1,21 @@
 """mvrecon: multi-view volumetric 3D reconstruction from calibrated images."""
 
+from . import stereo
 from .camera import Camera
 from .carving import space_carving, visual_hull, voxel_coloring
 from .dataset import Dataset, View
 from .errors import ConfigurationError, DatasetError, InputError, MemoryLimitError, MvreconError
+from .fusion.tsdf import TSDFVolume
 from .io import load, save_dataset
 from .io.mesh import load_mesh, save_mesh
+from .stereo import plane_sweep
 from .volume import VoxelGrid
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Camera",
+    "TSDFVolume",
     "ConfigurationError",
     "Dataset",
     "DatasetError",
@@ -21,6 +25,8 @@ __all__ = [
     "View",
     "VoxelGrid",
     "load",
+    "plane_sweep",
+    "stereo",
     "load_mesh",
     "save_dataset",
     "save_mesh",

@@ -118,7 +118,8 @@ def _fmt(x) -> str:
 
 
 def _figure(uri: str, caption: str) -> str:
-    return f'<figure><img src="{uri}" alt="{html.escape(caption)}"><figcaption>{html.escape(caption)}</figcaption></figure>'
+    cap = html.escape(caption)
+    return f'<figure><img src="{uri}" alt="{cap}"><figcaption>{cap}</figcaption></figure>'
 
 
 def _colorbar(lo: float, hi: float, label: str) -> str:
