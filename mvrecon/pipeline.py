@@ -260,6 +260,9 @@ def versions() -> dict:
 
 def replace_dir(tmp: Path, out: Path) -> None:
     """Move a finished temporary folder to ``out``, replacing what was there."""
+    from .io.atomic import public_mode
+
+    public_mode(tmp, directory=True)
     if out.exists():
         old = out.with_name(f".{out.name}.old")
         if old.exists():
