@@ -1,5 +1,11 @@
 """mvrecon: multi-view volumetric 3D reconstruction from calibrated images."""
 
+import warnings as _warnings
+
+# numba probes TBB first and warns when the installed one is too old; it then uses its own
+# thread pool, which is what mvrecon wants anyway.
+_warnings.filterwarnings("ignore", message="The TBB threading layer requires TBB")
+
 from . import stereo
 from .camera import Camera
 from .carving import space_carving, visual_hull, voxel_coloring

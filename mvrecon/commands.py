@@ -234,6 +234,8 @@ def add_commands(sub, dataset_args, common_args) -> None:
     s.add_argument("--scene", default="dimple-box", help="scene to render (dimple-box)")
     common_args(s)
     s.set_defaults(func=cmd_demo)
+
+    add_stereo_commands(sub, common_args)
     s = sub.add_parser(
         "carve",
         help="visual hull, voxel coloring or space carving to a mesh",
@@ -257,3 +259,178 @@ def cmd_demo(args) -> int:
 
     run_demo(args.output, scene=args.scene, progress=not args.quiet)
     return 0
+
+
+EPILOG_STEREO = """examples:
+  mvrecon stereo ../shared/datasets/middlebury-stereo/teddy/im2.png ../shared/datasets/middlebury-stereo/teddy/im6.png \\
+      --max-disp 64 --method sgm --fill-holes -o teddy.pfm          # also writes teddy.png (colour map)
+  mvrecon stereo im0.png im1.png --max-disp 128 --calib calib.txt -o d.pfm --depth z.pfm --points cloud.ply
+"""
+
+
+def read_calib(path: Path) -> dict:
+    """Middlebury 2014 ``calib.txt``: ``cam0=[f 0 cx; 0 f cy; 0 0 1]``, ``doffs``, ``baseline`` (mm)."""
+    import re
+
+    import numpy as np
+
+    from .errors import DatasetError
+
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read calibration ({e.strerror})") from None
+    vals = {}
+    for line in text.splitlines():
+        key, sep, val = line.partition("=")
+        if sep:
+            vals[key.strip()] = val.strip()
+    try:
+        nums = [float(x) for x in re.findall(r"[-+0-9.eE]+", vals["cam0"])]
+        K = np.array(nums[:9]).reshape(3, 3)
+        doffs = float(vals.get("doffs", 0))
+        baseline = float(vals["baseline"])
+    except (KeyError, ValueError, IndexError):
+        raise DatasetError(
+            f"{path}: expected cam0=[...], doffs=..., baseline=... (Middlebury 2014 calib.txt)"
+        ) from None
+    return {"K": K, "doffs": doffs, "baseline": baseline}
+
+
+def cmd_stereo(args) -> int:
+    import numpy as np
+
+    from .camera import Camera
+    from .io.atomic import check_writable
+    from .io.images import read_image, write_image, write_pfm
+    from .report import colormap
+    from .stereo import depth_from_disparity, disparity_points, match
+
+    out = check_writable(args.output, args.overwrite)
+    png = check_writable(out.with_suffix(".png"), args.overwrite)
+    for extra in (args.depth, args.points):
+        if extra is not None:
+            check_writable(extra, args.overwrite)
+    if (args.depth or args.points) and not args.calib:
+        raise InputError("--depth and --points need --calib (Middlebury 2014 calib.txt)")
+    left, right = read_image(args.left), read_image(args.right)
+    if left.shape != right.shape:
+        raise InputError(
+            f"{args.left} is {left.shape[1]}x{left.shape[0]} but {args.right} is "
+            f"{right.shape[1]}x{right.shape[0]}; a rectified pair has equal sizes"
+        )
+    t = time.perf_counter()
+    disp = match(left, right, args.max_disp, args.method, fill_holes=args.fill_holes, cost=args.cost)
+    dt = time.perf_counter() - t
+    write_pfm(out, disp, overwrite=args.overwrite)
+    rgb, lo, hi = colormap(np.where(np.isfinite(disp), disp, np.nan), 0, args.max_disp)
+    write_image(png, rgb, overwrite=args.overwrite)
+    valid = np.isfinite(disp).mean()
+    print(f"{args.method}: {left.shape[1]}x{left.shape[0]}, {args.max_disp} disparities, {dt:.2f} s, {valid:.1%} valid")
+    print(f"wrote {out} (disparity, inf = invalid) and {png} (colour map 0..{args.max_disp})")
+    if args.calib:
+        cal = read_calib(args.calib)
+        if args.depth:
+            z = depth_from_disparity(disp, cal["K"][0, 0], cal["baseline"], cal["doffs"])
+            write_pfm(args.depth, z, overwrite=args.overwrite)
+            print(f"wrote {args.depth} (depth in the calibration's units, 0 = none)")
+        if args.points:
+            import trimesh
+
+            from .io.atomic import atomic_path
+
+            cam = Camera(cal["K"], np.eye(3), np.zeros(3), left.shape[1], left.shape[0])
+            pts, cols = disparity_points(disp, cam, cal["baseline"], left, cal["doffs"])
+            with atomic_path(args.points, args.overwrite) as tmp:
+                trimesh.PointCloud(pts, colors=cols).export(tmp, file_type="ply")
+            print(f"wrote {args.points} ({len(pts)} points)")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    import json
+
+    import numpy as np
+
+    from .evaluate.stereo import read_ground_truth, stereo_metrics
+    from .io.atomic import write_text
+
+    kind = args.kind
+    res = args.result
+    suffix = res.suffix.lower()
+    if kind is None:
+        kind = "mesh" if suffix in (".ply", ".obj", ".glb", ".stl", ".off") else "disparity"
+    if kind == "mesh":
+        from .evaluate.surface import surface_metrics
+        from .io.mesh import load_mesh
+
+        metrics = surface_metrics(load_mesh(res), load_mesh(args.truth), threshold=args.threshold)
+    else:
+        from .io.images import read_depth, read_pfm
+
+        est = read_pfm(res) if suffix == ".pfm" else read_depth(res)
+        gt = read_ground_truth(args.truth, args.scale)
+        if kind == "depth":
+            ok = np.isfinite(gt) & (gt > 0)
+            e = np.abs(est - gt)[ok & (est > 0)]
+            metrics = {
+                "median_abs_error": float(np.median(e)) if e.size else float("nan"),
+                "within_1pct": float((e / gt[ok & (est > 0)] < 0.01).mean()) if e.size else 0.0,
+                "coverage": float((est[ok] > 0).mean()),
+            }
+        else:
+            metrics = stereo_metrics(est, gt)
+    width = max(len(k) for k in metrics)
+    for k, v in metrics.items():
+        print(f"{k:{width}s}  {v:.4f}" if isinstance(v, float) else f"{k:{width}s}  {v}")
+    if args.json:
+        write_text(
+            args.json,
+            json.dumps({"result": str(res), "truth": str(args.truth), "kind": kind, "metrics": metrics}, indent=1),
+            overwrite=args.overwrite,
+        )
+        print(f"wrote {args.json}")
+    return 0
+
+
+def add_stereo_commands(sub, common_args) -> None:
+    """The ``stereo`` and ``evaluate`` commands."""
+    from .stereo.cost import COSTS
+    from .stereo.match import METHODS
+
+    s = sub.add_parser(
+        "stereo",
+        help="two-view disparity of a rectified pair",
+        epilog=EPILOG_STEREO,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    s.add_argument("left", type=Path)
+    s.add_argument("right", type=Path)
+    s.add_argument("--max-disp", type=positive_int, required=True, help="disparities searched: 0 .. D-1")
+    s.add_argument("--method", choices=METHODS, default="sgm", help="bm, dp or sgm (default)")
+    s.add_argument("--cost", choices=COSTS, help="matching cost (default per method)")
+    s.add_argument("--fill-holes", action="store_true", help="dense output (background-favouring fill)")
+    s.add_argument("-o", "--output", type=Path, required=True, help="disparity PFM (inf = invalid)")
+    s.add_argument("--calib", type=Path, help="Middlebury 2014 calib.txt (cam0, doffs, baseline)")
+    s.add_argument("--depth", type=Path, help="also write depth (PFM) from --calib")
+    s.add_argument("--points", type=Path, help="also write a coloured point cloud (PLY) from --calib")
+    s.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    common_args(s)
+    s.set_defaults(func=cmd_stereo)
+
+    s = sub.add_parser(
+        "evaluate",
+        help="score a disparity map, depth map or mesh against ground truth",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n  mvrecon evaluate teddy.pfm ../shared/datasets/middlebury-stereo/teddy/disp2.png"
+        " --scale 4\n  mvrecon evaluate out/mesh.ply scene/ground_truth/mesh.ply --json m.json\n",
+    )
+    s.add_argument("result", type=Path, help="disparity (.pfm), depth (.pfm/.npy) or mesh (.ply/.obj/.glb/.stl)")
+    s.add_argument("truth", type=Path, help="ground truth: disparity (.pfm/.png/.pgm) or mesh")
+    s.add_argument("--kind", choices=("disparity", "depth", "mesh"), help="default from the file extension")
+    s.add_argument("--scale", type=positive_float, help="ground-truth disparity scale (2001: 8, 2003: 4)")
+    s.add_argument("--threshold", type=positive_float, help="mesh completeness distance (default 1.25 %% of size)")
+    s.add_argument("--json", type=Path, help="also write the metrics as JSON")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing JSON")
+    common_args(s)
+    s.set_defaults(func=cmd_evaluate)

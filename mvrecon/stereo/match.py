@@ -1,0 +1,154 @@
+"""Two-view stereo on a rectified pair: ``match(left, right, max_disp, method="bm" | "dp" | "sgm")``.
+
+The special case of the plane sweep: two views, fronto-parallel planes that are
+horizontal shifts. Cost (``mvrecon.stereo.cost``) -> aggregation (box windows, or SGM
+paths, or scanline DP) -> winner-take-all with sub-pixel parabola -> left-right check,
+uniqueness, speckle removal -> optional hole filling (background-favouring) and median.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..memory import array_bytes, check_memory
+from .aggregate import box_sum
+from .cost import COSTS, cost_volume, to_gray
+from .dp import scanline_dp
+from .refine import fill_background, lr_check, median3, remove_speckles, wta, wta_right
+from .sgm import sgm_aggregate
+
+METHODS = ("bm", "dp", "sgm")
+DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census"}
+
+
+def _box_volume(C: np.ndarray, radius: int) -> np.ndarray:
+    H, W, D = C.shape
+    out = np.empty_like(C)
+    tmp = np.empty((H, W), np.float32)
+    o = np.empty((H, W), np.float32)
+    for d in range(D):
+        box_sum(np.ascontiguousarray(C[:, :, d]), radius, o, tmp)
+        out[:, :, d] = o
+    return out
+
+
+def match(
+    left,
+    right,
+    max_disp: int = 64,
+    method: str = "sgm",
+    *,
+    fill_holes: bool = False,
+    cost: str | None = None,
+    window: int | None = None,
+    P1: float | None = None,
+    P2: float | None = None,
+    paths: int = 8,
+    lr_tol: float = 1.0,
+    uniqueness: float = 0.97,
+    speckle_size: int = 100,
+    occlusion: float = 0.5,
+    return_right: bool = False,
+):
+    """Disparity of the left image of a rectified pair.
+
+    Parameters
+    ----------
+    left, right : (H, W) or (H, W, 3) arrays, uint8 or float
+        Rectified pair; a left pixel ``(x, y)`` matches the right pixel ``(x - d, y)``.
+    max_disp : int
+        Disparities searched: ``0 .. max_disp - 1``.
+    method : {"bm", "dp", "sgm"}
+        Box-window block matching, scanline dynamic programming with occlusion costs, or
+        semi-global matching.
+    fill_holes : bool
+        Return a dense map (invalid pixels filled from the background side, then a 3x3 median).
+    cost : str, optional
+        One of :data:`mvrecon.stereo.cost.COSTS` (default: census for bm, ad-census for dp and sgm).
+    window : int, optional
+        Aggregation window side (bm default 9; sgm and dp pre-aggregate over 3).
+    P1, P2 : float, optional
+        SGM penalties for disparity changes of one and of more than one (default 0.2 and 1.6 of
+        the ad-census scale, scaled for other costs); P2 drops across intensity edges.
+    paths : {8, 16}
+    lr_tol : float
+        Left-right consistency tolerance (pixels); 0 disables the check.
+    uniqueness : float
+        Reject pixels whose best cost exceeds this fraction of the second-best (1 disables).
+    speckle_size : int
+        Remove disparity regions smaller than this (pixels); 0 disables.
+    occlusion : float
+        DP cost per pixel of occlusion (per unit of disparity change).
+
+    Returns
+    -------
+    (H, W) float32 disparity, ``inf`` where invalid (none with ``fill_holes``); with
+    ``return_right`` also the right image's disparity.
+
+    References
+    ----------
+    H. Hirschmüller, "Stereo Processing by Semiglobal Matching and Mutual Information", PAMI 30(2), 2008.
+    A. F. Bobick and S. S. Intille, "Large Occlusion Stereo", IJCV 33(3), 1999.
+    R. Zabih and J. Woodfill, "Non-parametric Local Transforms for Computing Visual Correspondence", ECCV 1994.
+    """
+    if method not in METHODS:
+        raise InputError(f"unknown stereo method {method!r}; choose one of {', '.join(METHODS)}")
+    L, R = to_gray(left), to_gray(right)
+    if L.shape != R.shape:
+        raise InputError(
+            f"left and right images differ in size: {L.shape[1]}x{L.shape[0]} vs {R.shape[1]}x{R.shape[0]}"
+        )
+    H, W = L.shape
+    if not isinstance(max_disp, int | np.integer) or max_disp <= 0:
+        raise InputError(f"max_disp must be a positive integer (got {max_disp!r})")
+    if max_disp >= W:
+        raise InputError(f"max_disp {max_disp} is not smaller than the image width {W}")
+    if paths not in (8, 16):
+        raise InputError(f"paths must be 8 or 16 (got {paths})")
+    cost = cost or DEFAULT_COST[method]
+    if cost not in COSTS:
+        raise InputError(f"unknown cost {cost!r}; choose one of {', '.join(COSTS)}")
+    check_memory(
+        3 * array_bytes((H, W, int(max_disp)), np.float32),
+        f"stereo cost volume {W}x{H}x{max_disp}",
+        "lower --max-disp or process smaller images",
+    )
+    C = cost_volume(L, R, int(max_disp), cost)
+    scale = {"ad-census": 1.0, "census": 24.0, "ad": 0.1, "bt": 0.1, "sd": 0.02, "rank": 6.0, "zncc": 0.5}[cost]
+    if method == "bm":
+        win = 9 if window is None else int(window)
+        if win < 1 or win % 2 == 0:
+            raise InputError(f"window must be odd (got {win})")
+        S = _box_volume(C, win // 2)
+    else:
+        win = 3 if window is None else int(window)
+        S = _box_volume(C, win // 2) / float(win * win) if win > 1 else C
+        if method == "sgm":
+            p1 = 0.2 * scale if P1 is None else float(P1)
+            p2 = 1.6 * scale if P2 is None else float(P2)
+            S = sgm_aggregate(
+                np.ascontiguousarray(S, np.float32), L, np.float32(p1), np.float32(p2), np.float32(0.05), paths
+            )
+    if method == "dp":
+        d_int = scanline_dp(np.ascontiguousarray(S, np.float32), np.float32(occlusion * scale))
+        disp = d_int.astype(np.float32)
+        # sub-pixel: parabola through the aggregated costs around the DP disparity
+        idx = np.clip(d_int, 1, max_disp - 2)
+        yy, xx = np.mgrid[0:H, 0:W]
+        c0, c1, c2 = S[yy, xx, idx - 1], S[yy, xx, idx], S[yy, xx, idx + 1]
+        den = c0 - 2 * c1 + c2
+        off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0)
+        inner = (d_int > 0) & (d_int < max_disp - 1)
+        disp = np.where(inner, idx + off, disp).astype(np.float32)
+        dl = disp
+    else:
+        dl = wta(S, np.float32(uniqueness), True)
+    dr = wta_right(S, True)
+    if lr_tol > 0:
+        dl = lr_check(dl, dr, np.float32(lr_tol))
+    if speckle_size > 0:
+        dl = remove_speckles(dl, int(speckle_size), 1.0)
+    if fill_holes:
+        dl = median3(fill_background(dl))
+    return (dl, dr) if return_right else dl

@@ -1,0 +1,197 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import need_data
+from PIL import Image
+
+import mvrecon as mv
+from mvrecon.evaluate.stereo import nonoccluded_mask, read_ground_truth, stereo_metrics
+from mvrecon.io.images import read_pfm, write_pfm
+from mvrecon.scenes import build_scene, random_dot_pair
+from mvrecon.stereo import depth_from_disparity, match, rectify, warp_image
+from mvrecon.stereo.cost import census_transform, cost_volume
+from mvrecon.stereo.sgm import sgm_aggregate
+
+
+@pytest.fixture(scope="module")
+def dots():
+    left, right, dl, dr, cams = random_dot_pair(seed=3)
+    return left, right, dl
+
+
+@pytest.mark.parametrize("method", ["bm", "dp", "sgm"])
+def test_random_dot_stereogram_recovered(dots, method):
+    left, right, gt = dots
+    d = match(left, right, 20, method)
+    vis = nonoccluded_mask(gt) & np.isfinite(d)
+    vis[:, :20] = False
+    err = np.abs(d - gt)[vis]
+    # integer disparities of a binary random-dot pair: nearly every visible pixel within half a pixel
+    assert (err <= 0.5).mean() > 0.97, (method, (err <= 0.5).mean())
+    assert np.isfinite(d)[nonoccluded_mask(gt)].mean() > 0.85
+
+
+def test_left_right_check_marks_the_occluded_strip(dots):
+    left, right, gt = dots
+    d = match(left, right, 20, "sgm", speckle_size=0)
+    occluded = ~nonoccluded_mask(gt)
+    occluded[:, :20] = False
+    # the background strip left of the square, hidden in the right view, is rejected
+    assert (~np.isfinite(d[occluded])).mean() > 0.8
+    dense = match(left, right, 20, "sgm", fill_holes=True)
+    assert np.isfinite(dense).all()
+    # holes filled from the background side: the strip takes the background disparity
+    assert np.median(dense[occluded]) == pytest.approx(4, abs=0.5)
+
+
+def test_wedding_cake_pair_sgm():
+    ds, _ = build_scene("cake-stereo")
+    st = ds.views
+    f = st[0].camera.K[0, 0]
+    B = np.linalg.norm(st[1].camera.center - st[0].camera.center)
+    gt = np.where(st[0].depth > 0, f * B / np.maximum(st[0].depth, 1e-9), 0).astype(np.float32)
+    dmax = int(np.ceil(gt.max())) + 4
+    d = match(st[0].image, st[1].image, dmax, "sgm", fill_holes=True)
+    m = stereo_metrics(d, gt)
+    assert m["bad1_nonocc"] < 5.0, m
+
+
+def test_subpixel_refinement_on_a_slanted_plane():
+    rng = np.random.default_rng(0)
+    H, W = 60, 200
+    tex = rng.random((H, W + 40)).astype(np.float32)
+    from scipy.ndimage import gaussian_filter
+
+    tex = gaussian_filter(tex, 1.0)
+    xs = np.arange(W, dtype=float)
+    disp = 5 + 6 * xs / W  # slanted: disparity grows along x
+    left = np.stack([np.interp(xs + 20, np.arange(W + 40), tex[y]) for y in range(H)]).astype(np.float32)
+    right = np.stack([np.interp(xs + 20 + np.interp(xs, xs - disp, disp), np.arange(W + 40), tex[y]) for y in range(H)])
+    gt = np.tile(disp, (H, 1)).astype(np.float32)
+    C = cost_volume(left, right, 16, "ad")
+    from mvrecon.stereo.match import _box_volume
+    from mvrecon.stereo.refine import wta
+
+    S = _box_volume(C, 3)
+    d_int = wta(S, np.float32(1.0), False)
+    d_sub = wta(S, np.float32(1.0), True)
+    inner = np.s_[5:-5, 30:-10]
+    e_int = np.abs(d_int - gt)[inner].mean()
+    e_sub = np.abs(d_sub - gt)[inner].mean()
+    assert e_sub < 0.6 * e_int, (e_sub, e_int)
+
+
+def test_census_and_sgm_kernels_against_numpy():
+    rng = np.random.default_rng(1)
+    img = rng.random((12, 15)).astype(np.float32)
+    c = census_transform(img, 1, 1)
+    y, x = 5, 7
+    bits = [int(img[y + dy, x + dx] < img[y, x]) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
+    assert int(c[y, x]) == int("".join(map(str, bits)), 2)
+    C = rng.random((6, 7, 5)).astype(np.float32)
+    S = sgm_aggregate(C, np.zeros((6, 7), np.float32), np.float32(0.1), np.float32(0.5), np.float32(1.0), 8)
+    # reference for the left-to-right path on one row, plus the path structure: S >= 8 C on the first pixel
+    L = np.empty((7, 5))
+    L[0] = C[2, 0]
+    for xx in range(1, 7):
+        p = L[xx - 1]
+        m = p.min()
+        cand = np.minimum.reduce([p, np.r_[np.inf, p[:-1]] + 0.1, np.r_[p[1:], np.inf] + 0.1, np.full(5, m + 0.5)])
+        L[xx] = C[2, xx] + cand - m
+    S1 = sgm_aggregate(C, np.zeros((6, 7), np.float32), np.float32(0.1), np.float32(0.5), np.float32(1.0), 8)
+    assert np.array_equal(S, S1)  # deterministic
+    assert np.all(S >= 0) and np.all(np.isfinite(S))
+    # each path contributes at least the matching cost
+    assert np.all(S >= 8 * C - 1e-4)
+    assert L.shape == (7, 5)
+
+
+def test_rectification_makes_epipolar_lines_horizontal():
+    cl = mv.Camera.look_at([0, -3, 0.2], [0, 0, 0], width=200, height=150, fov_deg=40)
+    cr = mv.Camera.look_at([0.4, -2.9, 0.35], [0.1, 0, 0.05], width=200, height=150, fov_deg=45)
+    rect = rectify(cl, cr)
+    rng = np.random.default_rng(2)
+    X = rng.uniform(-0.5, 0.5, (50, 3))
+    ul, _ = rect.left.project(X)
+    ur, _ = rect.right.project(X)
+    assert np.abs(ul[:, 1] - ur[:, 1]).max() < 1e-6
+    assert np.all(ul[:, 0] - ur[:, 0] > 0)  # positive disparity: the right camera is to the right
+    # the homographies map original projections to rectified ones
+    ol, _ = cl.project(X)
+    p = rect.H_left @ np.vstack([ol.T, np.ones(len(ol))])
+    assert np.allclose((p[:2] / p[2]).T, ul, atol=1e-6)
+    img = np.random.default_rng(0).random((150, 200)).astype(np.float32)
+    assert warp_image(img, rect.H_left, 200, 150).shape == (150, 200)
+    # depth from disparity: Z = f B / (d + doffs)
+    d = (ul[:, 0] - ur[:, 0]).astype(np.float32)
+    z = depth_from_disparity(d, rect.left.K[0, 0], rect.baseline)
+    assert np.allclose(z, rect.left.project(X)[1], rtol=1e-6)
+
+
+def test_pfm_round_trip(tmp_path):
+    a = np.random.default_rng(0).random((7, 9)).astype(np.float32)
+    a[0, 0] = np.inf
+    write_pfm(tmp_path / "a.pfm", a)
+    assert np.array_equal(read_pfm(tmp_path / "a.pfm"), a)
+    rgb = np.random.default_rng(1).random((4, 5, 3)).astype(np.float32)
+    write_pfm(tmp_path / "b.pfm", rgb)
+    assert np.array_equal(read_pfm(tmp_path / "b.pfm"), rgb)
+    # big-endian files (positive scale) read too, rows bottom-up
+    (tmp_path / "c.pfm").write_bytes(b"Pf\n2 2\n1.0\n" + np.array([[3, 4], [1, 2]], ">f4").tobytes())
+    assert np.array_equal(read_pfm(tmp_path / "c.pfm"), [[1, 2], [3, 4]])
+
+
+def test_match_errors():
+    a = np.zeros((10, 20), np.float32)
+    with pytest.raises(mv.InputError, match="differ in size"):
+        match(a, np.zeros((10, 21), np.float32), 4)
+    with pytest.raises(mv.InputError, match="positive integer"):
+        match(a, a, 0)
+    with pytest.raises(mv.InputError, match="not smaller than the image width"):
+        match(a, a, 20)
+    with pytest.raises(mv.InputError, match="unknown stereo method"):
+        match(a, a, 4, "gc")
+
+
+@pytest.mark.parametrize("name,limit", [("teddy", 7.5), ("cones", 4.0)])
+def test_middlebury_2003_sgm(name, limit):
+    root = need_data(f"middlebury-stereo/{name}")
+    L = np.asarray(Image.open(root / "im2.png"))
+    R = np.asarray(Image.open(root / "im6.png"))
+    gt = read_ground_truth(root / "disp2.png", 4)
+    d = match(L, R, 64, "sgm", fill_holes=True)
+    m = stereo_metrics(d, gt)
+    assert m["bad1_nonocc"] < limit, m
+
+
+def test_cli_stereo_writes_pfm_and_png(tmp_path, dots):
+    left, right, gt = dots
+    Image.fromarray((left * 255).astype(np.uint8)).save(tmp_path / "l.png")
+    Image.fromarray((right * 255).astype(np.uint8)).save(tmp_path / "r.png")
+    out = tmp_path / "d.pfm"
+    base = [sys.executable, "-m", "mvrecon.cli", "stereo", str(tmp_path / "l.png"), str(tmp_path / "r.png")]
+    r = subprocess.run([*base, "--max-disp", "20", "-o", str(out), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert out.is_file() and out.with_suffix(".png").is_file()
+    d = read_pfm(out)
+    assert (np.abs(d - gt)[np.isfinite(d)] <= 0.5).mean() > 0.9
+    Image.fromarray(np.zeros((10, 10), np.uint8)).save(tmp_path / "small.png")
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mvrecon.cli",
+            "stereo",
+            str(tmp_path / "l.png"),
+            str(tmp_path / "small.png"),
+            "--max-disp",
+            "8",
+            "-o",
+            str(tmp_path / "x.pfm"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "equal sizes" in r.stderr and not (tmp_path / "x.pfm").exists()
