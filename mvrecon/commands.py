@@ -262,8 +262,8 @@ def cmd_demo(args) -> int:
 
 
 EPILOG_STEREO = """examples:
-  mvrecon stereo ../shared/datasets/middlebury-stereo/teddy/im2.png ../shared/datasets/middlebury-stereo/teddy/im6.png \\
-      --max-disp 64 --method sgm --fill-holes -o teddy.pfm          # also writes teddy.png (colour map)
+  mvrecon stereo teddy/im2.png teddy/im6.png --max-disp 64 --method sgm --fill-holes -o teddy.pfm
+      # also writes teddy.png (colour map)
   mvrecon stereo im0.png im1.png --max-disp 128 --calib calib.txt -o d.pfm --depth z.pfm --points cloud.ply
 """
 

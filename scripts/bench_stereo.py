@@ -126,10 +126,10 @@ def main(argv=None) -> int:
     for name, L, R, gt, nd in pairs(args.data):
         results = {}
         for method in ("bm", "dp", "sgm"):
-            t, d = timed(lambda m=method: match(L, R, nd, m, fill_holes=True), args.repeat)
+            t, d = timed(lambda m=method, a=L, b=R, n=nd: match(a, b, n, m, fill_holes=True), args.repeat)
             results[f"mvrecon {method}"] = (t, d)
         for label, (kind, matcher) in opencv_methods(nd).items():
-            t, d = timed(lambda k=kind, m=matcher: run_opencv(k, m, L, R), args.repeat)
+            t, d = timed(lambda k=kind, m=matcher, a=L, b=R: run_opencv(k, m, a, b), args.repeat)
             results[label] = (t, median3(fill_background(d)))
         t_hh = results["OpenCV SGBM HH"][0]
         print(f"{name} ({L.shape[1]}x{L.shape[0]}, {nd} disparities; bad>1 nonocc / all; time; ratio to SGBM HH)")
