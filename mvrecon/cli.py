@@ -41,6 +41,7 @@ def _dataset_args(p: argparse.ArgumentParser) -> None:
 def _common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--threads", type=int, metavar="N", help="worker threads (default NUMBA_NUM_THREADS or all cores)")
 
 
 def load_dataset(args):
@@ -182,6 +183,18 @@ def main(argv: list[str] | None = None) -> int:
     debug = getattr(args, "debug", False)
     if getattr(args, "quiet", False):
         os.environ["TQDM_DISABLE"] = "1"
+    threads = getattr(args, "threads", None)
+    if threads is not None:
+        import numba
+
+        if not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
+            print(
+                f"mvrecon {args.command}: error: --threads must be between 1 and "
+                f"{numba.config.NUMBA_NUM_THREADS} (see mvrecon {args.command} --help)",
+                file=sys.stderr,
+            )
+            return 2
+        numba.set_num_threads(threads)
     if not debug:
         warnings.filterwarnings("ignore", category=DeprecationWarning)
         warnings.filterwarnings("ignore", category=RuntimeWarning, module="trimesh")

@@ -62,11 +62,15 @@ def carve_grid(
 def cmd_carve(args) -> int:
     from .cli import load_dataset
     from .io.atomic import check_writable
-    from .io.mesh import save_mesh
+    from .io.mesh import MESH_FORMATS, save_mesh
 
     out = check_writable(args.output, args.overwrite)
+    if out.suffix.lower() not in MESH_FORMATS:
+        raise InputError(f"{out}: unknown mesh format {out.suffix!r}; use one of {', '.join(MESH_FORMATS)}")
     if args.voxels:
         check_writable(args.voxels, args.overwrite)
+        if args.voxels.suffix.lower() not in (".npz", ".ply"):
+            raise InputError(f"{args.voxels}: voxel grids are saved as .npz or .ply")
     ds = load_dataset(args)
     t = time.perf_counter()
     grid = carve_grid(
@@ -116,10 +120,12 @@ def cmd_depth(args) -> int:
 def cmd_fuse(args) -> int:
     from .cli import load_dataset
     from .io.atomic import check_writable
-    from .io.mesh import save_mesh
+    from .io.mesh import MESH_FORMATS, save_mesh
     from .pipeline import fuse, read_depths
 
     out = check_writable(args.output, args.overwrite)
+    if out.suffix.lower() not in MESH_FORMATS:
+        raise InputError(f"{out}: unknown mesh format {out.suffix!r}; use one of {', '.join(MESH_FORMATS)}")
     ds = load_dataset(args)
     depths = read_depths(ds, args.depth_dir)
     mesh, info = fuse(

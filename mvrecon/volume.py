@@ -128,15 +128,16 @@ class VoxelGrid:
         if use_sdf and self.sdf is not None:
             field = np.where(np.isfinite(self.sdf), self.sdf, self.size * 4).astype(np.float32)
             field = np.maximum(field, np.where(self.occupancy, -np.inf, self.size * 0.01))
-            level = 0.0
+            level, outside = 0.0, max(float(field.max()), self.size)
         else:
             field = 0.5 - self.occupancy.astype(np.float32)
             if smooth:
                 from scipy.ndimage import gaussian_filter
 
                 field = gaussian_filter(field, 0.6, mode="nearest")
-            level = 0.0
-        mesh = mesh_from_field(field, level, self.origin + 0.5 * self.size, self.size, outside=float(field.max()))
+            level, outside = 0.0, 0.5
+        # Beyond the grid is empty: the surface closes at the border.
+        mesh = mesh_from_field(field, level, self.origin + 0.5 * self.size, self.size, outside=outside)
         if self.colors is not None and len(mesh.vertices):
             mesh.visual.vertex_colors = self._vertex_colors(mesh.vertices)
         return mesh

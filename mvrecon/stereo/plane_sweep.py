@@ -277,10 +277,14 @@ def select_neighbors(
         if ang < min_angle:
             # forward-facing rigs: parallel axes, use the baseline instead of the angle
             ang = np.degrees(np.arctan2(base, np.linalg.norm(target - c0)))
-        if min_angle <= ang <= max_angle:
-            scores.append((abs(ang - best_angle), i))
+        if ang >= min_angle:
+            scores.append((ang > max_angle, abs(ang - best_angle), i))
     scores.sort()
-    return [i for _, i in scores[:n]]
+    # views beyond max_angle only when too few are within it (sparse rings), and never beyond 75 degrees
+    picked = [i for far, _, i in scores if not far][:n]
+    if len(picked) < min(n, 2):
+        picked += [i for far, d, i in scores if far and d + best_angle <= 75][: min(n, 2) - len(picked)]
+    return picked
 
 
 def depth_bounds(ds: Dataset, ref: int, margin: float = 0.05) -> tuple[float, float]:

@@ -1,0 +1,162 @@
+"""Every command's bad inputs: exit status 2, one line on stderr naming the input, nothing written."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+CLI = [sys.executable, "-m", "mvrecon.cli"]
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    scene = d / "scene"
+    r = subprocess.run(
+        [
+            *CLI,
+            "scene",
+            "dimple-box",
+            "-o",
+            str(scene),
+            "--quiet",
+            "--set",
+            "rig.views=6",
+            "--set",
+            "rig.second_ring_views=0",
+            "--set",
+            "rig.width=64",
+            "--set",
+            "rig.height=48",
+            "--set",
+            "object.mesh_spacing=0.03",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    Image.fromarray(np.zeros((40, 50, 3), np.uint8)).save(d / "a.png")
+    Image.fromarray(np.zeros((40, 60, 3), np.uint8)).save(d / "b.png")
+    (d / "corrupt.png").write_bytes(b"\x89PNG\r\n\x1a\nthis is not really a png")
+    (d / "bad.pfm").write_bytes(b"Pf\n-4 99999999\n-1\n")
+    (d / "depth_empty").mkdir()
+    (d / "bad.toml").write_text("this is = = not toml")
+    return d
+
+
+CASES = [
+    ("carve_method", ["carve", "{scene}", "--method", "marching", "-o", "{out}/m.ply"], "invalid choice"),
+    ("carve_resolution", ["carve", "{scene}", "--resolution", "0", "-o", "{out}/m.ply"], "must be positive"),
+    ("carve_extension", ["carve", "{scene}", "--resolution", "8", "-o", "{out}/m.xyz"], "unknown mesh format"),
+    ("carve_memory", ["carve", "{scene}", "--resolution", "100000", "-o", "{out}/m.ply"], "needs an estimated"),
+    ("carve_missing", ["carve", "{d}/nope", "-o", "{out}/m.ply"], "no such file"),
+    ("carve_bbox", ["carve", "{scene}", "--bbox", "0", "0", "0", "-1", "1", "1", "-o", "{out}/m.ply"], "bbox"),
+    ("carve_masks", ["carve", "{scene}", "--masks", "{d}/none", "-o", "{out}/m.ply"], "not a folder"),
+    ("stereo_sizes", ["stereo", "{d}/a.png", "{d}/b.png", "--max-disp", "8", "-o", "{out}/d.pfm"], "equal sizes"),
+    ("stereo_disp0", ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "0", "-o", "{out}/d.pfm"], "must be positive"),
+    ("stereo_wide", ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "64", "-o", "{out}/d.pfm"], "image width"),
+    (
+        "stereo_corrupt",
+        ["stereo", "{d}/corrupt.png", "{d}/a.png", "--max-disp", "8", "-o", "{out}/d.pfm"],
+        "corrupt.png",
+    ),
+    (
+        "stereo_depth_no_calib",
+        ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "-o", "{out}/d.pfm", "--depth", "{out}/z.pfm"],
+        "need --calib",
+    ),
+    ("depth_planes", ["depth", "{scene}", "--planes", "-2", "-o", "{out}/dd"], "must be positive"),
+    ("depth_cost", ["depth", "{scene}", "--cost", "mi", "-o", "{out}/dd"], "invalid choice"),
+    (
+        "fuse_voxel",
+        ["fuse", "{scene}", "{d}/depth_empty", "--voxel-size", "0", "-o", "{out}/f.ply"],
+        "must be positive",
+    ),
+    ("fuse_no_manifest", ["fuse", "{scene}", "{d}/depth_empty", "-o", "{out}/f.ply"], "no depth.json"),
+    ("reconstruct_method", ["reconstruct", "{scene}", "--method", "magic", "-o", "{out}/r"], "invalid choice"),
+    ("scene_unknown", ["scene", "teapot", "-o", "{out}/s"], "unknown scene"),
+    ("scene_set", ["scene", "sphere", "-o", "{out}/s", "--set", "novalue"], "KEY=VALUE"),
+    ("scene_no_output", ["scene", "sphere"], "-o DIR"),
+    ("info_missing", ["info", "{d}/nope"], "no such file"),
+    ("evaluate_scale", ["evaluate", "{d}/bad.pfm", "{d}/a.png"], "bad.pfm"),
+    ("evaluate_missing", ["evaluate", "{d}/nope.ply", "{d}/nope2.ply"], "mesh file not found"),
+    ("threads", ["info", "{scene}", "--threads", "0"], "--threads"),
+    ("unknown_option", ["info", "{scene}", "--colour", "red"], "unrecognized arguments"),
+]
+
+
+@pytest.mark.parametrize("name,args,message", CASES, ids=[c[0] for c in CASES])
+def test_cli_bad_input(env, tmp_path, name, args, message):
+    argv = [a.format(d=env, scene=env / "scene", out=tmp_path) for a in args]
+    r = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    assert message in lines[0], lines[0]
+    # nothing half-written
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_outputs_are_kept_and_inputs_untouched(env, tmp_path):
+    out = tmp_path / "m.ply"
+    out.write_text("keep me")
+    before = {p: p.stat().st_mtime_ns for p in (env / "scene").rglob("*") if p.is_file()}
+    r = subprocess.run(
+        [*CLI, "carve", str(env / "scene"), "--resolution", "8", "-o", str(out)], capture_output=True, text=True
+    )
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+    assert out.read_text() == "keep me"
+    r = subprocess.run(
+        [*CLI, "carve", str(env / "scene"), "--resolution", "16", "-o", str(out), "--overwrite", "--quiet"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes()[:3] == b"ply"
+    after = {p: p.stat().st_mtime_ns for p in (env / "scene").rglob("*") if p.is_file()}
+    assert before == after
+
+
+def test_sigint_leaves_no_partial_output(env, tmp_path):
+    out = tmp_path / "rec"
+    p = subprocess.Popen(
+        [*CLI, "scene", "wedding-cake", "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    time.sleep(4)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "interrupted" in err
+    assert not out.exists()
+    assert [f for f in tmp_path.iterdir() if f.name.startswith(".rec")] == []
+
+
+def test_outputs_are_deterministic(env, tmp_path):
+    outs = []
+    for i in range(2):
+        o = tmp_path / f"r{i}"
+        r = subprocess.run(
+            [*CLI, "reconstruct", str(env / "scene"), "-o", str(o), "--planes", "32", "--quiet"],
+            capture_output=True,
+            text=True,
+            env={**os.environ, "NUMBA_NUM_THREADS": "2"},
+        )
+        assert r.returncode == 0, r.stderr
+        outs.append(o)
+    assert (outs[0] / "mesh.ply").read_bytes() == (outs[1] / "mesh.ply").read_bytes()
+    d = [tmp_path / f"d{i}" for i in range(2)]
+    for o in d:
+        r = subprocess.run(
+            [*CLI, "depth", str(env / "scene"), "-o", str(o), "--planes", "32", "--quiet"],
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 0, r.stderr
+    for f in d[0].glob("*.pfm"):
+        assert f.read_bytes() == (d[1] / f.name).read_bytes()
