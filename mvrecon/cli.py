@@ -11,6 +11,7 @@ import argparse
 import os
 import sys
 import warnings
+from pathlib import Path
 
 from .errors import MvreconError
 
@@ -42,6 +43,12 @@ def _common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--threads", type=int, metavar="N", help="worker threads (default NUMBA_NUM_THREADS or all cores)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE.toml",
+        help="options from a TOML file (same names as the flags); flags given here win",
+    )
 
 
 def load_dataset(args):
@@ -174,12 +181,51 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def apply_config(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Fill options not given on the command line from ``args.config`` (TOML, keys as the long flags)."""
+    import tomllib
+
+    from .errors import InputError
+
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[args.command]
+    try:
+        cfg = tomllib.loads(Path(args.config).read_text())
+    except FileNotFoundError:
+        raise InputError(f"--config {args.config}: file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"--config {args.config}: invalid TOML ({e})") from None
+    cfg = cfg.get(args.command, cfg) if isinstance(cfg.get(args.command), dict) else cfg
+    actions = {a.dest: a for a in sub._actions}
+    for key, val in cfg.items():
+        if isinstance(val, dict):
+            continue
+        dest = key.replace("-", "_")
+        if dest not in actions or dest in ("config", "func"):
+            raise InputError(f"--config {args.config}: unknown option {key!r} for `mvrecon {args.command}`")
+        if getattr(args, dest) == actions[dest].default:
+            a = actions[dest]
+            if a.type is not None and not isinstance(val, list | bool):
+                try:
+                    val = a.type(str(val))
+                except (TypeError, ValueError, argparse.ArgumentTypeError) as e:
+                    raise InputError(f"--config {args.config}: {key} = {val!r}: {e}") from None
+            if a.choices is not None and val not in a.choices:
+                raise InputError(f"--config {args.config}: {key} must be one of {', '.join(map(str, a.choices))}")
+            setattr(args, dest, val)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()
         return 2
+    if getattr(args, "config", None) is not None:
+        try:
+            apply_config(parser, args)
+        except MvreconError as e:
+            print(f"mvrecon {args.command}: error: {e}", file=sys.stderr)
+            return 2
     debug = getattr(args, "debug", False)
     if getattr(args, "quiet", False):
         os.environ["TQDM_DISABLE"] = "1"

@@ -36,6 +36,40 @@ def positive_float(s: str) -> float:
     return v
 
 
+def mesh_args(p: argparse.ArgumentParser) -> None:
+    """Options of the commands that write meshes."""
+    p.add_argument("--up", default="auto", help="GLB up axis: auto (from the cameras), z, y, keep (default auto)")
+    p.add_argument("--recenter", action="store_true", help="GLB: move the mesh centre to the origin")
+    p.add_argument("--decimate", type=positive_int, metavar="FACES", help="simplify to about this many faces")
+
+
+def export_mesh(mesh, path: Path, args, ds, overwrite: bool) -> Path:
+    """Write a mesh with the CLI's --up / --recenter / --decimate options."""
+    from .io.mesh import decimate, save_mesh
+
+    if getattr(args, "decimate", None):
+        mesh = decimate(mesh, args.decimate)
+    up = getattr(args, "up", "auto")
+    if up not in ("auto", "z", "y", "keep"):
+        raise InputError(f"--up must be auto, z, y or keep (got {up!r})")
+    return save_mesh(
+        mesh, path, overwrite=overwrite, up=ds.up if up == "auto" else up, recenter=getattr(args, "recenter", False)
+    )
+
+
+def write_run(path: Path, args, **info) -> Path:
+    """``run.json`` of a command: the command line, every option, versions, and what the command measured."""
+    import json
+    import sys
+
+    from .io.atomic import write_text
+    from .pipeline import versions
+
+    opts = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
+    doc = {"command": ["mvrecon", *sys.argv[1:]], "options": opts, "versions": versions(), **info}
+    return write_text(path, json.dumps(doc, indent=1, default=float))
+
+
 def carve_grid(
     ds,
     method: str,
@@ -62,7 +96,7 @@ def carve_grid(
 def cmd_carve(args) -> int:
     from .cli import load_dataset
     from .io.atomic import check_writable
-    from .io.mesh import MESH_FORMATS, save_mesh
+    from .io.mesh import MESH_FORMATS
 
     out = check_writable(args.output, args.overwrite)
     if out.suffix.lower() not in MESH_FORMATS:
@@ -77,7 +111,7 @@ def cmd_carve(args) -> int:
         ds, args.method, args.resolution, measure=args.measure, threshold=args.threshold, progress=not args.quiet
     )
     mesh = grid.to_mesh()
-    save_mesh(mesh, out, overwrite=args.overwrite)
+    export_mesh(mesh, out, args, ds, args.overwrite)
     print(
         f"{args.method}: {grid.shape[0]}x{grid.shape[1]}x{grid.shape[2]} voxels of {grid.size:.4g}, "
         f"{grid.occupancy.sum()} occupied, {time.perf_counter() - t:.1f} s"
@@ -86,6 +120,8 @@ def cmd_carve(args) -> int:
     if args.voxels:
         grid.save(args.voxels, overwrite=args.overwrite)
         print(f"wrote {args.voxels}")
+    run = write_run(out.with_name(out.name + ".run.json"), args, info=grid.info, faces=len(mesh.faces))
+    print(f"wrote {run}")
     return 0
 
 
@@ -112,6 +148,7 @@ def cmd_depth(args) -> int:
         ds, planes=args.planes, neighbors=args.neighbors, cost=args.cost, window=args.window, progress=not args.quiet
     )
     out = write_depths(ds, res, args.output, overwrite=args.overwrite)
+    write_run(out / "run.json", args, timings_s={"plane sweep": res.seconds})
     print(f"plane sweep: {len(ds)} views, {args.planes} planes, {res.seconds:.1f} s")
     print(f"wrote {out}/ ({len(ds)} depth maps, confidences, depth.json)")
     return 0
@@ -120,7 +157,7 @@ def cmd_depth(args) -> int:
 def cmd_fuse(args) -> int:
     from .cli import load_dataset
     from .io.atomic import check_writable
-    from .io.mesh import MESH_FORMATS, save_mesh
+    from .io.mesh import MESH_FORMATS
     from .pipeline import fuse, read_depths
 
     out = check_writable(args.output, args.overwrite)
@@ -137,9 +174,11 @@ def cmd_fuse(args) -> int:
         min_agree=args.min_agree,
         progress=not args.quiet,
     )
-    save_mesh(mesh, out, overwrite=args.overwrite)
+    export_mesh(mesh, out, args, ds, args.overwrite)
     print(f"TSDF: voxel {info['voxel_size']:.4g}, {info['blocks']} blocks, {info['time_integrate_s']:.1f} s")
     print(f"wrote {out} ({len(mesh.faces)} faces)")
+    run = write_run(out.with_name(out.name + ".run.json"), args, info=info, faces=len(mesh.faces))
+    print(f"wrote {run}")
     return 0
 
 
@@ -170,6 +209,9 @@ def cmd_reconstruct(args) -> int:
         overwrite=args.overwrite,
         progress=not args.quiet,
         command=["mvrecon", *sys.argv[1:]],
+        up=None if args.up == "auto" else args.up,
+        decimate_to=args.decimate,
+        recenter=args.recenter,
     )
     print(f"method: {res['method']} ({res['reason']})")
     _print_metrics(res["method"], res)
@@ -211,6 +253,7 @@ def add_commands(sub, dataset_args, common_args) -> None:
     s.add_argument("--min-conf", type=float, default=0.1, help="drop depths with lower confidence (0.1)")
     s.add_argument("--min-agree", type=int, default=2, help="neighbour maps that must agree (2)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    mesh_args(s)
     common_args(s)
     s.set_defaults(func=cmd_fuse)
 
@@ -227,6 +270,7 @@ def add_commands(sub, dataset_args, common_args) -> None:
     s.add_argument("--voxel-size", type=positive_float, help="TSDF voxel edge in scene units (default box / 256)")
     s.add_argument("--planes", type=positive_int, default=128, help="plane-sweep planes (128)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    mesh_args(s)
     common_args(s)
     s.set_defaults(func=cmd_reconstruct)
 
@@ -238,6 +282,9 @@ def add_commands(sub, dataset_args, common_args) -> None:
     )
     s.add_argument("-o", "--output", type=Path, default=Path("demo_out"), help="output folder (demo_out)")
     s.add_argument("--scene", default="dimple-box", help="scene to render (dimple-box)")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene spec value (smaller runs)")
+    s.add_argument("--resolution", type=positive_int, default=128, help="carving resolution (128)")
+    s.add_argument("--planes", type=positive_int, default=96, help="plane-sweep planes (96)")
     common_args(s)
     s.set_defaults(func=cmd_demo)
 
@@ -256,14 +303,23 @@ def add_commands(sub, dataset_args, common_args) -> None:
     s.add_argument("--measure", choices=("robust", "between", "std"), help="photo-consistency measure")
     s.add_argument("--threshold", type=positive_float, help="photo-consistency threshold (colour std, 0..1)")
     s.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    mesh_args(s)
     common_args(s)
     s.set_defaults(func=cmd_carve)
 
 
 def cmd_demo(args) -> int:
+    from .cli import _parse_set
     from .demo import run_demo
 
-    run_demo(args.output, scene=args.scene, progress=not args.quiet)
+    run_demo(
+        args.output,
+        scene=args.scene,
+        progress=not args.quiet,
+        overrides=_parse_set(args.set),
+        resolution=args.resolution,
+        planes=args.planes,
+    )
     return 0
 
 
@@ -334,6 +390,7 @@ def cmd_stereo(args) -> int:
     valid = np.isfinite(disp).mean()
     print(f"{args.method}: {left.shape[1]}x{left.shape[0]}, {args.max_disp} disparities, {dt:.2f} s, {valid:.1%} valid")
     print(f"wrote {out} (disparity, inf = invalid) and {png} (colour map 0..{args.max_disp})")
+    write_run(out.with_name(out.name + ".run.json"), args, timings_s={"match": dt}, valid=float(valid))
     if args.calib:
         cal = read_calib(args.calib)
         if args.depth:

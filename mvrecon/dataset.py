@@ -229,6 +229,21 @@ class Dataset:
         """Camera centres, (N, 3)."""
         return np.array([v.camera.center for v in self.views])
 
+    @property
+    def up(self) -> np.ndarray:
+        """Estimated world up direction (unit): the cameras' image-up axes, averaged.
+
+        When they cancel out (rings with views rolled by 180 degrees, as Middlebury's), the
+        normal of the plane through the camera centres, oriented by the majority of the cameras.
+        """
+        ups = np.array([-v.camera.R[1] for v in self.views])
+        m = ups.mean(axis=0)
+        if np.linalg.norm(m) > 0.5 or len(self.views) < 3:
+            return m / max(np.linalg.norm(m), 1e-12)
+        c = self.centers - self.centers.mean(axis=0)
+        n = np.linalg.svd(c, full_matrices=False)[2][-1]
+        return n if (ups @ n > 0).sum() >= len(ups) / 2 else -n
+
     def silhouette_views(self) -> list[View]:
         """Views whose masks are present and reliable."""
         return [v for v in self.views if v.mask_reliable]

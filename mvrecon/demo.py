@@ -20,7 +20,13 @@ DEMO_METHODS = (("visual hull", "silhouette"), ("voxel coloring", "voxel-colorin
 
 
 def run_demo(
-    out: str | Path, *, scene: str = "dimple-box", resolution: int = 128, planes: int = 96, progress: bool = True
+    out: str | Path,
+    *,
+    scene: str = "dimple-box",
+    resolution: int = 128,
+    planes: int = 96,
+    progress: bool = True,
+    overrides: dict | None = None,
 ) -> dict:
     """Write the demo folder (replacing it): the scene, per-method meshes, the best mesh, report.html, run.json."""
     out = Path(out)
@@ -29,7 +35,7 @@ def run_demo(
     try:
         t0 = time.perf_counter()
         print(f"rendering the {scene!r} scene (synthetic, exact ground truth) ...")
-        write_scene(scene, tmp / "scene", progress=progress)
+        write_scene(scene, tmp / "scene", progress=progress, overrides=overrides)
         ds = load(tmp / "scene")
         results = {}
         for name, how in DEMO_METHODS:
@@ -50,7 +56,7 @@ def run_demo(
             folder = tmp / how
             folder.mkdir()
             save_mesh(mesh, folder / "mesh.ply")
-            save_mesh(mesh, folder / "mesh.glb")
+            save_mesh(mesh, folder / "mesh.glb", up=ds.up)
             results[name] = {
                 "mesh": mesh,
                 "metrics": metrics,

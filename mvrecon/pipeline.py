@@ -302,10 +302,17 @@ def reconstruct(
     overwrite: bool = False,
     progress: bool = True,
     command: list[str] | None = None,
+    up=None,
+    decimate_to: int | None = None,
+    recenter: bool = False,
 ) -> dict:
-    """The full pipeline: writes ``mesh.ply``, ``mesh.glb``, ``report.html`` and ``run.json`` in ``out``."""
+    """The full pipeline: writes ``mesh.ply``, ``mesh.glb``, ``report.html`` and ``run.json`` in ``out``.
+
+    ``up`` is the GLB up direction (default: estimated from the cameras, :attr:`Dataset.up`);
+    ``decimate_to`` simplifies the mesh to about that many faces after evaluation.
+    """
     from .commands import CARVE_METHODS, carve_grid
-    from .io.mesh import save_mesh
+    from .io.mesh import decimate, save_mesh
     from .report import write_report
 
     out = Path(out)
@@ -342,12 +349,15 @@ def reconstruct(
     t = time.perf_counter()
     metrics = evaluate_mesh(ds, mesh)
     timings["evaluation"] = time.perf_counter() - t
+    if decimate_to:
+        mesh = decimate(mesh, decimate_to)
+        params["decimated_to"] = decimate_to
     timings["total"] = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
     try:
         save_mesh(mesh, tmp / "mesh.ply")
-        save_mesh(mesh, tmp / "mesh.glb")
+        save_mesh(mesh, tmp / "mesh.glb", up=ds.up if up is None else up, recenter=recenter)
         run = {
             "command": command or [],
             "dataset": str(ds.root),

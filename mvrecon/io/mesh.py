@@ -16,12 +16,52 @@ MESH_FORMATS = (".ply", ".obj", ".glb", ".stl")
 Z_UP_TO_Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=float)
 
 
+def rotation_to_y(up) -> np.ndarray:
+    """4x4 rotation taking the direction ``up`` to +Y (Rodrigues)."""
+    u = np.asarray(up, float)
+    u = u / np.linalg.norm(u)
+    y = np.array([0.0, 1.0, 0.0])
+    v = np.cross(u, y)
+    c = float(u @ y)
+    T = np.eye(4)
+    if np.linalg.norm(v) < 1e-12:
+        T[:3, :3] = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+        return T
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    T[:3, :3] = np.eye(3) + vx + vx @ vx / (1 + c)
+    return T
+
+
+def decimate(mesh: trimesh.Trimesh, target_faces: int) -> trimesh.Trimesh:
+    """Quadric-error decimation (Open3D) to about ``target_faces`` faces, keeping vertex colours."""
+    import open3d as o3d
+
+    if target_faces < 4:
+        raise InputError(f"decimation target must be at least 4 faces (got {target_faces})")
+    if len(mesh.faces) <= target_faces:
+        return mesh
+    m = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(np.asarray(mesh.vertices, float)),
+        o3d.utility.Vector3iVector(np.asarray(mesh.faces, np.int32)),
+    )
+    vc = getattr(mesh.visual, "vertex_colors", None)
+    has_color = mesh.visual.kind == "vertex" and vc is not None and len(vc) == len(mesh.vertices)
+    if has_color:
+        m.vertex_colors = o3d.utility.Vector3dVector(np.asarray(vc)[:, :3] / 255.0)
+    s = m.simplify_quadric_decimation(int(target_faces))
+    out = trimesh.Trimesh(np.asarray(s.vertices), np.asarray(s.triangles), process=False)
+    if has_color and s.has_vertex_colors():
+        rgb = np.clip(np.asarray(s.vertex_colors) * 255, 0, 255).astype(np.uint8)
+        out.visual.vertex_colors = np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
+    return out
+
+
 def save_mesh(
     mesh: trimesh.Trimesh,
     path: str | Path,
     *,
     overwrite: bool = True,
-    up: str = "z",
+    up="z",
     recenter: bool = False,
 ) -> Path:
     """Write a mesh; the extension chooses the format. Written to a temporary file, then renamed.
@@ -31,9 +71,9 @@ def save_mesh(
     mesh : trimesh.Trimesh
     path : path
         ``.ply`` (binary, vertex colours), ``.obj``, ``.glb`` or ``.stl``.
-    up : {"z", "y", "keep"}
-        The dataset's up axis; GLB exports are rotated to glTF's Y-up unless ``"keep"``
-        (or ``"y"``, already Y-up). Other formats keep the dataset's axes.
+    up : {"z", "y", "keep"} or (3,) vector
+        The dataset's up direction; GLB exports are rotated so that it becomes glTF's +Y,
+        unless ``"keep"`` (or ``"y"``, already Y-up). Other formats keep the dataset's axes.
     recenter : bool
         Move the bounding-box centre to the origin (GLB viewers frame the origin).
     """
@@ -41,15 +81,15 @@ def save_mesh(
     ext = path.suffix.lower()
     if ext not in MESH_FORMATS:
         raise InputError(f"{path}: unknown mesh format {ext!r}; use one of {', '.join(MESH_FORMATS)}")
-    if up not in ("z", "y", "keep"):
-        raise InputError(f"up must be 'z', 'y' or 'keep' (got {up!r})")
+    if isinstance(up, str) and up not in ("z", "y", "keep"):
+        raise InputError(f"up must be 'z', 'y', 'keep' or a vector (got {up!r})")
     if len(mesh.faces) == 0:
         raise InputError(f"{path}: the mesh is empty; nothing to write")
     out = mesh.copy()
     if recenter:
         out.apply_translation(-out.bounds.mean(axis=0))
-    if ext == ".glb" and up == "z":
-        out.apply_transform(Z_UP_TO_Y_UP)
+    if ext == ".glb" and not (isinstance(up, str) and up in ("y", "keep")):
+        out.apply_transform(Z_UP_TO_Y_UP if isinstance(up, str) else rotation_to_y(up))
     with atomic_path(path, overwrite) as tmp:
         if ext == ".ply":
             data = trimesh.exchange.ply.export_ply(out, encoding="binary", vertex_normal=False)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 
 @njit(cache=True)
@@ -44,4 +44,33 @@ def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
     a = np.ascontiguousarray(a, np.float32)
     out = np.empty_like(a)
     box_sum(a, int(radius), out, np.empty_like(a))
+    return out
+
+
+@njit(cache=True, parallel=True)
+def box_volume(C, r):
+    """Window sums of a cost volume (H, W, D) over (2r+1)^2 windows in x and y, for every d at once."""
+    H, W, D = C.shape
+    tmp = np.empty((H, W, D), np.float32)
+    out = np.empty((H, W, D), np.float32)
+    for y in prange(H):
+        s = np.zeros(D, np.float32)
+        for x in range(min(r, W - 1) + 1):
+            s += C[y, x]
+        for x in range(W):
+            tmp[y, x] = s
+            if x + r + 1 < W:
+                s += C[y, x + r + 1]
+            if x - r >= 0:
+                s -= C[y, x - r]
+    for x in prange(W):
+        s = np.zeros(D, np.float32)
+        for y in range(min(r, H - 1) + 1):
+            s += tmp[y, x]
+        for y in range(H):
+            out[y, x] = s
+            if y + r + 1 < H:
+                s += tmp[y + r + 1, x]
+            if y - r >= 0:
+                s -= tmp[y - r, x]
     return out

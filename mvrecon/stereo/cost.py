@@ -139,6 +139,20 @@ def _volume_census(cL, cR, D, invalid, out):
 
 
 @njit(cache=True, parallel=True)
+def _volume_adcensus(cL, cR, L8, R8, D, lut_c, lut_a, invalid, out):
+    """AD-census by lookup tables: census Hamming distance and quantised absolute difference."""
+    H, W = cL.shape
+    for y in prange(H):
+        for x in range(W):
+            for d in range(D):
+                xr = x - d
+                if xr < 0:
+                    out[y, x, d] = invalid
+                else:
+                    out[y, x, d] = lut_c[_popcount(cL[y, x] ^ cR[y, xr])] + lut_a[abs(L8[y, x] - R8[y, xr])]
+
+
+@njit(cache=True, parallel=True)
 def _volume_zncc(L, R, D, r, out):
     H, W = L.shape
     area = (2 * r + 1) ** 2
@@ -224,9 +238,20 @@ def cost_volume(
     elif cost == "zncc":
         _volume_zncc(L, R, max_disp, window // 2, out)
     else:
-        cen = np.empty_like(out)
-        _volume_census(census_transform(L, 3, 4), census_transform(R, 3, 4), max_disp, np.float32(62), cen)
-        _volume_pixelwise(L, R, max_disp, 0, np.float32(1.0), out)
-        out = (1 - np.exp(-cen / 30.0)) + (1 - np.exp(-out * 255 / 10.0))
-        out = out.astype(np.float32)
+        lut_c = (1 - np.exp(-np.arange(65) / 30.0)).astype(np.float32)
+        # grey levels in quarter steps of 1/255: the LUT keeps the weighted grey's fractions
+        lut_a = (1 - np.exp(-np.arange(1021) / 40.0)).astype(np.float32)
+        L8 = np.round(L * 1020).astype(np.int32)
+        R8 = np.round(R * 1020).astype(np.int32)
+        _volume_adcensus(
+            census_transform(L, 3, 4),
+            census_transform(R, 3, 4),
+            L8,
+            R8,
+            max_disp,
+            lut_c,
+            lut_a,
+            np.float32(lut_c[62] + lut_a[1020]),
+            out,
+        )
     return out

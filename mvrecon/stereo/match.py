@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
-from .aggregate import box_sum
+from .aggregate import box_volume
 from .cost import COSTS, cost_volume, to_gray
 from .dp import scanline_dp
 from .refine import fill_background, lr_check, median3, remove_speckles, wta, wta_right
@@ -23,14 +23,7 @@ DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census"}
 
 
 def _box_volume(C: np.ndarray, radius: int) -> np.ndarray:
-    H, W, D = C.shape
-    out = np.empty_like(C)
-    tmp = np.empty((H, W), np.float32)
-    o = np.empty((H, W), np.float32)
-    for d in range(D):
-        box_sum(np.ascontiguousarray(C[:, :, d]), radius, o, tmp)
-        out[:, :, d] = o
-    return out
+    return box_volume(np.ascontiguousarray(C, np.float32), int(radius))
 
 
 def match(
