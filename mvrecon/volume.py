@@ -62,15 +62,20 @@ class VoxelGrid:
     info: dict = field(default_factory=dict)
 
     @classmethod
-    def empty(cls, bbox, resolution: int, *, colors: bool = False, sdf: bool = False, fill: bool = True) -> VoxelGrid:
-        """A grid filled with ``fill`` over ``bbox``, refused when it would not fit in memory."""
+    def empty(
+        cls, bbox, resolution: int, *, colors: bool = False, sdf: bool = False, fill: bool = True, zero: bool = True
+    ) -> VoxelGrid:
+        """A grid filled with ``fill`` over ``bbox``, refused when it would not fit in memory.
+
+        ``zero=False`` leaves the signed distance uninitialised (for callers that write every voxel).
+        """
         shape, size = grid_shape(bbox, resolution)
         check_memory(
             grid_bytes(shape, colors, sdf), f"voxel grid {shape[0]}x{shape[1]}x{shape[2]}", "use a lower --resolution"
         )
         occ = np.full(shape, fill, dtype=bool)
         col = np.zeros((*shape, 3), np.uint8) if colors else None
-        d = np.zeros(shape, np.float32) if sdf else None
+        d = (np.zeros(shape, np.float32) if zero else np.empty(shape, np.float32)) if sdf else None
         return cls(np.asarray(bbox[0], float), size, occ, col, d)
 
     @property

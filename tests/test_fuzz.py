@@ -26,7 +26,7 @@ def test_par_parser(tmp_path, lines, count):
         out = parse_par(p)
     except mv.DatasetError:
         return
-    for name, K, R, t, _ in out:
+    for _name, K, R, t, _ in out:
         assert K.shape == (3, 3) and R.shape == (3, 3) and t.shape == (3,)
 
 

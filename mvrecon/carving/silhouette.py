@@ -93,10 +93,41 @@ def _chamfer_sdt(m, out):
 
 
 @njit(cache=True, parallel=True)
-def _chamfer_sdt_stack(masks, sizes, out):
+def _chamfer_sdt_stack(masks, rects, out):
+    """Chamfer SDT of each mask inside its rectangle ``rects[k] = (x0, y0, x1, y1)``."""
+    far = np.float32(FAR)
+    H, W = out.shape[1], out.shape[2]
     for k in prange(masks.shape[0]):
-        w, h = sizes[k, 0], sizes[k, 1]
-        _chamfer_sdt(masks[k, :h, :w], out[k, :h, :w])
+        x0, y0, x1, y1 = rects[k, 0], rects[k, 1], rects[k, 2], rects[k, 3]
+        # outside the rectangle nothing is sampled; fill it rather than the whole stack up front
+        for y in range(H):
+            for x in range(W):
+                if y < y0 or y >= y1 or x < x0 or x >= x1:
+                    out[k, y, x] = far
+        if x1 > x0 and y1 > y0:
+            _chamfer_sdt(masks[k, y0:y1, x0:x1], out[k, y0:y1, x0:x1])
+
+
+def sdt_rects(views, bbox, margin_world: float) -> np.ndarray:
+    """Per view, the pixel rectangle (x0, y0, x1, y1) of the box's projection grown by ``margin_world``.
+
+    The distance transform is only needed there: every voxel centre projects inside it, and
+    boundaries farther than the margin cannot change which cells the hierarchy fills whole.
+    """
+    lo, hi = (np.asarray(b, float) for b in bbox)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    rects = np.zeros((len(views), 4), np.int64)
+    for i, v in enumerate(views):
+        c = v.camera
+        uv, z = c.project(corners)
+        if np.any(z <= 0):
+            rects[i] = (0, 0, c.width, c.height)
+            continue
+        m = margin_world * np.sqrt(c.K[0, 0] * c.K[1, 1]) / z.min() + 3
+        x0, y0 = np.floor(uv.min(axis=0) - m).astype(int)
+        x1, y1 = np.ceil(uv.max(axis=0) + m).astype(int) + 1
+        rects[i] = (max(x0, 0), max(y0, 0), min(x1, c.width), min(y1, c.height))
+    return rects
 
 
 def silhouette_sdt(mask: np.ndarray) -> np.ndarray:
@@ -124,8 +155,8 @@ def silhouette_sdt(mask: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def _bilinear(img, u, v):
-    h, w = img.shape
+def _bilinear_k(imgs, k, w, h, u, v):
+    """Bilinear sample of image k of a stack at (u, v), clamped to its w x h extent (no slicing in the hot loop)."""
     x0 = int(np.floor(u))
     y0 = int(np.floor(v))
     fx = u - x0
@@ -134,8 +165,8 @@ def _bilinear(img, u, v):
     y1 = min(max(y0 + 1, 0), h - 1)
     x0 = min(max(x0, 0), w - 1)
     y0 = min(max(y0, 0), h - 1)
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    top = imgs[k, y0, x0] * (1 - fx) + imgs[k, y0, x1] * fx
+    bot = imgs[k, y1, x0] * (1 - fx) + imgs[k, y1, x1] * fx
     return top * (1 - fy) + bot * fy
 
 
@@ -150,35 +181,39 @@ def hull_sdf_points(points, P, f, wh, sdts, cap=FAR):
     f : (V,) focal lengths (pixels)
     wh : (V, 2) int64 image sizes (W, H)
     sdts : (V, Hmax, Wmax) float32 silhouette signed distance images (pixels)
-
     cap : float
-        Values above ``cap`` are reported as ``cap`` (lets the loop stop at the first
-        view that puts the point clearly outside).
+        Values above ``cap`` are reported as ``cap``: once a view puts a point clearly
+        outside, the remaining views are skipped for it.
 
     Returns
     -------
     (N,) float32: max over views that see the point of ``sdt(u, v) * z / f``; ``-FAR`` where none does.
+
+    Notes
+    -----
+    Views are the outer loop, so each image is read in the spatially coherent order of
+    the points (children of a cell are consecutive), which keeps its pixels in cache.
     """
     n = points.shape[0]
-    out = np.empty(n, np.float32)
-    for i in prange(n):
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        best = -1e9
-        for k in range(P.shape[0]):
+    out = np.full(n, -FAR, np.float32)
+    for k in range(P.shape[0]):
+        w, h = wh[k, 0], wh[k, 1]
+        fk = f[k]
+        for i in prange(n):
+            best = out[i]
+            if best >= cap:
+                continue
+            x, y, z = points[i, 0], points[i, 1], points[i, 2]
             zc = P[k, 2, 0] * x + P[k, 2, 1] * y + P[k, 2, 2] * z + P[k, 2, 3]
             if zc <= 0:
                 continue
             u = (P[k, 0, 0] * x + P[k, 0, 1] * y + P[k, 0, 2] * z + P[k, 0, 3]) / zc
             v = (P[k, 1, 0] * x + P[k, 1, 1] * y + P[k, 1, 2] * z + P[k, 1, 3]) / zc
-            if u < -0.5 or v < -0.5 or u >= wh[k, 0] - 0.5 or v >= wh[k, 1] - 0.5:
+            if u < -0.5 or v < -0.5 or u >= w - 0.5 or v >= h - 0.5:
                 continue  # outside this image: no evidence
-            d = _bilinear(sdts[k, : wh[k, 1], : wh[k, 0]], u, v) * zc / f[k]
+            d = _bilinear_k(sdts, k, w, h, u, v) * zc / fk
             if d > best:
-                best = d
-                if best >= cap:
-                    best = cap
-                    break
-        out[i] = best
+                out[i] = min(d, cap)
     return out
 
 
@@ -259,7 +294,7 @@ def visual_hull(
     resolution: int = 128,
     *,
     bbox=None,
-    block: int = 16,
+    block: int | None = None,
     hierarchical: bool = True,
     min_views: int = 2,
     progress: bool = False,
@@ -274,8 +309,8 @@ def visual_hull(
         Voxels along the longest side of the box.
     bbox : (min_xyz, max_xyz), optional
         Working volume (default ``ds.bbox``).
-    block : int
-        Coarsest cell size of the hierarchy (voxels, a power of two).
+    block : int, optional
+        Coarsest cell size of the hierarchy (voxels, a power of two); default 8 up to 128^3, 16 above.
     hierarchical : bool
         Coarse-to-fine evaluation (False evaluates every voxel; same result up to the clamped far field).
     min_views : int
@@ -305,16 +340,19 @@ def visual_hull(
     box = bbox if bbox is not None else ds.bbox
     if box is None:
         raise InputError("no bounding box: give --bbox or masks to estimate one")
+    if block is None:
+        block = 8 if resolution <= 128 else 16
     if block < 1 or block & (block - 1):
         raise InputError(f"block must be a power of two (got {block})")
-    grid = VoxelGrid.empty(box, resolution, sdf=True, fill=False)
+    grid = VoxelGrid.empty(box, resolution, sdf=True, fill=False, zero=False)
     P, f, wh = projection_stack(views)
     H, W = int(wh[:, 1].max()), int(wh[:, 0].max())
-    sdts = np.full((len(views), H, W), FAR, np.float32)
-    _chamfer_sdt_stack(image_stack(views, "mask"), wh, sdts)
+    sdts = np.empty((len(views), H, W), np.float32)
+    margin = 1.25 * 0.5 * np.sqrt(3) * block * grid.size  # the coarsest cells' reach, with room to spare
+    _chamfer_sdt_stack(image_stack(views, "mask"), sdt_rects(views, box, margin), sdts)
     t1 = time.perf_counter()
     if hierarchical:
-        sdf = np.empty(grid.shape, np.float32)
+        sdf = grid.sdf
         evaluated = _hierarchical_kernel(grid.origin, grid.size, P, f, wh, sdts, block, 1.15, sdf)
     else:
         sdf = hull_sdf_dense(grid.origin, grid.size, grid.shape, P, f, wh, sdts)
