@@ -10,8 +10,9 @@ from pathlib import Path
 
 from .commands import carve_grid
 from .io import load
+from .io.atomic import replace_dir
 from .io.mesh import save_mesh
-from .pipeline import compute_depths, evaluate_mesh, fuse, replace_dir, versions
+from .pipeline import compute_depths, evaluate_mesh, fuse, versions
 from .report import write_report
 from .scenes import write_scene
 

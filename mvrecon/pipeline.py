@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from .dataset import Dataset
 from .errors import DatasetError, InputError
+from .io.atomic import replace_dir
 
 #: Median gradient energy (see :func:`texture_score`) above which a dataset counts as textured.
 TEXTURE_THRESHOLD = 0.03
@@ -256,22 +257,6 @@ def versions() -> dict:
         "platform": platform.platform(),
         "threads": int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
     }
-
-
-def replace_dir(tmp: Path, out: Path) -> None:
-    """Move a finished temporary folder to ``out``, replacing what was there."""
-    from .io.atomic import public_mode
-
-    public_mode(tmp, directory=True)
-    if out.exists():
-        old = out.with_name(f".{out.name}.old")
-        if old.exists():
-            shutil.rmtree(old)
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
 
 
 def evaluate_mesh(ds: Dataset, mesh: trimesh.Trimesh) -> dict:

@@ -233,3 +233,38 @@ def test_bad_bbox_and_masks_options(tmp_path):
     with pytest.raises(mv.InputError, match="not understood"):
         mv.load(d, colour="blue")
     shutil.rmtree(d)
+
+
+def test_imperfect_inputs_accepted_with_one_counting_warning(tmp_path):
+    d = _par(tmp_path, [PAR_LINE.format(i=0), PAR_LINE.format(i=1), PAR_LINE.format(i=2)])
+    for i in (0, 2):
+        Image.fromarray(np.zeros((24, 32, 4), np.uint8)).save(d / f"img{i}.png")
+    with pytest.warns(UserWarning, match="2 of 3 images have an alpha channel") as rec:
+        ds = mv.load(d)
+    assert len([w for w in rec if "alpha" in str(w.message)]) == 1
+    assert ds.views[0].image.shape == (24, 32, 3)
+    # depth maps with negative and non-finite pixels: one warning with the count, those pixels dropped
+    from mvrecon.io.images import read_depth, write_pfm
+
+    dep = np.ones((4, 5), np.float32)
+    dep[0, 0], dep[1, 1], dep[2, 2] = -1, np.nan, np.inf
+    write_pfm(tmp_path / "d.pfm", dep)
+    with pytest.warns(UserWarning, match="3 negative or non-finite depth pixels ignored"):
+        got = read_depth(tmp_path / "d.pfm")
+    assert got[0, 0] == 0 and got[1, 1] == 0 and got[2, 2] == 0 and got[3, 3] == 1
+
+
+def test_mask_size_mismatch_and_pgm_bomb(tmp_path, monkeypatch):
+    import mvrecon.io.images as images
+
+    d = _par(tmp_path, [PAR_LINE.format(i=0)])
+    (d / "masks").mkdir()
+    Image.fromarray(np.zeros((10, 10), np.uint8)).save(d / "masks" / "img0.png")
+    ds = mv.load(d)
+    with pytest.raises(mv.DatasetError, match="mask is 10x10 but the camera says 32x24"):
+        _ = ds.views[0].mask
+    # a PGM header declaring a huge image is refused before decoding
+    (tmp_path / "big.pgm").write_bytes(b"P5\n60000 60000\n255\n" + b"\0" * 100)
+    monkeypatch.setattr(images, "MAX_PIXELS", 10**8)
+    with pytest.raises(mv.DatasetError, match="over the limit"):
+        read_image(tmp_path / "big.pgm")

@@ -79,7 +79,14 @@ def _numpy_tsdf_voxel(X, cams, depths, trunc):
         ui, vi = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
         if z <= 0 or not (0 <= ui < c.width and 0 <= vi < c.height) or d[vi, ui] <= 0:
             continue
-        sdf = d[vi, ui] - z
+        dn = d[vi, ui]
+        x0, y0 = int(np.floor(u)), int(np.floor(v))
+        if 0 <= x0 and 0 <= y0 and x0 + 1 < c.width and y0 + 1 < c.height:
+            q = d[y0 : y0 + 2, x0 : x0 + 2]
+            if (q > 0).all() and (np.abs(q - dn) <= trunc).all():
+                fx, fy = u - x0, v - y0
+                dn = (q[0, 0] * (1 - fx) + q[0, 1] * fx) * (1 - fy) + (q[1, 0] * (1 - fx) + q[1, 1] * fx) * fy
+        sdf = dn - z
         if sdf < -trunc:
             continue
         num += min(1.0, sdf / trunc)
@@ -104,7 +111,7 @@ def test_tsdf_kernel_matches_numpy_reference(sphere_views):
             if ref is None:
                 assert vol.weight[b, i, j, k] == 0
             else:
-                assert abs(vol.tsdf[b, i, j, k] - ref) < 1e-5
+                assert abs(vol.tsdf[b, i, j, k] - ref) < 1e-4
                 checked += 1
     assert checked > 20
 

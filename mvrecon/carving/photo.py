@@ -259,6 +259,22 @@ def mark_footprint(x, y, z, half, P, f, wh, occl, active):
                 occl[k, yy, xx] = True
 
 
+@njit(cache=True, inline="always")
+def mark_voxel(origin, size, i, j, k, P, f, wh, occl, active):
+    """:func:`mark_footprint` of grid voxel (i, j, k)."""
+    mark_footprint(
+        origin[0] + (i + 0.5) * size,
+        origin[1] + (j + 0.5) * size,
+        origin[2] + (k + 0.5) * size,
+        0.5 * size,
+        P,
+        f,
+        wh,
+        occl,
+        active,
+    )
+
+
 def to_uint8(rgb: np.ndarray) -> np.ndarray:
     """Colours in [0, 1] to uint8."""
     return np.clip(np.round(np.asarray(rgb) * 255), 0, 255).astype(np.uint8)

@@ -28,7 +28,7 @@ from .photo import (
     consensus_color,
     facing_views,
     inconsistent,
-    mark_footprint,
+    mark_voxel,
     outward_normal,
     voxel_views,
 )
@@ -145,17 +145,7 @@ def sweep(
         for c in prange(m):
             i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
             if occ[i, j, k]:
-                mark_footprint(
-                    origin[0] + (i + 0.5) * size,
-                    origin[1] + (j + 0.5) * size,
-                    origin[2] + (k + 0.5) * size,
-                    half,
-                    P,
-                    f,
-                    wh,
-                    occl,
-                    active,
-                )
+                mark_voxel(origin, size, i, j, k, P, f, wh, occl, active)
     return tested, carved
 
 

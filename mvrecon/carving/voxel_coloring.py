@@ -17,11 +17,12 @@ import warnings
 
 import numpy as np
 from numba import njit, prange
+from tqdm import tqdm
 
 from ..dataset import Dataset
 from ..errors import ConfigurationError
 from ..volume import VoxelGrid
-from .photo import AGREE, consensus_color, facing_views, inconsistent, mark_footprint, outward_normal, voxel_views
+from .photo import AGREE, consensus_color, facing_views, inconsistent, mark_voxel, outward_normal, voxel_views
 from .prepare import finish_sdf, photo_setup, starting_grid
 
 #: Thresholds per measure: one sweep decides each voxel once, so it can be stricter than space carving.
@@ -85,13 +86,14 @@ def color_layers(
     cos_min,
     min_views,
     colors,
+    occl,
 ):
     """Visit voxels ``order`` (M, 3) layer by layer (``starts``); carve ``occ`` and fill ``colors`` in place.
 
-    Returns (voxels tested, voxels carved).
+    ``occl`` (V, H, W) are the occlusion bitmaps, carried from one call to the next so that
+    the sweep can run in chunks of layers. Returns (voxels tested, voxels carved).
     """
     V = P.shape[0]
-    occl = np.zeros((V, images.shape[1], images.shape[2]), np.bool_)
     active = np.ones(V, np.bool_)
     half = 0.5 * size
     tested = 0
@@ -133,18 +135,31 @@ def color_layers(
         for c in prange(m):
             if verdict[c] == 1:
                 i, j, k = order[a + c, 0], order[a + c, 1], order[a + c, 2]
-                mark_footprint(
-                    origin[0] + (i + 0.5) * size,
-                    origin[1] + (j + 0.5) * size,
-                    origin[2] + (k + 0.5) * size,
-                    half,
-                    P,
-                    f,
-                    wh,
-                    occl,
-                    active,
-                )
+                mark_voxel(origin, size, i, j, k, P, f, wh, occl, active)
     return tested, carved
+
+
+def _run_layers(occ, ijk, starts, grid, setup, agree, max_angle, min_views, occl):
+    return color_layers(
+        occ,
+        ijk,
+        starts,
+        grid.origin,
+        grid.size,
+        setup.centers,
+        setup.P,
+        setup.f,
+        setup.wh,
+        setup.images,
+        setup.valid,
+        setup.measure,
+        setup.threshold,
+        agree,
+        float(np.cos(np.radians(max_angle))),
+        min_views,
+        grid.colors,
+        occl,
+    )
 
 
 def voxel_coloring(
@@ -227,25 +242,19 @@ def voxel_coloring(
     order = np.argsort(layer, kind="stable")
     ijk = ijk[order].astype(np.int64)
     starts = np.searchsorted(layer[order], np.arange(layer.max() + 2)).astype(np.int64)
-    tested, carved = color_layers(
-        occ,
-        ijk,
-        starts,
-        grid.origin,
-        grid.size,
-        setup.centers,
-        setup.P,
-        setup.f,
-        setup.wh,
-        setup.images,
-        setup.valid,
-        setup.measure,
-        setup.threshold,
-        agree,
-        float(np.cos(np.radians(max_angle))),
-        min_views,
-        grid.colors,
-    )
+    occl = np.zeros(setup.valid.shape, np.bool_)
+    tested = carved = 0
+    n_layers = len(starts) - 1
+    chunk = max(1, n_layers // 20)
+    bar = tqdm(total=n_layers, desc="voxel coloring", unit="layer", disable=not progress, leave=False)
+    for c0 in range(0, n_layers, chunk):
+        t_c, c_c = _run_layers(
+            occ, ijk, starts[c0 : min(c0 + chunk, n_layers) + 1], grid, setup, agree, max_angle, min_views, occl
+        )
+        tested += t_c
+        carved += c_c
+        bar.update(min(chunk, n_layers - c0))
+    bar.close()
     finish_sdf(grid)
     dt = time.perf_counter() - t0
     grid.info.update(

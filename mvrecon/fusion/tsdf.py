@@ -1,8 +1,9 @@
 """TSDF fusion (Curless & Levoy 1996) in a sparse block grid.
 
 Each voxel keeps a truncated signed distance to the nearest observed surface along
-the camera's viewing direction, positive in front of the surface (towards the
-camera) and negative behind, as a weighted running average over the depth maps:
+the camera's viewing direction (the depth map sampled bilinearly at the voxel's
+projection where the four pixels around it lie on one surface, else the nearest
+pixel), positive in front of the surface (towards the camera) and negative behind, as a weighted running average over the depth maps:
 ``D <- (W D + w d) / (W + w)``, ``W <- W + w``. Only blocks of 8^3 voxels near
 observed surfaces are allocated, so fine voxels fit in memory over large volumes;
 the mesh is the zero level set, extracted by marching cubes over the allocated
@@ -64,6 +65,26 @@ def _touch_blocks(depth, Kinv, Rt, C, origin, block_len, nb, trunc, stride, bloc
     return n_alloc
 
 
+@njit(cache=True, inline="always")
+def _bilinear_depth(depth, u, v, nearest, tol):
+    """Depth at (u, v) interpolated from the four pixels around it when they lie on one surface
+    (all valid and within ``tol`` of the nearest pixel's depth), else the nearest pixel's depth."""
+    h, w = depth.shape
+    x0 = int(np.floor(u))
+    y0 = int(np.floor(v))
+    if x0 < 0 or y0 < 0 or x0 + 1 >= w or y0 + 1 >= h:
+        return nearest
+    a, b = depth[y0, x0], depth[y0, x0 + 1]
+    c, e = depth[y0 + 1, x0], depth[y0 + 1, x0 + 1]
+    if not (a > 0 and b > 0 and c > 0 and e > 0):
+        return nearest
+    if abs(a - nearest) > tol or abs(b - nearest) > tol or abs(c - nearest) > tol or abs(e - nearest) > tol:
+        return nearest
+    fx = u - x0
+    fy = v - y0
+    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + e * fx) * fy
+
+
 @njit(cache=True, parallel=True)
 def _integrate(active, order, origin, voxel, trunc, depth, weight_map, image, has_color, P, w_max, tsdf, weight, color):
     """Update the voxels of the ``active`` blocks with one depth map (weighted running average)."""
@@ -90,6 +111,7 @@ def _integrate(active, order, origin, voxel, trunc, depth, weight_map, image, ha
                     d = depth[vi, ui]
                     if not (d > 0) or not np.isfinite(d):
                         continue
+                    d = _bilinear_depth(depth, u, v, d, trunc)
                     sdf = d - zc
                     if sdf < -trunc:
                         continue

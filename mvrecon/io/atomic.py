@@ -68,3 +68,19 @@ def write_bytes(path: str | os.PathLike, data: bytes, overwrite: bool = True) ->
 def write_text(path: str | os.PathLike, text: str, overwrite: bool = True) -> Path:
     """Atomically write ``text`` (UTF-8) to ``path``."""
     return write_bytes(path, text.encode("utf-8"), overwrite)
+
+
+def replace_dir(tmp: Path, out: Path) -> None:
+    """Move a finished temporary folder to ``out`` (usual permissions), replacing what was there."""
+    import shutil
+
+    public_mode(tmp, directory=True)
+    if out.exists():
+        old = out.with_name(f".{out.name}.old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)

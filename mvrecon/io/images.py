@@ -53,6 +53,23 @@ def image_size(path: str | os.PathLike) -> tuple[int, int]:
         return im.size
 
 
+def has_alpha(path: str | os.PathLike) -> bool:
+    """Whether an image file has an alpha channel (header only)."""
+    with _open(path) as im:
+        return im.mode in ("RGBA", "LA", "PA", "RGBa", "La") or "transparency" in im.info
+
+
+def warn_unused_alpha(paths, where) -> None:
+    """One warning counting the images whose alpha channel the loader ignores."""
+    n = sum(has_alpha(p) for p in paths)
+    if n:
+        warnings.warn(
+            f"{where}: {n} of {len(paths)} images have an alpha channel, which is ignored "
+            "(give --masks DIR to use masks)",
+            stacklevel=3,
+        )
+
+
 def _decode(path, im: Image.Image) -> np.ndarray:
     try:
         im.load()

@@ -19,7 +19,7 @@ import numpy as np
 from ..camera import ROTATION_WARN, Camera, orthonormalize
 from ..dataset import Dataset, View
 from ..errors import DatasetError, InputError
-from .images import image_size, read_image
+from .images import image_size, read_image, warn_unused_alpha
 from .masks import MaskRecipe, mask_loader, masks_from_folder
 from .paths import inside
 
@@ -152,6 +152,7 @@ def load_middlebury(
         views.append(View(name, cam, image=image, mask=mask, mask_reliable=reliable))
     if worst > ROTATION_WARN:
         warnings.warn(f"{par}: rotations were off by up to {worst:.2g}; re-orthonormalised", stacklevel=2)
+    warn_unused_alpha([root / v.name for v in views], root)
     ds = Dataset(views, root=root, format="middlebury", mask_source=mask_source)
     readme = root / "README.txt"
     box = parse_readme_bbox(readme) if readme.is_file() else None

@@ -8,7 +8,6 @@ bits are PNG, others ``.npy`` float32; masks PNG; depth PFM (float32, exact).
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np
 from ..camera import Camera
 from ..dataset import Dataset, View
 from ..errors import DatasetError, InputError
-from .atomic import public_mode
+from .atomic import replace_dir
 from .images import image_size, is_8bit, read_depth, read_image, write_image, write_pfm
 from .masks import mask_loader, masks_from_folder
 from .paths import inside
@@ -185,16 +184,7 @@ def save_dataset(ds: Dataset, directory: str | Path, *, overwrite: bool = False,
             meta["bbox"] = [ds._bbox[0].tolist(), ds._bbox[1].tolist()]
             meta["bbox_source"] = ds._bbox_source
         (tmp / "scene.json").write_text(json.dumps(meta, indent=1))
-        public_mode(tmp, directory=True)
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
