@@ -3,7 +3,8 @@
 Each voxel keeps a truncated signed distance to the nearest observed surface along
 the camera's viewing direction (the depth map sampled bilinearly at the voxel's
 projection where the four pixels around it lie on one surface, else the nearest
-pixel), positive in front of the surface (towards the camera) and negative behind, as a weighted running average over the depth maps:
+pixel), positive in front of the surface (towards the camera) and negative behind,
+as a weighted running average over the depth maps:
 ``D <- (W D + w d) / (W + w)``, ``W <- W + w``. Only blocks of 8^3 voxels near
 observed surfaces are allocated, so fine voxels fit in memory over large volumes;
 the mesh is the zero level set, extracted by marching cubes over the allocated
