@@ -373,8 +373,12 @@ def cmd_stereo(args) -> int:
     for extra in (args.depth, args.points):
         if extra is not None:
             check_writable(extra, args.overwrite)
+    if args.pair:
+        return _stereo_pair(args, out, png)
+    if args.left is None or args.right is None:
+        raise InputError("give LEFT and RIGHT images, or --pair DATASET VIEW_A VIEW_B")
     if (args.depth or args.points) and not args.calib:
-        raise InputError("--depth and --points need --calib (Middlebury 2014 calib.txt)")
+        raise InputError("--depth and --points need --calib (Middlebury 2014 calib.txt) or --pair")
     left, right = read_image(args.left), read_image(args.right)
     if left.shape != right.shape:
         raise InputError(
@@ -407,6 +411,42 @@ def cmd_stereo(args) -> int:
             with atomic_path(args.points, args.overwrite) as tmp:
                 trimesh.PointCloud(pts, colors=cols).export(tmp, file_type="ply")
             print(f"wrote {args.points} ({len(pts)} points)")
+    return 0
+
+
+def _stereo_pair(args, out: Path, png: Path) -> int:
+    """``stereo --pair``: rectify two calibrated views of a dataset, match, and write disparity, depth, points."""
+    import numpy as np
+    import trimesh
+
+    from .io import load
+    from .io.atomic import atomic_path
+    from .io.images import write_image, write_pfm
+    from .report import colormap
+    from .stereo import disparity_points, match
+    from .stereo.rectify import depth_in_view, rectified_pair
+
+    root, a, b = args.pair
+    ds = load(root)
+    va = ds.views[ds.view_index(int(a) if a.isdigit() else a)]
+    vb = ds.views[ds.view_index(int(b) if b.isdigit() else b)]
+    L, R, rect = rectified_pair(va, vb)
+    t = time.perf_counter()
+    disp = match(L, R, args.max_disp, args.method, fill_holes=args.fill_holes, cost=args.cost)
+    dt = time.perf_counter() - t
+    write_pfm(out, disp, overwrite=args.overwrite)
+    write_image(png, colormap(np.where(np.isfinite(disp), disp, np.nan), 0, args.max_disp)[0], overwrite=args.overwrite)
+    print(f"{args.method}: rectified {va.name} / {vb.name} (baseline {rect.baseline:.4g}), {dt:.2f} s")
+    print(f"wrote {out} (disparity in the rectified left view) and {png}")
+    pts, cols = disparity_points(disp, rect.left, rect.baseline, L)
+    if args.depth:
+        write_pfm(args.depth, depth_in_view(pts, va.camera), overwrite=args.overwrite)
+        print(f"wrote {args.depth} (depth of {va.name} in scene units, 0 = none)")
+    if args.points:
+        with atomic_path(args.points, args.overwrite) as tmp:
+            trimesh.PointCloud(pts, colors=cols).export(tmp, file_type="ply")
+        print(f"wrote {args.points} ({len(pts)} points, world coordinates)")
+    write_run(out.with_name(out.name + ".run.json"), args, timings_s={"match": dt}, baseline=rect.baseline)
     return 0
 
 
@@ -467,8 +507,14 @@ def add_stereo_commands(sub, common_args) -> None:
         epilog=EPILOG_STEREO,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    s.add_argument("left", type=Path)
-    s.add_argument("right", type=Path)
+    s.add_argument("left", type=Path, nargs="?", help="left image of a rectified pair")
+    s.add_argument("right", type=Path, nargs="?", help="right image")
+    s.add_argument(
+        "--pair",
+        nargs=3,
+        metavar=("DATASET", "VIEW_A", "VIEW_B"),
+        help="instead of images: two calibrated views of a dataset (index or name), rectified first",
+    )
     s.add_argument("--max-disp", type=positive_int, required=True, help="disparities searched: 0 .. D-1")
     s.add_argument("--method", choices=METHODS, default="sgm", help="bm, dp or sgm (default)")
     s.add_argument("--cost", choices=COSTS, help="matching cost (default per method)")

@@ -99,3 +99,23 @@ def disparity_points(
         c = im[vv, uu, :3]
         cols = c if c.dtype == np.uint8 else np.clip(np.round(c * 255), 0, 255).astype(np.uint8)
     return pts, cols
+
+
+def depth_in_view(points: np.ndarray, camera: Camera) -> np.ndarray:
+    """Depth map (H, W) of ``camera`` from world points by a z-buffer (nearest pixel, nearest point wins)."""
+    uv, z = camera.project(points)
+    ok = camera.in_image(uv) & (z > 0)
+    u = np.floor(uv[ok, 0] + 0.5).astype(np.int64)
+    v = np.floor(uv[ok, 1] + 0.5).astype(np.int64)
+    zz = z[ok]
+    order = np.argsort(-zz)  # far first, so nearer points overwrite
+    out = np.zeros((camera.height, camera.width), np.float32)
+    out[v[order], u[order]] = zz[order]
+    return out
+
+
+def rectified_pair(left_view, right_view):
+    """Rectified images of two calibrated views, and the :class:`Rectification`."""
+    rect = rectify(left_view.camera, right_view.camera)
+    w, h = rect.left.width, rect.left.height
+    return warp_image(left_view.image, rect.H_left, w, h), warp_image(right_view.image, rect.H_right, w, h), rect
