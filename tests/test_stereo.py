@@ -200,12 +200,47 @@ def test_cli_stereo_writes_pfm_and_png(tmp_path, dots):
 def test_cli_stereo_pair_of_calibrated_views(tmp_path):
     base = [sys.executable, "-m", "mvrecon.cli"]
     d = tmp_path / "cs"
-    r = subprocess.run([*base, "scene", "cake-stereo", "-o", str(d), "--quiet", "--set", "rig.width=160",
-                        "--set", "rig.height=120", "--set", "object.mesh_spacing=0.01"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            *base,
+            "scene",
+            "cake-stereo",
+            "-o",
+            str(d),
+            "--quiet",
+            "--set",
+            "rig.width=160",
+            "--set",
+            "rig.height=120",
+            "--set",
+            "object.mesh_spacing=0.01",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
-    r = subprocess.run([*base, "stereo", "--pair", str(d), "0", "1", "--max-disp", "32", "--fill-holes",
-                        "-o", str(tmp_path / "d.pfm"), "--depth", str(tmp_path / "z.pfm"), "--points",
-                        str(tmp_path / "p.ply"), "--quiet"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            *base,
+            "stereo",
+            "--pair",
+            str(d),
+            "0",
+            "1",
+            "--max-disp",
+            "32",
+            "--fill-holes",
+            "-o",
+            str(tmp_path / "d.pfm"),
+            "--depth",
+            str(tmp_path / "z.pfm"),
+            "--points",
+            str(tmp_path / "p.ply"),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     gt = mv.load(d).views[0].depth
     z = read_pfm(tmp_path / "z.pfm")

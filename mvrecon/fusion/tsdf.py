@@ -25,16 +25,17 @@ from .mesh import clean_mesh
 BLOCK = 8
 
 
-@njit(cache=True)
-def _touch_blocks(depth, Kinv, Rt, C, origin, block_len, nb, trunc, stride, block_ids, order, n_alloc, flag):
-    """Allocate (and flag) the blocks within ``trunc`` of the back-projected depth pixels.
+@njit(cache=True, parallel=True)
+def _mark_touched(depth, Kinv, Rt, C, origin, block_len, nb, trunc, stride, touched):
+    """Flag, in the block grid, the blocks within ``trunc`` of the back-projected depth pixels.
 
     Samples each pixel's ray every half block between ``d - trunc`` and ``d + trunc``.
-    Returns the new number of allocated blocks, or -1 when ``order`` is full.
+    Rows run in parallel; every write stores True, so the result does not depend on timing.
     """
     h, w = depth.shape
     step = 0.5 * block_len
-    for y in range(0, h, stride):
+    for yy in prange((h + stride - 1) // stride):
+        y = yy * stride
         for x in range(0, w, stride):
             d = depth[y, x]
             if not (d > 0) or not np.isfinite(d):
@@ -54,13 +55,29 @@ def _touch_blocks(depth, Kinv, Rt, C, origin, block_len, nb, trunc, stride, bloc
                 bk = int(np.floor((C[2] + dz * t - origin[2]) / block_len))
                 if bi < 0 or bj < 0 or bk < 0 or bi >= nb[0] or bj >= nb[1] or bk >= nb[2]:
                     continue
-                b = block_ids[bi, bj, bk]
+                touched[bi, bj, bk] = True
+
+
+@njit(cache=True)
+def _allocate(touched, block_ids, order, n_alloc, flag):
+    """Give touched blocks ids (in grid order, so runs are reproducible) and flag them active.
+
+    Returns the new number of allocated blocks, or -1 when ``order`` is full (nothing changed then
+    for the blocks not yet reached; the caller grows the arrays and calls again).
+    """
+    nx, ny, nz = touched.shape
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if not touched[i, j, k]:
+                    continue
+                b = block_ids[i, j, k]
                 if b < 0:
                     if n_alloc >= order.shape[0]:
                         return -1
                     b = n_alloc
-                    block_ids[bi, bj, bk] = b
-                    order[b, 0], order[b, 1], order[b, 2] = bi, bj, bk
+                    block_ids[i, j, k] = b
+                    order[b, 0], order[b, 1], order[b, 2] = i, j, k
                     n_alloc += 1
                 flag[b] = True
     return n_alloc
@@ -90,20 +107,25 @@ def _bilinear_depth(depth, u, v, nearest, tol):
 def _integrate(active, order, origin, voxel, trunc, depth, weight_map, image, has_color, P, w_max, tsdf, weight, color):
     """Update the voxels of the ``active`` blocks with one depth map (weighted running average)."""
     h, w = depth.shape
+    # projective coordinates are linear along a voxel column: step them instead of recomputing
+    sx, sy, sz = P[0, 2] * voxel, P[1, 2] * voxel, P[2, 2] * voxel
     for a in prange(active.shape[0]):
         b = active[a]
         bi, bj, bk = order[b, 0], order[b, 1], order[b, 2]
+        z0 = origin[2] + (bk * 8 + 0.5) * voxel
         for i in range(8):
             x = origin[0] + ((bi * 8 + i) + 0.5) * voxel
             for j in range(8):
                 y = origin[1] + ((bj * 8 + j) + 0.5) * voxel
+                px = P[0, 0] * x + P[0, 1] * y + P[0, 2] * z0 + P[0, 3]
+                py = P[1, 0] * x + P[1, 1] * y + P[1, 2] * z0 + P[1, 3]
+                pz = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z0 + P[2, 3]
                 for k in range(8):
-                    z = origin[2] + ((bk * 8 + k) + 0.5) * voxel
-                    zc = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+                    zc = pz + k * sz
                     if zc <= 0:
                         continue
-                    u = (P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / zc
-                    v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / zc
+                    u = (px + k * sx) / zc
+                    v = (py + k * sy) / zc
                     # pixel centres at integer coordinates: nearest pixel
                     ui = int(np.floor(u + 0.5))
                     vi = int(np.floor(v + 0.5))
@@ -112,10 +134,14 @@ def _integrate(active, order, origin, voxel, trunc, depth, weight_map, image, ha
                     d = depth[vi, ui]
                     if not (d > 0) or not np.isfinite(d):
                         continue
-                    d = _bilinear_depth(depth, u, v, d, trunc)
                     sdf = d - zc
-                    if sdf < -trunc:
+                    # the bilinear sample moves d by at most trunc: decide far voxels on the nearest pixel
+                    if sdf < -2 * trunc:
                         continue
+                    if sdf < 2 * trunc:
+                        sdf = _bilinear_depth(depth, u, v, d, trunc) - zc
+                        if sdf < -trunc:
+                            continue
                     ws = weight_map[vi, ui]
                     if not (ws > 0):
                         continue
@@ -260,23 +286,11 @@ class TSDFVolume:
         Kinv = np.linalg.inv(camera.K)
         Rt = camera.R.T.copy()
         C = camera.center
+        touched = np.zeros(tuple(self.nb), np.bool_)
+        _mark_touched(depth, Kinv, Rt, C, self.origin, self.block_len, self.nb, self.truncation, stride, touched)
         while True:
             flag = np.zeros(self.order.shape[0], np.bool_)
-            n = _touch_blocks(
-                depth,
-                Kinv,
-                Rt,
-                C,
-                self.origin,
-                self.block_len,
-                self.nb,
-                self.truncation,
-                stride,
-                self.block_ids,
-                self.order,
-                self.n_blocks,
-                flag,
-            )
+            n = _allocate(touched, self.block_ids, self.order, self.n_blocks, flag)
             self.n_blocks = int((self.block_ids >= 0).sum())
             if n >= 0:
                 break
