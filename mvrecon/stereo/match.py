@@ -62,7 +62,7 @@ def match(
     window : int, optional
         Aggregation window side (bm default 9; sgm and dp pre-aggregate over 3).
     P1, P2 : float, optional
-        SGM penalties for disparity changes of one and of more than one (default 0.2 and 1.6 of
+        SGM penalties for disparity changes of one and of more than one (default 0.6 and 3.0 of
         the ad-census scale, scaled for other costs); P2 drops across intensity edges.
     paths : {8, 16}
     lr_tol : float
@@ -118,8 +118,8 @@ def match(
         win = 3 if window is None else int(window)
         S = _box_volume(C, win // 2) / float(win * win) if win > 1 else C
         if method == "sgm":
-            p1 = 0.2 * scale if P1 is None else float(P1)
-            p2 = 1.6 * scale if P2 is None else float(P2)
+            p1 = 0.6 * scale if P1 is None else float(P1)
+            p2 = 3.0 * scale if P2 is None else float(P2)
             S = sgm_aggregate(
                 np.ascontiguousarray(S, np.float32), L, np.float32(p1), np.float32(p2), np.float32(0.05), paths
             )
