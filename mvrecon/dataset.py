@@ -129,12 +129,17 @@ class View:
 
 
 def _as_bbox(bbox) -> tuple[np.ndarray, np.ndarray]:
+    """``(min_xyz, max_xyz)`` from a pair of 3-vectors or 6 numbers, validated."""
+    msg = "bbox must be (min_xyz, max_xyz) or 6 numbers x0 y0 z0 x1 y1 z1"
     try:
         lo, hi = (np.asarray(b, dtype=np.float64).reshape(3) for b in bbox)
     except (TypeError, ValueError):
-        a = np.asarray(bbox, dtype=np.float64).reshape(-1)
+        try:
+            a = np.asarray(bbox, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise InputError(msg) from None
         if a.size != 6:
-            raise InputError("bbox must be (min_xyz, max_xyz) or 6 numbers x0 y0 z0 x1 y1 z1") from None
+            raise InputError(msg) from None
         lo, hi = a[:3], a[3:]
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
         raise InputError(f"bbox must be finite with max > min on every axis (got {lo.tolist()} {hi.tolist()})")

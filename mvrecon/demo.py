@@ -85,7 +85,7 @@ def run_demo(
             "versions": versions(),
             "total_s": time.perf_counter() - t0,
         }
-        write_report(tmp / "report.html", ds, results, run)
+        write_report(tmp / "report.html", ds, results, run, progress=progress)
         (tmp / "run.json").write_text(json.dumps(run, indent=1, default=float))
         ds = None
         replace_dir(tmp, out)

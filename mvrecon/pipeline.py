@@ -332,6 +332,8 @@ def reconstruct(
         params.update({k: v for k, v in grid.info.items() if not k.startswith("time")})
         extra["grid"] = grid
     t = time.perf_counter()
+    if progress:
+        print("evaluating the mesh ...", flush=True)
     metrics = evaluate_mesh(ds, mesh)
     timings["evaluation"] = time.perf_counter() - t
     if decimate_to:
@@ -357,6 +359,7 @@ def reconstruct(
             ds,
             {method: {"mesh": mesh, "metrics": metrics, "timings": timings, "params": params, "depths": depth_res}},
             run,
+            progress=progress,
         )
         (tmp / "run.json").write_text(json.dumps(run, indent=1, default=float))
         replace_dir(tmp, out)

@@ -130,7 +130,9 @@ def _colorbar(lo: float, hi: float, label: str) -> str:
     )
 
 
-def write_report(path: str | Path, ds: Dataset, results: dict, run: dict, max_views: int = 12) -> Path:
+def write_report(
+    path: str | Path, ds: Dataset, results: dict, run: dict, max_views: int = 12, progress: bool = True
+) -> Path:
     """Write ``report.html``.
 
     Parameters
@@ -140,6 +142,9 @@ def write_report(path: str | Path, ds: Dataset, results: dict, run: dict, max_vi
     run : dict
         ``run.json`` content (command, versions, ...).
     """
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(results), desc="report", unit="method", disable=not progress, leave=False)
     parts = [
         f"<h1>mvrecon report</h1><p>Dataset <code>{html.escape(str(ds.root))}</code> ({ds.format}), "
         f"{len(ds)} views, box from {html.escape(ds.bbox_source)}, masks from "
@@ -202,6 +207,7 @@ def write_report(path: str | Path, ds: Dataset, results: dict, run: dict, max_vi
         for k, cam in enumerate(mesh_views(box)):
             parts.append(_figure(png_uri(render_mesh(r["mesh"], cam)), f"{name} view {k + 1}"))
         parts.append("</div>")
+        bar.update(1)
         params = sorted((k, v) for k, v in r.get("params", {}).items() if not isinstance(v, dict | list))
         parts.append(f"<h3>{html.escape(name)}: parameters</h3>" + _table(params, ("parameter", "value")))
     parts.insert(
@@ -225,6 +231,7 @@ def write_report(path: str | Path, ds: Dataset, results: dict, run: dict, max_vi
         "figure{margin:0}figcaption{font-size:12px;color:#555}.bar{font-size:12px;display:flex;gap:4px;"
         "align-items:center}.bar img{width:160px;height:10px}"
     )
+    bar.close()
     doc = (
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>mvrecon report</title><style>{style}"
         f"</style></head><body>{''.join(parts)}</body></html>"

@@ -1,6 +1,7 @@
 """Property tests: the text and binary parsers give a valid result or the project's error, never another exception."""
 
 import json
+import os
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
@@ -11,7 +12,12 @@ import mvrecon as mv
 from mvrecon.io.images import read_pfm
 from mvrecon.io.middlebury import parse_par
 
-SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+SETTINGS = settings(
+    max_examples=int(os.environ.get("MVRECON_FUZZ_EXAMPLES", 60)),
+    deadline=None,
+    derandomize=os.environ.get("MVRECON_FUZZ_RANDOM") is None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 
 numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-(10**6), 10**6))
 tokens = st.one_of(numbers.map(str), st.text(alphabet="abc.-e/ \t", max_size=6))

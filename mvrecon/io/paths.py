@@ -13,7 +13,10 @@ def inside(root: Path, rel: str, where: str) -> Path:
     if not isinstance(rel, str) or not rel:
         raise DatasetError(f"{where}: file name must be a non-empty string (got {rel!r})")
     root = root.resolve()
-    p = (root / rel).resolve()
+    try:
+        p = (root / rel).resolve()
+    except (ValueError, OSError) as e:  # embedded NUL bytes, over-long names
+        raise DatasetError(f"{where}: unusable file name {rel!r} ({e})") from None
     if p != root and root not in p.parents:
         raise DatasetError(f"{where}: path {rel!r} leaves the dataset folder {root}; refusing to read it")
     return p
