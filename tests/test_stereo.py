@@ -250,3 +250,18 @@ def test_cli_stereo_pair_of_calibrated_views(tmp_path):
     import trimesh
 
     assert len(trimesh.load(tmp_path / "p.ply").vertices) > 5000
+
+
+def test_difference_of_boxes_prefilter_cancels_a_brightness_change(dots):
+    from mvrecon.stereo.cost import dob_prefilter
+
+    left, right, gt = dots
+    # band-pass: a brightness offset between the cameras disappears, a gain only scales the result
+    a = dob_prefilter(right)
+    assert np.allclose(dob_prefilter(right + 0.3), a, atol=1e-5)
+    assert np.allclose(dob_prefilter(0.5 * right), 0.5 * a, atol=1e-5)
+    # and matching on the filtered pair still recovers the stereogram under such a change
+    d = match(left, np.clip(0.6 * right + 0.3, 0, 1), 20, "bm", cost="sd", prefilter=True)
+    vis = nonoccluded_mask(gt)
+    vis[:, :20] = False
+    assert (np.abs(d - gt)[vis] <= 0.5).mean() > 0.95

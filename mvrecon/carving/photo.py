@@ -273,8 +273,3 @@ def mark_voxel(origin, size, i, j, k, P, f, wh, occl, active):
         occl,
         active,
     )
-
-
-def to_uint8(rgb: np.ndarray) -> np.ndarray:
-    """Colours in [0, 1] to uint8."""
-    return np.clip(np.round(np.asarray(rgb) * 255), 0, 255).astype(np.uint8)

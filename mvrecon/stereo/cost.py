@@ -210,12 +210,16 @@ def to_gray(img: np.ndarray) -> np.ndarray:
 def dob_prefilter(gray: np.ndarray, small: int = 1, large: int = 4) -> np.ndarray:
     """Difference of boxes: mean over a (2 small + 1)^2 box minus the mean over a (2 large + 1)^2 box."""
     g = np.ascontiguousarray(gray, np.float32)
-    a = np.empty_like(g)
-    b = np.empty_like(g)
+    one = np.ones_like(g)
+    out = np.zeros_like(g)
     tmp = np.empty_like(g)
-    box_sum(g, small, a, tmp)
-    box_sum(g, large, b, tmp)
-    return a / (2 * small + 1) ** 2 - b / (2 * large + 1) ** 2
+    for r, sign in ((small, 1.0), (large, -1.0)):
+        s = np.empty_like(g)
+        n = np.empty_like(g)
+        box_sum(g, r, s, tmp)
+        box_sum(one, r, n, tmp)  # windows are clipped at the borders: divide by their real size
+        out += sign * s / n
+    return out
 
 
 def cost_volume(

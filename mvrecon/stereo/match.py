@@ -13,7 +13,7 @@ import numpy as np
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
 from .aggregate import box_volume
-from .cost import COSTS, cost_volume, to_gray
+from .cost import COSTS, cost_volume, dob_prefilter, to_gray
 from .dp import scanline_dp
 from .refine import fill_background, lr_check, median3, remove_speckles, wta, wta_right
 from .sgm import sgm_aggregate
@@ -42,6 +42,7 @@ def match(
     uniqueness: float = 0.97,
     speckle_size: int = 100,
     occlusion: float = 0.5,
+    prefilter: bool = False,
     return_right: bool = False,
 ):
     """Disparity of the left image of a rectified pair.
@@ -73,6 +74,9 @@ def match(
         Remove disparity regions smaller than this (pixels); 0 disables.
     occlusion : float
         DP cost per pixel of occlusion (per unit of disparity change).
+    prefilter : bool
+        Apply the difference-of-boxes band-pass to both images first (cancels brightness
+        differences for the AD / SD / BT costs; census and rank do not need it).
 
     Returns
     -------
@@ -88,6 +92,10 @@ def match(
     if method not in METHODS:
         raise InputError(f"unknown stereo method {method!r}; choose one of {', '.join(METHODS)}")
     L, R = to_gray(left), to_gray(right)
+    if prefilter and L.shape == R.shape:
+        # shift the band-passed images back into [0, 1] so the costs' scales still apply
+        L = np.clip(dob_prefilter(L) + 0.5, 0, 1).astype(np.float32)
+        R = np.clip(dob_prefilter(R) + 0.5, 0, 1).astype(np.float32)
     if L.shape != R.shape:
         raise InputError(
             f"left and right images differ in size: {L.shape[1]}x{L.shape[0]} vs {R.shape[1]}x{R.shape[0]}"
