@@ -99,8 +99,29 @@ def bench_hull(data: Path, repeat: int) -> list[dict]:
             f"ratio {t_o3d / t_mv:.1f}x, IoU {inter / union:.4f} (kept {occ_o3d.sum()} / {grid.occupancy.sum()})"
         )
     t512, g512 = _median_time(lambda: visual_hull(ds, 512), max(1, repeat // 2))
-    rows.append(dict(resolution=512, shape=list(g512.shape), mvrecon_s=t512))
-    print(f"visual hull 512^3 {g512.shape}: mvrecon {t512:.2f} s")
+    del g512
+    # numpy registers its buffers with tracemalloc, so this is the grid's and the kernels' peak
+    import tracemalloc
+
+    tracemalloc.start()
+    g512 = visual_hull(ds, 512)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    rows.append(dict(resolution=512, shape=list(g512.shape), mvrecon_s=t512, peak_bytes=peak))
+    print(f"visual hull 512^3 {g512.shape}: mvrecon {t512:.2f} s, peak array memory {peak / 2**30:.2f} GiB")
+    del g512
+    # silhouette IoU of the 128^3 hull mesh against the recipe masks (rays through pixel centres),
+    # for the sub-voxel surface and for the binary staircase of the same grid
+    from mvrecon.evaluate.volume import silhouette_iou
+    from mvrecon.volume import VoxelGrid
+
+    g = visual_hull(ds, 128)
+    sub = float(np.mean(silhouette_iou(g.to_mesh(), views)))
+    stair = float(np.mean(silhouette_iou(VoxelGrid(g.origin, g.size, g.occupancy).to_mesh(smooth=False), views)))
+    rows.append(dict(resolution=128, silhouette_iou_subvoxel=sub, silhouette_iou_binary=stair))
+    print(
+        f"hull mesh 128^3, mean silhouette IoU over the good views: sub-voxel {sub:.4f}, binary staircase {stair:.4f}"
+    )
     return rows
 
 

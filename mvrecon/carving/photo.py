@@ -172,6 +172,33 @@ def voxel_views(x, y, z, half, P, f, wh, images, valid, occl, use_occl, active, 
 
 
 @njit(cache=True)
+def grid_voxel_views(
+    occ, i, j, k, origin, size, centers, cos_min, min_facing, P, f, wh, images, valid, occl, use_occl, active
+):
+    """:func:`voxel_views` of grid voxel (i, j, k) over the active views that face it.
+
+    Views farther than ``acos(cos_min)`` from the voxel's outward normal are dropped; when
+    fewer than ``min_facing`` remain, no footprint is sampled and 0 views are reported.
+
+    Returns
+    -------
+    (seen, means, counts, var) as :func:`voxel_views` fills them.
+    """
+    V = P.shape[0]
+    means = np.empty((V, 3))
+    counts = np.zeros(V)
+    var = np.empty(V)
+    x = origin[0] + (i + 0.5) * size
+    y = origin[1] + (j + 0.5) * size
+    z = origin[2] + (k + 0.5) * size
+    use = np.empty(V, np.bool_)
+    if facing_views(x, y, z, outward_normal(occ, i, j, k), centers, cos_min, active, use) < min_facing:
+        return 0, means, counts, var
+    seen = voxel_views(x, y, z, 0.5 * size, P, f, wh, images, valid, occl, use_occl, use, means, counts, var)
+    return seen, means, counts, var
+
+
+@njit(cache=True)
 def inconsistent(means, counts, var, measure, threshold, agree=AGREE):
     """Whether the views' footprint statistics disagree (see the module docstring for the measures)."""
     V = counts.shape[0]

@@ -217,17 +217,6 @@ def hull_sdf_points(points, P, f, wh, sdts, cap=FAR):
     return out
 
 
-@njit(cache=True)
-def _fill_cells(sdf, cells, b, values):
-    nx, ny, nz = sdf.shape
-    for n in range(cells.shape[0]):
-        i0, j0, k0 = cells[n, 0], cells[n, 1], cells[n, 2]
-        for i in range(i0, min(i0 + b, nx)):
-            for j in range(j0, min(j0 + b, ny)):
-                for k in range(k0, min(k0 + b, nz)):
-                    sdf[i, j, k] = values[n]
-
-
 def hull_sdf_dense(grid_origin, size, shape, P, f, wh, sdts):
     """Reference: the hull distance at every voxel centre (no hierarchy)."""
     ijk = np.indices(shape).reshape(3, -1).T

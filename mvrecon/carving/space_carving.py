@@ -26,11 +26,9 @@ from .photo import (
     AGREE,
     MAX_ANGLE,
     consensus_color,
-    facing_views,
+    grid_voxel_views,
     inconsistent,
     mark_voxel,
-    outward_normal,
-    voxel_views,
 )
 from .prepare import finish_sdf, photo_setup, starting_grid
 
@@ -117,14 +115,9 @@ def sweep(
             i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
             if not _is_surface(occ, i, j, k):
                 continue
-            means = np.empty((V, 3))
-            counts = np.zeros(V)
-            var = np.empty(V)
-            x, y, z = origin[0] + (i + 0.5) * size, origin[1] + (j + 0.5) * size, origin[2] + (k + 0.5) * size
-            use = np.empty(V, np.bool_)
-            if facing_views(x, y, z, outward_normal(occ, i, j, k), centers, cos_min, active, use) < min_views:
-                continue
-            seen = voxel_views(x, y, z, half, P, f, wh, images, valid, occl, True, use, means, counts, var)
+            seen, means, counts, var = grid_voxel_views(
+                occ, i, j, k, origin, size, centers, cos_min, min_views, P, f, wh, images, valid, occl, True, active
+            )
             if seen < min_views:
                 continue
             if inconsistent(means, counts, var, measure, threshold, agree):
@@ -198,14 +191,10 @@ def multi_sweep_check(
         active = np.zeros(V, np.bool_)
         if _active_from_bits(vis[sl], V, active) < min_views:
             continue
-        x, y, z = origin[0] + (i + 0.5) * size, origin[1] + (j + 0.5) * size, origin[2] + (k + 0.5) * size
-        use = np.empty(V, np.bool_)
-        if facing_views(x, y, z, outward_normal(occ, i, j, k), centers, cos_min, active, use) < min_views:
-            continue
-        means = np.empty((V, 3))
-        counts = np.zeros(V)
-        var = np.empty(V)
-        voxel_views(x, y, z, 0.5 * size, P, f, wh, images, valid, dummy, False, use, means, counts, var)
+        _, means, counts, var = grid_voxel_views(
+            occ, i, j, k, origin, size, centers, cos_min, min_views, P, f, wh, images, valid, dummy, False, active
+        )
+        # too few facing views: nothing sampled, and no verdict from an empty set
         carve[c] = inconsistent(means, counts, var, measure, threshold, agree)
     n = 0
     for c in range(cells.shape[0]):
@@ -216,7 +205,7 @@ def multi_sweep_check(
 
 
 @njit(cache=True, parallel=True)
-def surface_colors(cells, origin, size, P, f, wh, images, valid, vis, slot, colors):
+def surface_colors(occ, cells, origin, size, centers, P, f, wh, images, valid, vis, slot, colors):
     """Colour surface voxels from the views recorded as seeing them (pixel-weighted mean)."""
     V = P.shape[0]
     dummy = np.zeros((1, 1, 1), np.bool_)
@@ -228,25 +217,9 @@ def surface_colors(cells, origin, size, P, f, wh, images, valid, vis, slot, colo
         active = np.zeros(V, np.bool_)
         if _active_from_bits(vis[sl], V, active) == 0:
             continue
-        means = np.empty((V, 3))
-        counts = np.zeros(V)
-        var = np.empty(V)
-        voxel_views(
-            origin[0] + (i + 0.5) * size,
-            origin[1] + (j + 0.5) * size,
-            origin[2] + (k + 0.5) * size,
-            0.5 * size,
-            P,
-            f,
-            wh,
-            images,
-            valid,
-            dummy,
-            False,
-            active,
-            means,
-            counts,
-            var,
+        # colour from every view that saw the voxel (no normal filter: cos_min -1)
+        _, means, counts, var = grid_voxel_views(
+            occ, i, j, k, origin, size, centers, -1.0, 0, P, f, wh, images, valid, dummy, False, active
         )
         col = consensus_color(means, counts)
         for t in range(3):
@@ -377,9 +350,11 @@ def space_carving(
             break
     bar.close()
     surface_colors(
+        occ,
         np.argwhere(grid.surface_mask()).astype(np.int64),
         grid.origin,
         grid.size,
+        setup.centers,
         setup.P,
         setup.f,
         setup.wh,

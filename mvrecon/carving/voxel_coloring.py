@@ -22,7 +22,7 @@ from tqdm import tqdm
 from ..dataset import Dataset
 from ..errors import ConfigurationError
 from ..volume import VoxelGrid
-from .photo import AGREE, consensus_color, facing_views, inconsistent, mark_voxel, outward_normal, voxel_views
+from .photo import AGREE, consensus_color, grid_voxel_views, inconsistent, mark_voxel
 from .prepare import finish_sdf, photo_setup, starting_grid
 
 #: Thresholds per measure: one sweep decides each voxel once, so it can be stricter than space carving.
@@ -95,7 +95,6 @@ def color_layers(
     """
     V = P.shape[0]
     active = np.ones(V, np.bool_)
-    half = 0.5 * size
     tested = 0
     carved = 0
     for layer in range(starts.shape[0] - 1):
@@ -105,13 +104,9 @@ def color_layers(
         col = np.zeros((m, 3), np.uint8)
         for c in prange(m):
             i, j, k = order[a + c, 0], order[a + c, 1], order[a + c, 2]
-            means = np.empty((V, 3))
-            counts = np.zeros(V)
-            var = np.empty(V)
-            x, y, z = origin[0] + (i + 0.5) * size, origin[1] + (j + 0.5) * size, origin[2] + (k + 0.5) * size
-            use = np.empty(V, np.bool_)
-            facing_views(x, y, z, outward_normal(occ, i, j, k), centers, cos_min, active, use)
-            seen = voxel_views(x, y, z, half, P, f, wh, images, valid, occl, True, use, means, counts, var)
+            seen, means, counts, var = grid_voxel_views(
+                occ, i, j, k, origin, size, centers, cos_min, 0, P, f, wh, images, valid, occl, True, active
+            )
             if seen == 0:
                 continue
             if seen >= min_views and inconsistent(means, counts, var, measure, threshold, agree):

@@ -112,12 +112,6 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return read_image_rgba(path)[0]
 
 
-def read_gray(path: str | os.PathLike) -> np.ndarray:
-    """Read an image as float32 luminance (H, W) in [0, 1] (ITU-R 601 weights)."""
-    rgb = read_image(path)
-    return rgb @ np.array([0.2989, 0.5870, 0.1140], dtype=np.float32)
-
-
 def read_raw(path: str | os.PathLike) -> np.ndarray:
     """Read an image's stored values unchanged (e.g. 16-bit depth in millimetres)."""
     with _open(path) as im:

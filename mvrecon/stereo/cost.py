@@ -74,42 +74,37 @@ def rank_transform(img, r):
     return out
 
 
+@njit(cache=True)
+def _half_sample_extrema(row):
+    """Per pixel, min and max of the scanline's linear interpolation within half a pixel (Birchfield & Tomasi)."""
+    W = row.shape[0]
+    lo = np.empty(W, np.float32)
+    hi = np.empty(W, np.float32)
+    for x in range(W):
+        a = row[x]
+        mn = a
+        mx = a
+        if x > 0:
+            m = 0.5 * (a + row[x - 1])
+            mn = min(mn, m)
+            mx = max(mx, m)
+        if x < W - 1:
+            m = 0.5 * (a + row[x + 1])
+            mn = min(mn, m)
+            mx = max(mx, m)
+        lo[x], hi[x] = mn, mx
+    return lo, hi
+
+
 @njit(cache=True, parallel=True)
 def _volume_pixelwise(L, R, D, kind, invalid, out):
     """AD (0), SD (1) or BT (2) of grey images into out (H, W, D)."""
     H, W = L.shape
     for y in prange(H):
-        if kind == 2:
-            # right scanline half-sample extrema
-            rmin = np.empty(W, np.float32)
-            rmax = np.empty(W, np.float32)
-            lmin = np.empty(W, np.float32)
-            lmax = np.empty(W, np.float32)
-            for x in range(W):
-                a = R[y, x]
-                lo = a
-                hi = a
-                if x > 0:
-                    m = 0.5 * (a + R[y, x - 1])
-                    lo = min(lo, m)
-                    hi = max(hi, m)
-                if x < W - 1:
-                    m = 0.5 * (a + R[y, x + 1])
-                    lo = min(lo, m)
-                    hi = max(hi, m)
-                rmin[x], rmax[x] = lo, hi
-                a = L[y, x]
-                lo = a
-                hi = a
-                if x > 0:
-                    m = 0.5 * (a + L[y, x - 1])
-                    lo = min(lo, m)
-                    hi = max(hi, m)
-                if x < W - 1:
-                    m = 0.5 * (a + L[y, x + 1])
-                    lo = min(lo, m)
-                    hi = max(hi, m)
-                lmin[x], lmax[x] = lo, hi
+        # O(W) per row, against O(W D) for the volume: computed for every cost so that no
+        # variable exists on one branch only (numba mishandles those inside prange loops)
+        rmin, rmax = _half_sample_extrema(R[y])
+        lmin, lmax = _half_sample_extrema(L[y])
         for x in range(W):
             l = L[y, x]
             for d in range(D):
