@@ -11,8 +11,12 @@ from mvrecon.evaluate.stereo import nonoccluded_mask, read_ground_truth, stereo_
 from mvrecon.io.images import read_pfm, write_pfm
 from mvrecon.scenes import build_scene, random_dot_pair
 from mvrecon.stereo import depth_from_disparity, match, rectify, warp_image
-from mvrecon.stereo.cost import census_transform, cost_volume
-from mvrecon.stereo.sgm import sgm_aggregate
+from mvrecon.errors import InputError
+from mvrecon.stereo.aggregate import box_volume_into
+from mvrecon.stereo.block import block_match, block_match_census
+from mvrecon.stereo.cost import COSTS, census_transform, cost_volume, quantized_cost_volume
+from mvrecon.stereo.refine import wta_sum
+from mvrecon.stereo.sgm import p2_table, path_directions, sgm_aggregate
 
 
 @pytest.fixture(scope="module")
@@ -70,42 +74,101 @@ def test_subpixel_refinement_on_a_slanted_plane():
     left = np.stack([np.interp(xs + 20, np.arange(W + 40), tex[y]) for y in range(H)]).astype(np.float32)
     right = np.stack([np.interp(xs + 20 + np.interp(xs, xs - disp, disp), np.arange(W + 40), tex[y]) for y in range(H)])
     gt = np.tile(disp, (H, 1)).astype(np.float32)
-    C = cost_volume(left, right, 16, "ad")
-    from mvrecon.stereo.match import _box_volume
-    from mvrecon.stereo.refine import wta
-
-    S = _box_volume(C, 3)
-    d_int = wta(S, np.float32(1.0), False)
-    d_sub = wta(S, np.float32(1.0), True)
+    C8, _ = quantized_cost_volume(left, right, 16, "ad")
+    S = box_volume_into(C8, 3, np.empty(C8.shape, np.uint16))[None]
+    d_int = wta_sum(S, np.float32(1.0), False)[0]
+    d_sub = wta_sum(S, np.float32(1.0), True)[0]
     inner = np.s_[5:-5, 30:-10]
     e_int = np.abs(d_int - gt)[inner].mean()
     e_sub = np.abs(d_sub - gt)[inner].mean()
     assert e_sub < 0.6 * e_int, (e_sub, e_int)
 
 
-def test_census_and_sgm_kernels_against_numpy():
+def _sgm_reference(C, g8, P1, lut, dirs):
+    """Slow SGM: every path walked pixel by pixel with numpy, integer arithmetic."""
+    H, W, D = C.shape
+    total = np.zeros((H, W, D), np.int64)
+    for dy, dx in dirs:
+        Lr = np.zeros((H, W, D), np.int64)
+        ys = range(H) if dy >= 0 else range(H - 1, -1, -1)
+        xs = list(range(W)) if (dx > 0 or (dx == 0 and dy >= 0)) else list(range(W - 1, -1, -1))
+        if dx < 0:
+            xs = list(range(W - 1, -1, -1))
+        for y in ys:
+            for x in xs:
+                yp, xp = y - dy, x - dx
+                c = C[y, x].astype(np.int64)
+                if not (0 <= yp < H and 0 <= xp < W):
+                    Lr[y, x] = c
+                    continue
+                p = Lr[yp, xp]
+                m = p.min()
+                p2 = int(lut[abs(int(g8[y, x]) - int(g8[yp, xp]))])
+                big = 1 << 40
+                cand = np.minimum.reduce([p, np.r_[big, p[:-1]] + P1, np.r_[p[1:], big] + P1, np.full(D, m + p2)])
+                Lr[y, x] = c + cand - m
+        total += Lr
+    return total
+
+
+@pytest.mark.parametrize("paths", [8, 16])
+def test_census_and_sgm_kernels_against_numpy(paths):
     rng = np.random.default_rng(1)
     img = rng.random((12, 15)).astype(np.float32)
     c = census_transform(img, 1, 1)
-    y, x = 5, 7
-    bits = [int(img[y + dy, x + dx] < img[y, x]) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
-    assert int(c[y, x]) == int("".join(map(str, bits)), 2)
-    C = rng.random((6, 7, 5)).astype(np.float32)
-    S = sgm_aggregate(C, np.zeros((6, 7), np.float32), np.float32(0.1), np.float32(0.5), np.float32(1.0), 8)
-    # reference for the left-to-right path on one row, plus the path structure: S >= 8 C on the first pixel
-    L = np.empty((7, 5))
-    L[0] = C[2, 0]
-    for xx in range(1, 7):
-        p = L[xx - 1]
-        m = p.min()
-        cand = np.minimum.reduce([p, np.r_[np.inf, p[:-1]] + 0.1, np.r_[p[1:], np.inf] + 0.1, np.full(5, m + 0.5)])
-        L[xx] = C[2, xx] + cand - m
-    S1 = sgm_aggregate(C, np.zeros((6, 7), np.float32), np.float32(0.1), np.float32(0.5), np.float32(1.0), 8)
-    assert np.array_equal(S, S1)  # deterministic
-    assert np.all(S >= 0) and np.all(np.isfinite(S))
-    # each path contributes at least the matching cost
-    assert np.all(S >= 8 * C - 1e-4)
-    assert L.shape == (7, 5)
+    for y, x in ((5, 7), (0, 0), (11, 14)):
+        bits = []
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if (dy, dx) != (0, 0):
+                    yy, xx = min(max(y + dy, 0), 11), min(max(x + dx, 0), 14)
+                    bits.append(int(img[yy, xx] < img[y, x]))
+        assert int(c[y, x]) == int("".join(map(str, bits)), 2)
+    C = rng.integers(0, 300, (9, 11, 6)).astype(np.uint16)
+    guide = rng.random((9, 11)).astype(np.float32)
+    S = sgm_aggregate(C, guide, 20, 90, 0.05, paths)
+    assert S.shape == (2, 9, 11, 6) and S.dtype == np.uint16
+    down, up = path_directions(paths)
+    g8 = np.rint(guide * 255).astype(np.int32)
+    lut = p2_table(20, 90, 0.05)
+    assert lut[0] == 90 and lut[255] == 20  # P2 falls across intensity steps, not below P1
+    assert np.array_equal(S[0], _sgm_reference(C, g8, 20, lut, down))
+    assert np.array_equal(S[1], _sgm_reference(C, g8, 20, lut, up))
+    with pytest.raises(InputError, match="overflow"):
+        sgm_aggregate(np.full((3, 3, 4), 60000, np.uint16), guide[:3, :3], 1, 2, 0.05, paths)
+
+
+def test_integer_costs_follow_the_float_costs():
+    rng = np.random.default_rng(4)
+    left, right = rng.random((20, 40)).astype(np.float32), rng.random((20, 40)).astype(np.float32)
+    for cost in COSTS:
+        f = cost_volume(left, right, 8, cost)
+        q, unit = quantized_cost_volume(left, right, 8, cost)
+        assert q.dtype == np.uint8
+        # one step is at most half a quantum away (the ad-census tables round each of their two terms)
+        assert np.abs(q / unit - f).max() <= 1.0 / unit + 1e-6, cost
+
+
+def test_block_and_window_sums_against_numpy():
+    rng = np.random.default_rng(5)
+    C = rng.integers(0, 255, (13, 17, 5)).astype(np.uint8)
+    r = 2
+    pad = np.pad(C.astype(np.int64), ((r, r), (r, r), (0, 0)))
+    ref = sum(pad[dy : dy + 13, dx : dx + 17] for dy in range(2 * r + 1) for dx in range(2 * r + 1))
+    assert np.array_equal(box_volume_into(C, r, np.empty(C.shape, np.uint16)), ref)
+    dl, dr = block_match(C, r, 1.0, subpixel=False)
+    assert np.array_equal(dl, np.argmin(ref, axis=2))
+    # right image: pixel x matches left x + d
+    Rc = np.full((13, 17, 5), np.iinfo(np.int64).max)
+    for d in range(5):
+        Rc[:, : 17 - d, d] = ref[:, d:, d]
+    assert np.array_equal(dr, np.argmin(Rc, axis=2))
+    # the census matcher without a volume equals block matching of the census volume
+    L, R = rng.random((13, 40)).astype(np.float32), rng.random((13, 40)).astype(np.float32)
+    cv, _ = quantized_cost_volume(L, R, 6, "census")
+    a = block_match(cv, 2, 0.9)
+    b = block_match_census(census_transform(L, 3, 3), census_transform(R, 3, 3), 6, 2, 0.9)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
 def test_rectification_makes_epipolar_lines_horizontal():

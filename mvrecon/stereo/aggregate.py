@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -47,30 +48,94 @@ def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def add_row(col, costs, sign):
+    """``col += sign * costs`` for (W, D) arrays: a row entering (+1) or leaving (-1) the window."""
+    W, D = col.shape
+    for x in range(W):
+        for d in range(D):
+            col[x, d] += sign * costs[x, d]
+
+
+@njit(cache=True)
+def row_window_sums(col, r, out):
+    """Sums of the column sums ``col`` (W, D) over 2r+1 neighbours along the row (clipped), into ``out``.
+
+    A running sum: the column entering the window is added, the one leaving it subtracted.
+    """
+    W, D = col.shape
+    s = np.zeros(D, col.dtype)
+    for x in range(min(r, W - 1) + 1):
+        for d in range(D):
+            s[d] += col[x, d]
+    for x in range(W):
+        for d in range(D):
+            out[x, d] = s[d]
+        if x + r + 1 < W:
+            for d in range(D):
+                s[d] += col[x + r + 1, d]
+        if x - r >= 0:
+            for d in range(D):
+                s[d] -= col[x - r, d]
+
+
+@njit(cache=True)
+def window_rows_init(C, r, y0, col):
+    """Column sums ``col`` (W, D) of ``C`` (H, W, D) over the rows of the window centred on row ``y0``."""
+    H = C.shape[0]
+    col[:] = 0
+    for yy in range(max(y0 - r, 0), min(y0 + r + 1, H)):
+        add_row(col, C[yy], 1)
+
+
+@njit(cache=True)
+def window_row(C, r, y, y0, col, out):
+    """Window sums of row ``y`` into ``out`` (W, D), moving the column sums ``col`` from row ``y - 1``.
+
+    The incremental computation of real-time matchers: the row entering the window is added, the
+    row leaving it subtracted, then a running sum along the row: O(1) per pixel and disparity,
+    whatever ``r``. ``y0`` is the row ``col`` was initialised for (:func:`window_rows_init`).
+    Windows are clipped at the borders.
+    """
+    H = C.shape[0]
+    if y > y0:
+        if y + r < H:
+            add_row(col, C[y + r], 1)
+        if y - r - 1 >= 0:
+            add_row(col, C[y - r - 1], -1)
+    row_window_sums(col, r, out)
+
+
 @njit(cache=True, parallel=True)
-def box_volume(C, r):
-    """Window sums of a cost volume (H, W, D) over (2r+1)^2 windows in x and y, for every d at once."""
+def _box_volume(C, r, out, strips, acc):
     H, W, D = C.shape
-    tmp = np.empty((H, W, D), np.float32)
-    out = np.empty((H, W, D), np.float32)
-    for y in prange(H):
-        s = np.zeros(D, np.float32)
-        for x in range(min(r, W - 1) + 1):
-            s += C[y, x]
-        for x in range(W):
-            tmp[y, x] = s
-            if x + r + 1 < W:
-                s += C[y, x + r + 1]
-            if x - r >= 0:
-                s -= C[y, x - r]
-    for x in prange(W):
-        s = np.zeros(D, np.float32)
-        for y in range(min(r, H - 1) + 1):
-            s += tmp[y, x]
-        for y in range(H):
-            out[y, x] = s
-            if y + r + 1 < H:
-                s += tmp[y + r + 1, x]
-            if y - r >= 0:
-                s -= tmp[y - r, x]
+    for k in prange(strips):
+        y0 = k * H // strips
+        y1 = (k + 1) * H // strips
+        col = np.zeros((W, D), acc.dtype)
+        window_rows_init(C, r, y0, col)
+        for y in range(y0, y1):
+            window_row(C, r, y, y0, col, out[y])
     return out
+
+
+def strips_for(height: int) -> int:
+    """Row strips for the parallel window sums: a few per thread, for load balance."""
+    return max(1, min(height, 4 * numba.get_num_threads()))
+
+
+def box_volume_into(C: np.ndarray, r: int, out: np.ndarray) -> np.ndarray:
+    """Window sums of a cost volume (H, W, D) over (2r+1)^2 windows, every d at once, into ``out``.
+
+    Row strips in parallel (:func:`window_row`); sums are kept in int32 for integer costs (float32
+    otherwise) and stored in ``out``'s dtype: uint16 for uint8 costs is exact while
+    ``255 (2r+1)^2 < 2^16`` (r <= 7).
+    """
+    acc = np.zeros(1, np.float32 if C.dtype.kind == "f" else np.int32)
+    return _box_volume(np.ascontiguousarray(C), int(r), out, strips_for(C.shape[0]), acc)
+
+
+def box_volume(C: np.ndarray, r: int) -> np.ndarray:
+    """Window sums (float32) of a cost volume (H, W, D) over (2r+1)^2 windows."""
+    C = np.ascontiguousarray(C, np.float32)
+    return box_volume_into(C, r, np.empty_like(C))

@@ -38,21 +38,30 @@ def _popcount(x):
 
 @njit(cache=True, parallel=True)
 def census_transform(img, ry, rx):
-    """Census signature (H, W) uint64 over a (2ry+1) x (2rx+1) window (at most 64 neighbours)."""
+    """Census signature (H, W) uint64 over a (2ry+1) x (2rx+1) window (at most 64 neighbours).
+
+    Bits in row-major window order, first neighbour most significant; the image is extended by
+    its border pixels. One window offset at a time over a whole row, so the loop over x vectorises.
+    """
     H, W = img.shape
-    out = np.zeros((H, W), np.uint64)
+    pad = np.empty((H + 2 * ry, W + 2 * rx), img.dtype)
+    for y in prange(H + 2 * ry):
+        ys = min(max(y - ry, 0), H - 1)
+        for x in range(W + 2 * rx):
+            pad[y, x] = img[ys, min(max(x - rx, 0), W - 1)]
+    out = np.empty((H, W), np.uint64)
     for y in prange(H):
-        for x in range(W):
-            c = img[y, x]
-            s = np.uint64(0)
-            for dy in range(-ry, ry + 1):
-                yy = min(max(y + dy, 0), H - 1)
-                for dx in range(-rx, rx + 1):
-                    if dy == 0 and dx == 0:
-                        continue
-                    xx = min(max(x + dx, 0), W - 1)
-                    s = (s << np.uint64(1)) | np.uint64(img[yy, xx] < c)
-            out[y, x] = s
+        acc = np.zeros(W, np.uint64)
+        c = img[y]
+        for dy in range(-ry, ry + 1):
+            row = pad[y + ry + dy]
+            for dx in range(-rx, rx + 1):
+                if dy == 0 and dx == 0:
+                    continue
+                o = rx + dx
+                for x in range(W):
+                    acc[x] = (acc[x] << np.uint64(1)) | np.uint64(row[o + x] < c[x])
+        out[y] = acc
     return out
 
 
@@ -123,14 +132,23 @@ def _volume_pixelwise(L, R, D, kind, invalid, out):
                     out[y, x, d] = min(a, b)
 
 
+@njit(cache=True)
+def census_cost_row(cl, cr, invalid, out):
+    """Hamming distances ``out[x, d]`` (W, D) between the census signatures of a left and a right row."""
+    W, D = out.shape
+    for x in range(W):
+        c = cl[x]
+        n = min(D, x + 1)  # disparities whose match lies inside the right image
+        for d in range(n):
+            out[x, d] = _popcount(c ^ cr[x - d])
+        for d in range(n, D):
+            out[x, d] = invalid
+
+
 @njit(cache=True, parallel=True)
 def _volume_census(cL, cR, D, invalid, out):
-    H, W = cL.shape
-    for y in prange(H):
-        for x in range(W):
-            for d in range(D):
-                xr = x - d
-                out[y, x, d] = invalid if xr < 0 else _popcount(cL[y, x] ^ cR[y, xr])
+    for y in prange(cL.shape[0]):
+        census_cost_row(cL[y], cR[y], invalid, out[y])
 
 
 @njit(cache=True, parallel=True)
@@ -184,22 +202,36 @@ def _volume_zncc(L, R, D, r, out):
                 out[y, x, d] = 1.0 - (slr[y, x] / area - ml * mr) / np.sqrt(vl * vr)
 
 
+@njit(cache=True, parallel=True)
+def _luma(a, scale):
+    """Rec. 601 luma of an (H, W, C >= 3) image, times ``scale``, as float32."""
+    H, W = a.shape[0], a.shape[1]
+    out = np.empty((H, W), np.float32)
+    w0, w1, w2 = np.float32(0.2989 * scale), np.float32(0.5870 * scale), np.float32(0.1140 * scale)
+    for y in prange(H):
+        for x in range(W):
+            out[y, x] = w0 * np.float32(a[y, x, 0]) + w1 * np.float32(a[y, x, 1]) + w2 * np.float32(a[y, x, 2])
+    return out
+
+
 def to_gray(img: np.ndarray) -> np.ndarray:
-    """float32 grey image in [0, 1] from (H, W) or (H, W, 3), uint8/uint16/float input."""
+    """float32 grey image in [0, 1] from (H, W) or (H, W, 3), uint8/uint16/float input (float in [0, 255] rescaled).
+
+    A float32 grey input in [0, 1] is returned as is (not copied).
+    """
     a = np.asarray(img)
-    if a.dtype == np.uint8:
-        a = a.astype(np.float32) / 255
-    elif a.dtype == np.uint16:
-        a = a.astype(np.float32) / 65535
+    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] < 3):
+        raise InputError(f"images must be (H, W) or (H, W, 3), got shape {a.shape}")
+    if a.dtype == np.uint8 or a.dtype == np.uint16:
+        scale = 1.0 / np.iinfo(a.dtype).max
     else:
-        a = a.astype(np.float32)
-        if a.size and a.max() > 1.5:
-            a = a / 255
+        a = np.asarray(a, np.float32)
+        scale = 1.0 / 255 if a.size and a.max() > 1.5 else 1.0
     if a.ndim == 3:
-        a = a[..., :3] @ np.array([0.2989, 0.5870, 0.1140], np.float32)
-    if a.ndim != 2:
-        raise InputError(f"images must be (H, W) or (H, W, 3), got shape {np.asarray(img).shape}")
-    return np.ascontiguousarray(a, np.float32)
+        return _luma(a, scale)
+    if a.dtype == np.float32 and scale == 1.0:
+        return np.ascontiguousarray(a)
+    return np.ascontiguousarray(a * np.float32(scale), np.float32)
 
 
 def dob_prefilter(gray: np.ndarray, small: int = 1, large: int = 4) -> np.ndarray:
@@ -217,40 +249,77 @@ def dob_prefilter(gray: np.ndarray, small: int = 1, large: int = 4) -> np.ndarra
     return out
 
 
+#: largest value of each cost (the cost of a match outside the right image)
+#: (rank: that of the default 5x5 window)
+COST_MAX = {"ad": 1.0, "sd": 1.0, "bt": 1.0, "census": 48.0, "rank": 25.0, "zncc": 2.0, "ad-census": 2.0}
+
+
+def _adcensus_luts(unit: float, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """Lookup tables of ``rho(census, 30)`` (by Hamming distance) and ``rho(ad, 10)`` (by quarter grey level)."""
+    lut_c = unit * (1 - np.exp(-np.arange(65) / 30.0))
+    # grey levels in quarter steps of 1/255: the LUT keeps the weighted grey's fractions
+    lut_a = unit * (1 - np.exp(-np.arange(1021) / 40.0))
+    if np.dtype(dtype).kind == "u":
+        lut_c, lut_a = np.round(lut_c), np.round(lut_a)
+    return lut_c.astype(dtype), lut_a.astype(dtype)
+
+
+def _fill(L: np.ndarray, R: np.ndarray, cost: str, window: int, out: np.ndarray, unit: float) -> None:
+    """Cost volume of grey images into ``out`` (float32 in cost units, or uint8 in ``1 / unit`` steps)."""
+    D = out.shape[2]
+    if cost == "census":
+        _volume_census(census_transform(L, 3, 3), census_transform(R, 3, 3), D, out.dtype.type(48), out)
+    elif cost == "ad-census":
+        lut_c, lut_a = _adcensus_luts(unit, out.dtype)
+        L8 = np.round(L * 1020).astype(np.int32)
+        R8 = np.round(R * 1020).astype(np.int32)
+        cl, cr = census_transform(L, 3, 4), census_transform(R, 3, 4)
+        _volume_adcensus(cl, cr, L8, R8, D, lut_c, lut_a, lut_c[62] + lut_a[1020], out)
+    elif out.dtype != np.float32:
+        f = np.empty(out.shape, np.float32)
+        _fill(L, R, cost, window, f, 1.0)
+        np.multiply(f, unit, out=f)
+        np.rint(f, out=f)
+        out[...] = np.clip(f, 0, 255)
+    elif cost in ("ad", "sd", "bt"):
+        _volume_pixelwise(L, R, D, ("ad", "sd", "bt").index(cost), np.float32(1.0), out)
+    elif cost == "rank":
+        r = window // 2
+        rl, rr = rank_transform(L, r), rank_transform(R, r)
+        _volume_pixelwise(rl, rr, D, 0, np.float32((2 * r + 1) ** 2), out)
+    else:
+        _volume_zncc(L, R, D, window // 2, out)
+
+
+def _check_cost(cost: str) -> None:
+    if cost not in COSTS:
+        raise InputError(f"unknown cost {cost!r}; choose one of {', '.join(COSTS)}")
+
+
 def cost_volume(
     left: np.ndarray, right: np.ndarray, max_disp: int, cost: str = "ad-census", *, window: int = 5
 ) -> np.ndarray:
     """Matching cost volume (H, W, max_disp) float32 of a rectified pair of grey images in [0, 1]."""
-    if cost not in COSTS:
-        raise InputError(f"unknown cost {cost!r}; choose one of {', '.join(COSTS)}")
+    _check_cost(cost)
     L, R = to_gray(left), to_gray(right)
-    H, W = L.shape
-    out = np.empty((H, W, max_disp), np.float32)
-    if cost in ("ad", "sd", "bt"):
-        _volume_pixelwise(L, R, max_disp, ("ad", "sd", "bt").index(cost), np.float32(1.0), out)
-    elif cost == "census":
-        _volume_census(census_transform(L, 3, 3), census_transform(R, 3, 3), max_disp, np.float32(48), out)
-    elif cost == "rank":
-        r = window // 2
-        rl, rr = rank_transform(L, r), rank_transform(R, r)
-        _volume_pixelwise(rl, rr, max_disp, 0, np.float32((2 * r + 1) ** 2), out)
-    elif cost == "zncc":
-        _volume_zncc(L, R, max_disp, window // 2, out)
-    else:
-        lut_c = (1 - np.exp(-np.arange(65) / 30.0)).astype(np.float32)
-        # grey levels in quarter steps of 1/255: the LUT keeps the weighted grey's fractions
-        lut_a = (1 - np.exp(-np.arange(1021) / 40.0)).astype(np.float32)
-        L8 = np.round(L * 1020).astype(np.int32)
-        R8 = np.round(R * 1020).astype(np.int32)
-        _volume_adcensus(
-            census_transform(L, 3, 4),
-            census_transform(R, 3, 4),
-            L8,
-            R8,
-            max_disp,
-            lut_c,
-            lut_a,
-            np.float32(lut_c[62] + lut_a[1020]),
-            out,
-        )
+    out = np.empty((*L.shape, max_disp), np.float32)
+    _fill(L, R, cost, window, out, 1.0)
     return out
+
+
+def quantized_cost_volume(
+    left: np.ndarray, right: np.ndarray, max_disp: int, cost: str = "ad-census", *, window: int = 5
+) -> tuple[np.ndarray, float]:
+    """Cost volume (H, W, max_disp) as uint8, and the number of steps per cost unit.
+
+    The compact form the matchers aggregate in 16-bit integers (a quarter of the float volume's
+    memory, twice the SIMD lanes): the largest cost maps to 254 (census: its Hamming distance as is),
+    so a step is under 0.4 % of the cost range.
+    """
+    _check_cost(cost)
+    L, R = to_gray(left), to_gray(right)
+    out = np.empty((*L.shape, max_disp), np.uint8)
+    cmax = float((window // 2 * 2 + 1) ** 2) if cost == "rank" else COST_MAX[cost]
+    unit = 1.0 if cost == "census" else 254.0 / cmax
+    _fill(L, R, cost, window, out, unit)
+    return out, unit

@@ -12,18 +12,17 @@ import numpy as np
 
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
-from .aggregate import box_volume
-from .cost import COSTS, cost_volume, dob_prefilter, to_gray
+from .aggregate import box_volume_into
+from .block import block_match, block_match_census
+from .cost import COSTS, census_transform, dob_prefilter, quantized_cost_volume, to_gray
 from .dp import scanline_dp
-from .refine import fill_background, lr_check, median3, remove_speckles, wta, wta_right
-from .sgm import sgm_aggregate
+from .refine import fill_background, lr_check, median3, remove_speckles, wta_sum
+from .sgm import path_directions, sgm_aggregate
 
 METHODS = ("bm", "dp", "sgm")
 DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census"}
-
-
-def _box_volume(C: np.ndarray, radius: int) -> np.ndarray:
-    return box_volume(np.ascontiguousarray(C, np.float32), int(radius))
+#: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
+COST_SCALE = {"ad-census": 1.0, "census": 24.0, "ad": 0.1, "bt": 0.1, "sd": 0.02, "rank": 6.0, "zncc": 0.5}
 
 
 def match(
@@ -61,7 +60,7 @@ def match(
     cost : str, optional
         One of :data:`mvrecon.stereo.cost.COSTS` (default: census for bm, ad-census for dp and sgm).
     window : int, optional
-        Aggregation window side (bm default 9; sgm and dp pre-aggregate over 3).
+        Aggregation window side, odd, at most 15 (bm default 9; sgm and dp pre-aggregate over 3).
     P1, P2 : float, optional
         SGM penalties for disparity changes of one and of more than one (default 0.6 and 3.0 of
         the ad-census scale, scaled for other costs); P2 drops across intensity edges.
@@ -105,47 +104,61 @@ def match(
         raise InputError(f"max_disp must be a positive integer (got {max_disp!r})")
     if max_disp >= W:
         raise InputError(f"max_disp {max_disp} is not smaller than the image width {W}")
-    if paths not in (8, 16):
-        raise InputError(f"paths must be 8 or 16 (got {paths})")
+    path_directions(paths)  # checks paths
     cost = cost or DEFAULT_COST[method]
     if cost not in COSTS:
         raise InputError(f"unknown cost {cost!r}; choose one of {', '.join(COSTS)}")
+    win = (9 if method == "bm" else 3) if window is None else int(window)
+    if win < 1 or win % 2 == 0 or win > 15:
+        raise InputError(f"window must be odd and at most 15 (got {win})")
+    voxels = H * W * int(max_disp)
+    # uint8 costs (+ float32 while quantising the float costs), uint16 window sums, two uint16 SGM passes
+    # (census block matching needs no volume: its rows are computed in the matcher)
+    per_voxel = 1 + (0 if cost in ("census", "ad-census") else 4) + {"bm": 0, "dp": 4, "sgm": 8}[method]
+    if method == "bm" and cost == "census":
+        per_voxel = 0
     check_memory(
-        3 * array_bytes((H, W, int(max_disp)), np.float32),
+        per_voxel * array_bytes((voxels,), np.uint8),
         f"stereo cost volume {W}x{H}x{max_disp}",
         "lower --max-disp or process smaller images",
     )
-    C = cost_volume(L, R, int(max_disp), cost)
-    scale = {"ad-census": 1.0, "census": 24.0, "ad": 0.1, "bt": 0.1, "sd": 0.02, "rank": 6.0, "zncc": 0.5}[cost]
-    if method == "bm":
-        win = 9 if window is None else int(window)
-        if win < 1 or win % 2 == 0:
-            raise InputError(f"window must be odd (got {win})")
-        S = _box_volume(C, win // 2)
+    if method == "bm" and cost == "census":
+        cl, cr = census_transform(L, 3, 3), census_transform(R, 3, 3)
+        dl, dr = block_match_census(cl, cr, int(max_disp), win // 2, uniqueness)
+    elif method == "bm":
+        C8, _ = quantized_cost_volume(L, R, int(max_disp), cost)
+        dl, dr = block_match(C8, win // 2, uniqueness)
     else:
-        win = 3 if window is None else int(window)
-        S = _box_volume(C, win // 2) / float(win * win) if win > 1 else C
+        C8, unit = quantized_cost_volume(L, R, int(max_disp), cost)
+        C = box_volume_into(C8, win // 2, np.empty(C8.shape, np.uint16)) if win > 1 else C8.astype(np.uint16)
+        del C8
+        step = unit * win * win  # integer steps per cost unit of the window mean
+        scale = COST_SCALE[cost] * step
         if method == "sgm":
-            p1 = 0.6 * scale if P1 is None else float(P1)
-            p2 = 3.0 * scale if P2 is None else float(P2)
-            S = sgm_aggregate(
-                np.ascontiguousarray(S, np.float32), L, np.float32(p1), np.float32(p2), np.float32(0.05), paths
-            )
-    if method == "dp":
-        d_int = scanline_dp(np.ascontiguousarray(S, np.float32), np.float32(occlusion * scale))
-        disp = d_int.astype(np.float32)
-        # sub-pixel: parabola through the aggregated costs around the DP disparity
-        idx = np.clip(d_int, 1, max_disp - 2)
-        yy, xx = np.mgrid[0:H, 0:W]
-        c0, c1, c2 = S[yy, xx, idx - 1], S[yy, xx, idx], S[yy, xx, idx + 1]
-        den = c0 - 2 * c1 + c2
-        off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0)
-        inner = (d_int > 0) & (d_int < max_disp - 1)
-        disp = np.where(inner, idx + off, disp).astype(np.float32)
-        dl = disp
-    else:
-        dl = wta(S, np.float32(uniqueness), True)
-    dr = wta_right(S, True)
+            p1 = round((0.6 * scale) if P1 is None else float(P1) * step)
+            p2 = round((3.0 * scale) if P2 is None else float(P2) * step)
+            # halve the costs until the 16-bit path sums cannot overflow (only for large windows or P2)
+            shift = 0
+            n_down = len(path_directions(paths)[0])
+            while n_down * (((int(254 * win * win)) >> shift) + (p2 >> shift)) >= 2**16:
+                shift += 1
+            if shift:
+                C >>= shift
+                p1, p2 = p1 >> shift, p2 >> shift
+            S = sgm_aggregate(C, L, p1, p2, 0.05, paths)
+            dl, dr = wta_sum(S, np.float32(uniqueness), True)
+        else:
+            d_int = scanline_dp(C, np.float32(occlusion * scale))
+            disp = d_int.astype(np.float32)
+            # sub-pixel: parabola through the window costs around the DP disparity
+            idx = np.clip(d_int, 1, max_disp - 2)
+            yy, xx = np.mgrid[0:H, 0:W]
+            c0, c1, c2 = (C[yy, xx, idx + k].astype(np.float32) for k in (-1, 0, 1))
+            den = c0 - 2 * c1 + c2
+            off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0)
+            inner = (d_int > 0) & (d_int < max_disp - 1)
+            dl = np.where(inner, idx + off, disp).astype(np.float32)
+            dr = wta_sum(C[None], np.float32(1.0), True)[1]
     if lr_tol > 0:
         dl = lr_check(dl, dr, np.float32(lr_tol))
     if speckle_size > 0:

@@ -8,70 +8,78 @@ from numba import njit, prange
 from scipy.ndimage import median_filter
 
 
-@njit(cache=True, parallel=True)
-def wta(S, uniqueness, subpixel):
-    """Left disparity (H, W) float32 from costs (H, W, D); inf where the minimum is not unique enough.
+@njit(cache=True, inline="always")
+def _parabola(c0, c1, c2):
+    """Sub-pixel offset in [-0.5, 0.5] of the minimum of the parabola through three costs."""
+    den = c0 - 2.0 * c1 + c2
+    return min(max(0.5 * (c0 - c2) / den, -0.5), 0.5) if den > 0 else 0.0
 
-    ``uniqueness`` u rejects pixels whose best cost exceeds ``u`` times the best cost at a
-    disparity more than one away (u = 1 disables the test).
+
+@njit(cache=True)
+def wta_row(row, uniqueness, subpixel, dl, dr):
+    """Winner-take-all over one row of integer aggregated costs ``row`` (W, D), both ways.
+
+    ``dl[x]``: the left pixel's best disparity, ``inf`` when its cost exceeds ``uniqueness`` times
+    the best at a disparity more than one away (``uniqueness`` >= 1 disables the test).
+    ``dr[x]``: the right pixel's, whose candidates are the left pixels ``x + d``. With
+    ``subpixel`` a parabola through the costs at ``d - 1, d, d + 1`` refines both. Ties go to the
+    smaller disparity. The minima are taken over int32 keys ``cost * D + d``, so that the search
+    for the minimum and its disparity is one vectorised reduction: costs times D must stay
+    below 2^31 (the matchers' sums of 16-bit costs do for D < 16384).
     """
-    H, W, D = S.shape
-    out = np.empty((H, W), np.float32)
-    for y in prange(H):
-        for x in range(W):
-            b = 0
-            cb = S[y, x, 0]
-            for d in range(1, D):
-                if S[y, x, d] < cb:
-                    cb = S[y, x, d]
-                    b = d
-            if uniqueness < 1.0:
-                c2 = np.inf
-                for d in range(D):
-                    if abs(d - b) > 1 and S[y, x, d] < c2:
-                        c2 = S[y, x, d]
-                if cb > uniqueness * c2:
-                    out[y, x] = np.inf
-                    continue
-            v = float(b)
-            if subpixel and 0 < b < D - 1:
-                c0 = S[y, x, b - 1]
-                c2 = S[y, x, b + 1]
-                den = c0 - 2 * cb + c2
-                if den > 0:
-                    v += min(max(0.5 * (c0 - c2) / den, -0.5), 0.5)
-            out[y, x] = v
-    return out
+    W, D = row.shape
+    Dk = np.int32(D)
+    big = np.int32(2**31 - 1)
+    # rbest[x - d + D - 1]: best key of the right pixel x - d, which sees the left pixel x at disparity d
+    # (offset so that the loop over d walks it forwards)
+    rbest = np.full(W + D, big, np.int32)
+    for x in range(W):
+        best = big
+        for q in range(D):
+            d = D - 1 - q
+            k = np.int32(np.int32(row[x, d]) * Dk + d)
+            best = min(best, k)
+            rbest[x + q] = min(rbest[x + q], k)
+        b = best % Dk
+        cb = best // Dk
+        if uniqueness < 1.0:
+            c2 = big
+            for d in range(D):
+                c2 = min(c2, np.int32(row[x, d]) if abs(d - b) > 1 else big)
+            if cb > uniqueness * c2:
+                dl[x] = np.inf
+                continue
+        v = float(b)
+        if subpixel and 0 < b < D - 1:
+            v += _parabola(float(row[x, b - 1]), float(cb), float(row[x, b + 1]))
+        dl[x] = v
+    for x in range(W):
+        k = rbest[x + D - 1]
+        b = k % Dk
+        v = float(b)
+        if subpixel and 0 < b < D - 1 and x + b + 1 < W:
+            v += _parabola(float(row[x + b - 1, b - 1]), float(k // Dk), float(row[x + b + 1, b + 1]))
+        dr[x] = v
 
 
 @njit(cache=True, parallel=True)
-def wta_right(S, subpixel):
-    """Right-image disparity from the left cost volume: right pixel x matches left x + d."""
-    H, W, D = S.shape
-    out = np.empty((H, W), np.float32)
+def wta_sum(S, uniqueness, subpixel):
+    """Left and right disparities (H, W) float32 from the sum over the first axis of ``S`` (n, H, W, D).
+
+    ``S`` holds integer costs (e.g. the two SGM passes, uint16); the parts are added per row in
+    int32, so the summed volume is never stored. See :func:`wta_row`.
+    """
+    n, H, W, D = S.shape
+    dl = np.empty((H, W), np.float32)
+    dr = np.empty((H, W), np.float32)
     for y in prange(H):
-        for x in range(W):
-            b = -1
-            cb = np.inf
-            for d in range(D):
-                xl = x + d
-                if xl >= W:
-                    break
-                if S[y, xl, d] < cb:
-                    cb = S[y, xl, d]
-                    b = d
-            if b < 0:
-                out[y, x] = np.inf
-                continue
-            v = float(b)
-            if subpixel and 0 < b < D - 1 and x + b + 1 < W:
-                c0 = S[y, x + b - 1, b - 1]
-                c2 = S[y, x + b + 1, b + 1]
-                den = c0 - 2 * cb + c2
-                if den > 0:
-                    v += min(max(0.5 * (c0 - c2) / den, -0.5), 0.5)
-            out[y, x] = v
-    return out
+        row = np.zeros((W, D), np.int32)
+        for k in range(n):
+            for x in range(W):
+                for d in range(D):
+                    row[x, d] += S[k, y, x, d]
+        wta_row(row, uniqueness, subpixel, dl[y], dr[y])
+    return dl, dr
 
 
 @njit(cache=True, parallel=True)

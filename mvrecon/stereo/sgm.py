@@ -3,7 +3,14 @@
 Along each path ``r`` the cost ``L_r(p, d) = C(p, d) + min(L_r(p-r, d), L_r(p-r, d +- 1) + P1,
 min_k L_r(p-r, k) + P2) - min_k L_r(p-r, k)`` penalises small disparity changes by ``P1`` and jumps
 by ``P2``; ``P2`` is lowered across intensity edges (``P2 / (1 + |I(p) - I(p-r)| / edge)``, at least
-``P1``), where depth discontinuities are likely. The aggregated cost is the sum over paths.
+``P1``), where depth discontinuities are likely.
+
+Costs and path costs are unsigned 16-bit integers, as in Hirschmüller's implementation: every
+``L_r`` is at most ``max C + P2``, so the sums fit when ``paths / 2 * (max C + P2) < 2^16``
+(:func:`sgm_aggregate` checks). The paths run in two passes: one down the image (left to right)
+for the paths that come from above or from the left, one up the image for the others, each pass
+keeping only the last three rows of its path costs; the two passes run in parallel and
+return their partial sums.
 """
 
 from __future__ import annotations
@@ -11,77 +18,127 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..errors import InputError
+
+_DOWN8 = [(0, 1), (1, 1), (1, 0), (1, -1)]
+_DOWN16 = _DOWN8 + [(1, 2), (2, 1), (2, -1), (1, -2)]
+
+
+def path_directions(paths: int) -> tuple[np.ndarray, np.ndarray]:
+    """(dy, dx) steps of the paths of the downward and the upward pass, each (paths / 2, 2) int64."""
+    if paths not in (8, 16):
+        raise InputError(f"paths must be 8 or 16 (got {paths})")
+    down = np.array(_DOWN8 if paths == 8 else _DOWN16, np.int64)
+    return down, -down
+
 
 @njit(cache=True, inline="always")
-def _step(c, lp, minp, p1, p2, out):
+def _path_step(c, prev, mprev, p1, p2, cur):
+    """One step of a path: ``cur = c + min(prev, prev(d +- 1) + p1, mprev + p2) - mprev``; returns min(cur).
+
+    The casts keep the arithmetic in the array's 16-bit type, so the loop over d vectorises at full
+    width. Needs ``D >= 2``.
+    """
+    T = c.dtype.type
     D = c.shape[0]
-    best = np.inf
-    for d in range(D):
-        v = lp[d]
-        if d > 0:
-            v = min(v, lp[d - 1] + p1)
-        if d < D - 1:
-            v = min(v, lp[d + 1] + p1)
-        v = min(v, minp + p2)
-        v = c[d] + v - minp
-        out[d] = v
-        if v < best:
-            best = v
-    return best
+    lo = T(mprev + p2)
+    v = min(min(prev[0], T(prev[1] + p1)), lo)
+    v = T(T(c[0] + v) - mprev)
+    cur[0] = v
+    best = v
+    for d in range(1, D - 1):
+        v = min(min(prev[d], lo), T(min(prev[d - 1], prev[d + 1]) + p1))
+        v = T(T(c[d] + v) - mprev)
+        cur[d] = v
+        best = min(best, v)
+    v = min(min(prev[D - 1], T(prev[D - 2] + p1)), lo)
+    v = T(T(c[D - 1] + v) - mprev)
+    cur[D - 1] = v
+    return min(best, v)
+
+
+@njit(cache=True)
+def _sgm_pass(C, guide, P1, p2_lut, dirs, down, S):
+    """Sum into ``S`` (H, W, D) of the path costs along ``dirs``; rows top-down (``down``) or bottom-up."""
+    H, W, D = C.shape
+    K = dirs.shape[0]
+    T = C.dtype.type
+    p1 = T(P1)
+    # path costs of the last three rows (steps are at most two rows long), and their minima
+    buf = np.zeros((K, 3, W, D), C.dtype)
+    mbuf = np.zeros((K, 3, W), C.dtype)
+    for i in range(H):
+        y = i if down else H - 1 - i
+        s = y % 3
+        for j in range(W):
+            x = j if down else W - 1 - j
+            c = C[y, x]
+            acc = S[y, x]
+            for d in range(D):
+                acc[d] = 0
+            for k in range(K):
+                yp = y - dirs[k, 0]
+                xp = x - dirs[k, 1]
+                cur = buf[k, s, x]
+                if yp < 0 or yp >= H or xp < 0 or xp >= W:
+                    m = c[0]
+                    for d in range(D):
+                        cur[d] = c[d]
+                        m = min(m, c[d])
+                    mbuf[k, s, x] = m
+                else:
+                    sp = yp % 3
+                    p2 = p2_lut[abs(guide[y, x] - guide[yp, xp])]
+                    mbuf[k, s, x] = _path_step(c, buf[k, sp, xp], mbuf[k, sp, xp], p1, p2, cur)
+                for d in range(D):
+                    acc[d] = T(acc[d] + cur[d])
 
 
 @njit(cache=True, parallel=True)
-def sgm_aggregate(C, guide, P1, P2, edge, paths):
-    """Sum over ``paths`` (8 or 16) of the SGM path costs of ``C`` (H, W, D); ``guide`` (H, W) in [0, 1]."""
-    H, W, D = C.shape
-    S = np.zeros((H, W, D), np.float32)
-    # horizontal paths: rows are independent
-    for y in prange(H):
-        lp = np.empty(D, np.float32)
-        lc = np.empty(D, np.float32)
-        for direction in (1, -1):
-            x0 = 0 if direction > 0 else W - 1
-            for d in range(D):
-                lp[d] = C[y, x0, d]
-                S[y, x0, d] += lp[d]
-            minp = lp.min()
-            for i in range(1, W):
-                x = i if direction > 0 else W - 1 - i
-                g = abs(guide[y, x] - guide[y, x - direction])
-                p2 = max(P2 / (1.0 + g / edge), P1)
-                minp = _step(C[y, x], lp, minp, P1, p2, lc)
-                for d in range(D):
-                    S[y, x, d] += lc[d]
-                    lp[d] = lc[d]
-    # paths with a vertical component: row after row, pixels of a row in parallel
-    dirs = [(1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)]
-    if paths == 16:
-        dirs += [(1, 2), (1, -2), (-1, 2), (-1, -2), (2, 1), (2, -1), (-2, 1), (-2, -1)]
-    for dy, dx in dirs:
-        # rows processed in order; a path step of dy rows keeps dy previous rows
-        ady = abs(dy)
-        Lbuf = np.zeros((ady + 1, W, D), np.float32)
-        mbuf = np.zeros((ady + 1, W), np.float32)
-        for i in range(H):
-            y = i if dy > 0 else H - 1 - i
-            cur = i % (ady + 1)
-            prv = (i - ady) % (ady + 1)
-            yp = y - dy
-            for x in prange(W):
-                xp = x - dx
-                if i < ady or xp < 0 or xp >= W or yp < 0 or yp >= H:
-                    m = np.inf
-                    for d in range(D):
-                        v = C[y, x, d]
-                        Lbuf[cur, x, d] = v
-                        S[y, x, d] += v
-                        m = min(m, v)
-                    mbuf[cur, x] = m
-                    continue
-                g = abs(guide[y, x] - guide[yp, xp])
-                p2 = max(P2 / (1.0 + g / edge), P1)
-                m = _step(C[y, x], Lbuf[prv, xp], mbuf[prv, xp], P1, p2, Lbuf[cur, x])
-                mbuf[cur, x] = m
-                for d in range(D):
-                    S[y, x, d] += Lbuf[cur, x, d]
+def _sgm_two_passes(C, guide, P1, p2_lut, down_dirs, up_dirs, S):
+    for p in prange(2):
+        _sgm_pass(C, guide, P1, p2_lut, down_dirs if p == 0 else up_dirs, p == 0, S[p])
     return S
+
+
+def p2_table(P1: int, P2: int, edge: float) -> np.ndarray:
+    """``P2`` by absolute grey difference 0..255 (8-bit guide): ``max(P2 / (1 + g / (255 edge)), P1)``."""
+    g = np.arange(256, dtype=np.float64)
+    return np.maximum(np.round(P2 / (1.0 + g / (255.0 * edge))), P1).astype(np.uint16)
+
+
+def sgm_aggregate(C: np.ndarray, guide: np.ndarray, P1: int, P2: int, edge: float = 0.05, paths: int = 8) -> np.ndarray:
+    """SGM path costs of an integer cost volume, as the partial sums of the two passes.
+
+    Parameters
+    ----------
+    C : (H, W, D) uint16
+        Matching costs (e.g. window sums of :func:`mvrecon.stereo.cost.quantized_cost_volume`).
+    guide : (H, W) array
+        Grey image in [0, 1] (the left image) where ``P2`` adapts to the intensity steps.
+    P1, P2 : int
+        Penalties in the units of ``C``.
+    edge : float
+        Grey step (in [0, 1]) that halves ``P2``.
+    paths : {8, 16}
+
+    Returns
+    -------
+    (2, H, W, D) uint16: the sums over the downward and over the upward paths; the aggregated
+    cost is their sum (:func:`mvrecon.stereo.refine.wta_sum` adds them in 32 bits).
+    """
+    down, up = path_directions(paths)
+    if C.dtype != np.uint16 or C.ndim != 3:
+        raise InputError(f"SGM needs a (H, W, D) uint16 cost volume (got {C.dtype} {C.shape})")
+    P1, P2 = int(P1), max(int(P2), int(P1))
+    bound = len(down) * (int(C.max(initial=0)) + P2)
+    if P1 < 0 or bound >= 2**16:
+        raise InputError(
+            f"SGM penalties P1={P1}, P2={P2} overflow 16-bit path sums ({bound} >= 65536); lower P2 or the cost scale"
+        )
+    if C.shape[2] == 1:  # one disparity: every path cost is the matching cost
+        return np.stack([C * len(down), C * len(up)])
+    g8 = np.rint(np.clip(guide, 0, 1) * 255).astype(np.int32)
+    # allocated by numpy, which asks for transparent huge pages: fewer page faults than numba's malloc
+    S = np.empty((2, *C.shape), np.uint16)
+    return _sgm_two_passes(np.ascontiguousarray(C), g8, P1, p2_table(P1, P2, edge), down, up, S)
