@@ -7,11 +7,11 @@ from conftest import need_data
 from PIL import Image
 
 import mvrecon as mv
+from mvrecon.errors import InputError
 from mvrecon.evaluate.stereo import nonoccluded_mask, read_ground_truth, stereo_metrics
 from mvrecon.io.images import read_pfm, write_pfm
 from mvrecon.scenes import build_scene, random_dot_pair
 from mvrecon.stereo import depth_from_disparity, match, rectify, warp_image
-from mvrecon.errors import InputError
 from mvrecon.stereo.aggregate import box_volume_into
 from mvrecon.stereo.block import block_match, block_match_census
 from mvrecon.stereo.cost import COSTS, census_transform, cost_volume, quantized_cost_volume
