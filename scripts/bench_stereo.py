@@ -3,10 +3,12 @@
 
 Pairs: Middlebury 2003 teddy and cones (quarter size, 64 disparities, ground truth x4), the 2001 sets
 sawtooth / barn1 / bull (im2 / im6, ground truth x8), and scikit-image's Motorcycle (2014, quarter size).
-Every method's output is made dense the same way (mvrecon's background-favouring fill + 3x3 median),
-then scored: bad > 1 over non-occluded pixels (mask from the left ground truth by a z-buffer on x - d,
-as the official masks are not at hand) and over all pixels with ground truth. Times are medians of 5
-after a warm-up; the ratio is to OpenCV SGBM MODE_HH.
+Every method's output is made dense the same way, outside the timing (mvrecon's background-favouring
+fill + 3x3 median), then scored: bad > 1 over non-occluded pixels (mask from the left ground truth by a
+z-buffer on x - d, as the official masks are not at hand) and over all pixels with ground truth. Times
+are medians of 5 after a warm-up (grey or colour images in, disparities out); ratios: mvrecon sgm to
+OpenCV SGBM MODE_HH, mvrecon bm to OpenCV StereoBM (defaults) and to StereoBM with the same checks as
+mvrecon's bm (left-right, uniqueness, speckles).
 
     .venv/bin/python scripts/bench_stereo.py [--json out.json]      (needs the bench extra: opencv-python-headless)
 """
@@ -63,8 +65,14 @@ def opencv_methods(max_disp):
     import cv2
 
     nd = max_disp
-    bm = cv2.StereoBM_create(numDisparities=nd, blockSize=9)
-    out = {"OpenCV BM": ("gray", bm)}
+    out = {"OpenCV BM": ("gray", cv2.StereoBM_create(numDisparities=nd, blockSize=9))}
+    # the same checks as mvrecon's bm and as the SGBM runs below: left-right, uniqueness, speckles
+    checked = cv2.StereoBM_create(numDisparities=nd, blockSize=9)
+    checked.setDisp12MaxDiff(1)
+    checked.setUniquenessRatio(10)
+    checked.setSpeckleWindowSize(100)
+    checked.setSpeckleRange(2)
+    out["OpenCV BM checked"] = ("gray", checked)
     for label, mode in (("OpenCV SGBM", cv2.STEREO_SGBM_MODE_SGBM), ("OpenCV SGBM HH", cv2.STEREO_SGBM_MODE_HH)):
         out[label] = (
             "color",
@@ -126,19 +134,25 @@ def main(argv=None) -> int:
     for name, L, R, gt, nd in pairs(args.data):
         results = {}
         for method in ("bm", "dp", "sgm"):
-            t, d = timed(lambda m=method, a=L, b=R, n=nd: match(a, b, n, m, fill_holes=True), args.repeat)
+            t, d = timed(lambda m=method, a=L, b=R, n=nd: match(a, b, n, m), args.repeat)
             results[f"mvrecon {method}"] = (t, d)
         for label, (kind, matcher) in opencv_methods(nd).items():
             t, d = timed(lambda k=kind, m=matcher, a=L, b=R: run_opencv(k, m, a, b), args.repeat)
-            results[label] = (t, median3(fill_background(d)))
+            results[label] = (t, d)
         t_hh = results["OpenCV SGBM HH"][0]
         print(f"{name} ({L.shape[1]}x{L.shape[0]}, {nd} disparities; bad>1 nonocc / all; time; ratio to SGBM HH)")
         for label, (t, d) in results.items():
-            m = stereo_metrics(d, gt)
+            m = stereo_metrics(median3(fill_background(d)), gt)
             rows.append(dict(pair=name, method=label, time_s=t, ratio_to_sgbm_hh=t / t_hh, **m))
             print(
-                f"  {label:16s} {m['bad1_nonocc']:6.2f} % {m['bad1_all']:6.2f} %  {t * 1000:7.1f} ms  {t / t_hh:5.1f}x"
+                f"  {label:17s} {m['bad1_nonocc']:6.2f} % {m['bad1_all']:6.2f} %  {t * 1000:7.1f} ms  {t / t_hh:5.2f}x"
             )
+        t_bm = results["mvrecon bm"][0]
+        print(
+            f"  mvrecon bm / OpenCV BM {t_bm / results['OpenCV BM'][0]:.2f}x,"
+            f" / OpenCV BM checked {t_bm / results['OpenCV BM checked'][0]:.2f}x;"
+            f" mvrecon sgm / SGBM HH {results['mvrecon sgm'][0] / t_hh:.2f}x"
+        )
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -328,3 +328,15 @@ def test_difference_of_boxes_prefilter_cancels_a_brightness_change(dots):
     vis = nonoccluded_mask(gt)
     vis[:, :20] = False
     assert (np.abs(d - gt)[vis] <= 0.5).mean() > 0.95
+
+
+def test_median3_against_scipy():
+    from scipy.ndimage import median_filter
+
+    from mvrecon.stereo.refine import median3
+
+    rng = np.random.default_rng(6)
+    for shape in ((7, 9), (1, 5), (5, 1), (2, 2)):
+        a = rng.random(shape).astype(np.float32)
+        a[rng.random(shape) < 0.2] = np.inf
+        assert np.array_equal(median3(a), median_filter(a, size=3, mode="nearest")), shape

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
-from scipy.ndimage import median_filter
 
 
 @njit(cache=True, inline="always")
@@ -170,6 +169,45 @@ def fill_background(disp):
     return out
 
 
+@njit(cache=True, inline="always")
+def _sort2(a, b):
+    return min(a, b), max(a, b)
+
+
+@njit(cache=True, parallel=True)
+def _median3(a):
+    H, W = a.shape
+    out = np.empty((H, W), np.float32)
+    for y in prange(H):
+        y0, y2 = max(y - 1, 0), min(y + 1, H - 1)
+        for x in range(W):
+            x0, x2 = max(x - 1, 0), min(x + 1, W - 1)
+            p0, p1, p2 = a[y0, x0], a[y0, x], a[y0, x2]
+            p3, p4, p5 = a[y, x0], a[y, x], a[y, x2]
+            p6, p7, p8 = a[y2, x0], a[y2, x], a[y2, x2]
+            # Paeth's 19-exchange median-of-nine network
+            p1, p2 = _sort2(p1, p2)
+            p4, p5 = _sort2(p4, p5)
+            p7, p8 = _sort2(p7, p8)
+            p0, p1 = _sort2(p0, p1)
+            p3, p4 = _sort2(p3, p4)
+            p6, p7 = _sort2(p6, p7)
+            p1, p2 = _sort2(p1, p2)
+            p4, p5 = _sort2(p4, p5)
+            p7, p8 = _sort2(p7, p8)
+            p3 = max(p0, p3)
+            p5, p8 = _sort2(p5, p8)
+            p4, p7 = _sort2(p4, p7)
+            p6 = max(p3, p6)
+            p4 = max(p1, p4)
+            p2 = min(p2, p5)
+            p4 = min(p4, p7)
+            p4, p2 = _sort2(p4, p2)
+            p4 = max(p6, p4)
+            out[y, x] = min(p4, p2)
+    return out
+
+
 def median3(disp: np.ndarray) -> np.ndarray:
-    """3x3 median of a dense disparity map."""
-    return median_filter(disp, size=3, mode="nearest").astype(np.float32)
+    """3x3 median (borders replicated) of a dense disparity map, float32."""
+    return _median3(np.ascontiguousarray(disp, np.float32))
