@@ -158,17 +158,29 @@ def test_block_and_window_sums_against_numpy():
     assert np.array_equal(box_volume_into(C, r, np.empty(C.shape, np.uint16)), ref)
     dl, dr = block_match(C, r, 1.0, subpixel=False)
     assert np.array_equal(dl, np.argmin(ref, axis=2))
-    # right image: pixel x matches left x + d
-    Rc = np.full((13, 17, 5), np.iinfo(np.int64).max)
-    for d in range(5):
-        Rc[:, : 17 - d, d] = ref[:, d:, d]
-    assert np.array_equal(dr, np.argmin(Rc, axis=2))
+    # right image: each left winner claims the right pixel x - d, the cheapest claim wins
+    expect = np.full((13, 17), np.inf)
+    cost = np.full((13, 17), np.inf)
+    win = np.argmin(ref, axis=2)
+    for y in range(13):
+        for x in range(17):
+            t, c = x - win[y, x], ref[y, x, win[y, x]]
+            if t >= 0 and (c, win[y, x]) < (cost[y, t], expect[y, t]):
+                cost[y, t], expect[y, t] = c, win[y, x]
+    assert np.array_equal(dr, expect)
     # the census matcher without a volume equals block matching of the census volume
     L, R = rng.random((13, 40)).astype(np.float32), rng.random((13, 40)).astype(np.float32)
     cv, _ = quantized_cost_volume(L, R, 6, "census")
     a = block_match(cv, 2, 0.9)
     b = block_match_census(census_transform(L, 3, 3), census_transform(R, 3, 3), 6, 2, 0.9)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    # 16-bit sums: windows wider than 15 and non-uint16 parts are refused
+    with pytest.raises(InputError, match="16-bit"):
+        block_match(cv, 8, 0.9)
+    with pytest.raises(InputError, match="16-bit"):
+        box_volume_into(cv, 8, np.empty(cv.shape, np.uint16))
+    with pytest.raises(InputError, match="uint16"):
+        wta_sum(cv[None].astype(np.float32), 0.9)
 
 
 def test_rectification_makes_epipolar_lines_horizontal():

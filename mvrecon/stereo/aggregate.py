@@ -6,6 +6,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from ..errors import InputError
+
 
 @njit(cache=True)
 def box_sum(a, r, out, tmp):
@@ -49,34 +51,47 @@ def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def add_row(col, costs, sign):
-    """``col += sign * costs`` for (W, D) arrays: a row entering (+1) or leaving (-1) the window."""
+def add_row(col, costs):
+    """``col += costs`` for (W, D) arrays (a row entering the window), in ``col``'s type."""
+    T = col.dtype.type
     W, D = col.shape
     for x in range(W):
         for d in range(D):
-            col[x, d] += sign * costs[x, d]
+            col[x, d] = T(col[x, d] + costs[x, d])
+
+
+@njit(cache=True)
+def sub_row(col, costs):
+    """``col -= costs`` for (W, D) arrays (a row leaving the window), in ``col``'s type."""
+    T = col.dtype.type
+    W, D = col.shape
+    for x in range(W):
+        for d in range(D):
+            col[x, d] = T(col[x, d] - costs[x, d])
 
 
 @njit(cache=True)
 def row_window_sums(col, r, out):
     """Sums of the column sums ``col`` (W, D) over 2r+1 neighbours along the row (clipped), into ``out``.
 
-    A running sum: the column entering the window is added, the one leaving it subtracted.
+    A running sum in ``col``'s type: the column entering the window is added, the one leaving it
+    subtracted (unsigned wrap-around in between cancels).
     """
+    T = col.dtype.type
     W, D = col.shape
     s = np.zeros(D, col.dtype)
     for x in range(min(r, W - 1) + 1):
         for d in range(D):
-            s[d] += col[x, d]
+            s[d] = T(s[d] + col[x, d])
     for x in range(W):
         for d in range(D):
             out[x, d] = s[d]
         if x + r + 1 < W:
             for d in range(D):
-                s[d] += col[x + r + 1, d]
+                s[d] = T(s[d] + col[x + r + 1, d])
         if x - r >= 0:
             for d in range(D):
-                s[d] -= col[x - r, d]
+                s[d] = T(s[d] - col[x - r, d])
 
 
 @njit(cache=True)
@@ -85,7 +100,7 @@ def window_rows_init(C, r, y0, col):
     H = C.shape[0]
     col[:] = 0
     for yy in range(max(y0 - r, 0), min(y0 + r + 1, H)):
-        add_row(col, C[yy], 1)
+        add_row(col, C[yy])
 
 
 @njit(cache=True)
@@ -100,9 +115,9 @@ def window_row(C, r, y, y0, col, out):
     H = C.shape[0]
     if y > y0:
         if y + r < H:
-            add_row(col, C[y + r], 1)
+            add_row(col, C[y + r])
         if y - r - 1 >= 0:
-            add_row(col, C[y - r - 1], -1)
+            sub_row(col, C[y - r - 1])
     row_window_sums(col, r, out)
 
 
@@ -127,15 +142,10 @@ def strips_for(height: int) -> int:
 def box_volume_into(C: np.ndarray, r: int, out: np.ndarray) -> np.ndarray:
     """Window sums of a cost volume (H, W, D) over (2r+1)^2 windows, every d at once, into ``out``.
 
-    Row strips in parallel (:func:`window_row`); sums are kept in int32 for integer costs (float32
-    otherwise) and stored in ``out``'s dtype: uint16 for uint8 costs is exact while
-    ``255 (2r+1)^2 < 2^16`` (r <= 7).
+    Row strips in parallel (:func:`window_row`), sums kept in ``out``'s dtype: uint16 for uint8
+    costs is exact while ``255 (2r+1)^2 < 2^16`` (r <= 7).
     """
-    acc = np.zeros(1, np.float32 if C.dtype.kind == "f" else np.int32)
+    if out.dtype == np.uint16 and 255 * (2 * r + 1) ** 2 >= 2**16:
+        raise InputError(f"window radius {r} overflows 16-bit window sums (at most 7)")
+    acc = np.zeros(1, out.dtype)
     return _box_volume(np.ascontiguousarray(C), int(r), out, strips_for(C.shape[0]), acc)
-
-
-def box_volume(C: np.ndarray, r: int) -> np.ndarray:
-    """Window sums (float32) of a cost volume (H, W, D) over (2r+1)^2 windows."""
-    C = np.ascontiguousarray(C, np.float32)
-    return box_volume_into(C, r, np.empty_like(C))

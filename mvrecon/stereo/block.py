@@ -14,17 +14,21 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .aggregate import add_row, row_window_sums, strips_for, window_row, window_rows_init
+from ..errors import InputError
+from .aggregate import add_row, row_window_sums, strips_for, sub_row, window_row, window_rows_init
 from .cost import census_cost_row
 from .refine import wta_row
 
 
 def block_match(C: np.ndarray, r: int, uniqueness: float, subpixel: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Left and right disparities (H, W) float32 of (2r+1)^2 box sums of the integer costs ``C`` (H, W, D).
+    """Left and right disparities (H, W) float32 of (2r+1)^2 box sums of the uint8 costs ``C`` (H, W, D).
 
     Windows are clipped at the image borders (every disparity of a pixel sums the same pixels).
+    Sums are uint16 (exact for r <= 7).
     """
-    C = np.ascontiguousarray(C)
+    if 255 * (2 * r + 1) ** 2 >= 2**16:
+        raise InputError(f"window radius {r} overflows 16-bit window sums (at most 7)")
+    C = np.ascontiguousarray(C, np.uint8)
     return _block_match(C, int(r), np.float32(uniqueness), bool(subpixel), strips_for(C.shape[0]))
 
 
@@ -36,8 +40,8 @@ def _block_match(C, r, uniqueness, subpixel, n):
     for k in prange(n):
         y0 = k * H // n
         y1 = (k + 1) * H // n
-        col = np.zeros((W, D), np.int32)
-        row = np.empty((W, D), np.int32)
+        col = np.zeros((W, D), np.uint16)
+        row = np.empty((W, D), np.uint16)
         window_rows_init(C, r, y0, col)
         for y in range(y0, y1):
             window_row(C, r, y, y0, col, row)
@@ -68,19 +72,19 @@ def _block_match_census(cL, cR, D, r, uniqueness, subpixel, n):
         y0 = k * H // n
         y1 = (k + 1) * H // n
         ring = np.empty((m, W, D), np.uint8)
-        col = np.zeros((W, D), np.int32)
-        row = np.empty((W, D), np.int32)
+        col = np.zeros((W, D), np.uint16)
+        row = np.empty((W, D), np.uint16)
         for yy in range(max(y0 - r, 0), min(y0 + r + 1, H)):
             census_cost_row(cL[yy], cR[yy], invalid, ring[yy % m])
-            add_row(col, ring[yy % m], 1)
+            add_row(col, ring[yy % m])
         for y in range(y0, y1):
             if y > y0:
                 # the leaving row y - r - 1 and the entering row y + r share a ring slot
                 if y - r - 1 >= 0:
-                    add_row(col, ring[(y - r - 1) % m], -1)
+                    sub_row(col, ring[(y - r - 1) % m])
                 if y + r < H:
                     census_cost_row(cL[y + r], cR[y + r], invalid, ring[(y + r) % m])
-                    add_row(col, ring[(y + r) % m], 1)
+                    add_row(col, ring[(y + r) % m])
             row_window_sums(col, r, row)
             wta_row(row, uniqueness, subpixel, dl[y], dr[y])
     return dl, dr

@@ -137,10 +137,9 @@ def match(
         if method == "sgm":
             p1 = round((0.6 * scale) if P1 is None else float(P1) * step)
             p2 = round((3.0 * scale) if P2 is None else float(P2) * step)
-            # halve the costs until the 16-bit path sums cannot overflow (only for large windows or P2)
+            # halve the costs until the 16-bit sums over all paths cannot overflow (16 paths, large P2)
             shift = 0
-            n_down = len(path_directions(paths)[0])
-            while n_down * (((int(254 * win * win)) >> shift) + (p2 >> shift)) >= 2**16:
+            while paths * ((254 * win * win >> shift) + (p2 >> shift)) >= 2**16:
                 shift += 1
             if shift:
                 C >>= shift

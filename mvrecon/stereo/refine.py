@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..errors import InputError
+
 
 @njit(cache=True, inline="always")
 def _parabola(c0, c1, c2):
@@ -16,35 +18,39 @@ def _parabola(c0, c1, c2):
 
 @njit(cache=True)
 def wta_row(row, uniqueness, subpixel, dl, dr):
-    """Winner-take-all over one row of integer aggregated costs ``row`` (W, D), both ways.
+    """Winner-take-all over one row of aggregated uint16 costs ``row`` (W, D), both ways.
 
     ``dl[x]``: the left pixel's best disparity, ``inf`` when its cost exceeds ``uniqueness`` times
     the best at a disparity more than one away (``uniqueness`` >= 1 disables the test).
-    ``dr[x]``: the right pixel's, whose candidates are the left pixels ``x + d``. With
-    ``subpixel`` a parabola through the costs at ``d - 1, d, d + 1`` refines both. Ties go to the
-    smaller disparity. The minima are taken over int32 keys ``cost * D + d``, so that the search
-    for the minimum and its disparity is one vectorised reduction: costs times D must stay
-    below 2^31 (the matchers' sums of 16-bit costs do for D < 16384).
+    ``dr[x]``: the right pixel's disparity from the same costs: every left pixel's winner ``d``
+    claims the right pixel ``x - d`` and the cheapest claim wins (OpenCV's check; ``inf`` where no
+    left pixel lands, i.e. pixels occluded in the left view). With ``subpixel`` a parabola
+    through the costs at ``d - 1, d, d + 1`` refines both. Ties go to the smaller disparity.
+
+    The minimum, its disparity and the runner-up are three 16-bit reductions over d, which
+    vectorise at full width.
     """
     W, D = row.shape
-    Dk = np.int32(D)
-    big = np.int32(2**31 - 1)
-    # rbest[x - d + D - 1]: best key of the right pixel x - d, which sees the left pixel x at disparity d
-    # (offset so that the loop over d walks it forwards)
-    rbest = np.full(W + D, big, np.int32)
+    top = np.uint16(65535)
+    nd = np.uint16(D)
+    rcost = np.full(W, top, np.uint16)  # cheapest claim on each right pixel, and its disparity
+    rdisp = np.full(W, nd, np.uint16)
     for x in range(W):
-        best = big
-        for q in range(D):
-            d = D - 1 - q
-            k = np.int32(np.int32(row[x, d]) * Dk + d)
-            best = min(best, k)
-            rbest[x + q] = min(rbest[x + q], k)
-        b = best % Dk
-        cb = best // Dk
+        cb = row[x, 0]
+        for d in range(1, D):
+            cb = min(cb, row[x, d])
+        bu = nd
+        for d in range(D):
+            bu = min(bu, np.uint16(d) if row[x, d] == cb else nd)
+        b = np.int64(bu)
+        t = x - b
+        if t >= 0 and (cb < rcost[t] or (cb == rcost[t] and b < rdisp[t])):
+            rcost[t] = cb
+            rdisp[t] = b
         if uniqueness < 1.0:
-            c2 = big
+            c2 = top
             for d in range(D):
-                c2 = min(c2, np.int32(row[x, d]) if abs(d - b) > 1 else big)
+                c2 = min(c2, row[x, d] if abs(d - b) > 1 else top)
             if cb > uniqueness * c2:
                 dl[x] = np.inf
                 continue
@@ -53,32 +59,41 @@ def wta_row(row, uniqueness, subpixel, dl, dr):
             v += _parabola(float(row[x, b - 1]), float(cb), float(row[x, b + 1]))
         dl[x] = v
     for x in range(W):
-        k = rbest[x + D - 1]
-        b = k % Dk
+        b = np.int64(rdisp[x])
+        if b == D:
+            dr[x] = np.inf
+            continue
         v = float(b)
         if subpixel and 0 < b < D - 1 and x + b + 1 < W:
-            v += _parabola(float(row[x + b - 1, b - 1]), float(k // Dk), float(row[x + b + 1, b + 1]))
+            v += _parabola(float(row[x + b - 1, b - 1]), float(rcost[x]), float(row[x + b + 1, b + 1]))
         dr[x] = v
 
 
 @njit(cache=True, parallel=True)
-def wta_sum(S, uniqueness, subpixel):
-    """Left and right disparities (H, W) float32 from the sum over the first axis of ``S`` (n, H, W, D).
-
-    ``S`` holds integer costs (e.g. the two SGM passes, uint16); the parts are added per row in
-    int32, so the summed volume is never stored. See :func:`wta_row`.
-    """
+def _wta_sum(S, uniqueness, subpixel):
     n, H, W, D = S.shape
     dl = np.empty((H, W), np.float32)
     dr = np.empty((H, W), np.float32)
     for y in prange(H):
-        row = np.zeros((W, D), np.int32)
+        row = np.zeros((W, D), np.uint16)
         for k in range(n):
             for x in range(W):
                 for d in range(D):
-                    row[x, d] += S[k, y, x, d]
+                    row[x, d] = np.uint16(row[x, d] + S[k, y, x, d])
         wta_row(row, uniqueness, subpixel, dl[y], dr[y])
     return dl, dr
+
+
+def wta_sum(S: np.ndarray, uniqueness: float, subpixel: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right disparities (H, W) float32 from the sum over the first axis of ``S`` (n, H, W, D).
+
+    ``S`` holds uint16 costs whose sum over the parts stays below 2^16 (e.g. the two SGM passes,
+    see :func:`mvrecon.stereo.sgm.sgm_aggregate`); the parts are added per row, so the summed
+    volume is never stored. See :func:`wta_row`.
+    """
+    if S.dtype != np.uint16 or S.ndim != 4:
+        raise InputError(f"winner-take-all needs (n, H, W, D) uint16 costs (got {S.dtype} {S.shape})")
+    return _wta_sum(np.ascontiguousarray(S), np.float32(uniqueness), bool(subpixel))
 
 
 @njit(cache=True, parallel=True)

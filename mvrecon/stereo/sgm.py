@@ -6,7 +6,7 @@ by ``P2``; ``P2`` is lowered across intensity edges (``P2 / (1 + |I(p) - I(p-r)|
 ``P1``), where depth discontinuities are likely.
 
 Costs and path costs are unsigned 16-bit integers, as in Hirschmüller's implementation: every
-``L_r`` is at most ``max C + P2``, so the sums fit when ``paths / 2 * (max C + P2) < 2^16``
+``L_r`` is at most ``max C + P2``, so the sum over all paths fits when ``paths * (max C + P2) < 2^16``
 (:func:`sgm_aggregate` checks). The paths run in two passes: one down the image (left to right)
 for the paths that come from above or from the left, one up the image for the others, each pass
 keeping only the last three rows of its path costs; the two passes run in parallel and
@@ -125,16 +125,17 @@ def sgm_aggregate(C: np.ndarray, guide: np.ndarray, P1: int, P2: int, edge: floa
     Returns
     -------
     (2, H, W, D) uint16: the sums over the downward and over the upward paths; the aggregated
-    cost is their sum (:func:`mvrecon.stereo.refine.wta_sum` adds them in 32 bits).
+    cost is their sum, which also fits in 16 bits (:func:`mvrecon.stereo.refine.wta_sum` adds them).
     """
     down, up = path_directions(paths)
     if C.dtype != np.uint16 or C.ndim != 3:
         raise InputError(f"SGM needs a (H, W, D) uint16 cost volume (got {C.dtype} {C.shape})")
     P1, P2 = int(P1), max(int(P2), int(P1))
-    bound = len(down) * (int(C.max(initial=0)) + P2)
+    bound = paths * (int(C.max(initial=0)) + P2)
     if P1 < 0 or bound >= 2**16:
         raise InputError(
-            f"SGM penalties P1={P1}, P2={P2} overflow 16-bit path sums ({bound} >= 65536); lower P2 or the cost scale"
+            f"SGM costs and penalties (P1={P1}, P2={P2}) overflow 16-bit path sums ({bound} >= 65536);"
+            " lower P2 or the cost scale"
         )
     if C.shape[2] == 1:  # one disparity: every path cost is the matching cost
         return np.stack([C * len(down), C * len(up)])
