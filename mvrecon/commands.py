@@ -359,6 +359,18 @@ def read_calib(path: Path) -> dict:
     return {"K": K, "doffs": doffs, "baseline": baseline}
 
 
+def _match_options(args: argparse.Namespace) -> dict:
+    """Keyword arguments of :func:`mvrecon.stereo.match` from the ``stereo`` command's flags."""
+    return dict(
+        fill_holes=args.fill_holes,
+        cost=args.cost,
+        window=args.window,
+        paths=args.paths,
+        shiftable=args.shiftable,
+        curvature=args.curvature,
+    )
+
+
 def cmd_stereo(args) -> int:
     import numpy as np
 
@@ -386,7 +398,7 @@ def cmd_stereo(args) -> int:
             f"{right.shape[1]}x{right.shape[0]}; a rectified pair has equal sizes"
         )
     t = time.perf_counter()
-    disp = match(left, right, args.max_disp, args.method, fill_holes=args.fill_holes, cost=args.cost)
+    disp = match(left, right, args.max_disp, args.method, **_match_options(args))
     dt = time.perf_counter() - t
     write_pfm(out, disp, overwrite=args.overwrite)
     rgb, lo, hi = colormap(np.where(np.isfinite(disp), disp, np.nan), 0, args.max_disp)
@@ -432,7 +444,7 @@ def _stereo_pair(args, out: Path, png: Path) -> int:
     vb = ds.views[ds.view_index(int(b) if b.isdigit() else b)]
     L, R, rect = rectified_pair(va, vb)
     t = time.perf_counter()
-    disp = match(L, R, args.max_disp, args.method, fill_holes=args.fill_holes, cost=args.cost)
+    disp = match(L, R, args.max_disp, args.method, **_match_options(args))
     dt = time.perf_counter() - t
     write_pfm(out, disp, overwrite=args.overwrite)
     write_image(png, colormap(np.where(np.isfinite(disp), disp, np.nan), 0, args.max_disp)[0], overwrite=args.overwrite)
@@ -519,6 +531,12 @@ def add_stereo_commands(sub, common_args) -> None:
     s.add_argument("--method", choices=METHODS, default="sgm", help="bm, dp or sgm (default)")
     s.add_argument("--cost", choices=COSTS, help="matching cost (default per method)")
     s.add_argument("--fill-holes", action="store_true", help="dense output (background-favouring fill)")
+    s.add_argument("--window", type=positive_int, help="aggregation window side, odd, <= 15 (bm 9, dp/sgm 3)")
+    s.add_argument("--paths", type=int, choices=(8, 16), default=8, help="SGM paths (default 8)")
+    s.add_argument("--shiftable", action="store_true", help="shiftable windows (best window containing a pixel)")
+    s.add_argument(
+        "--curvature", type=float, default=0.0, help="reject flat cost minima below this share of the cost scale"
+    )
     s.add_argument("-o", "--output", type=Path, required=True, help="disparity PFM (inf = invalid)")
     s.add_argument("--calib", type=Path, help="Middlebury 2014 calib.txt (cam0, doffs, baseline)")
     s.add_argument("--depth", type=Path, help="also write depth (PFM) from --calib")

@@ -61,6 +61,16 @@ CASES = [
     ("stereo_disp0", ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "0", "-o", "{out}/d.pfm"], "must be positive"),
     ("stereo_wide", ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "64", "-o", "{out}/d.pfm"], "image width"),
     (
+        "stereo_window",
+        ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "--window", "16", "-o", "{out}/d.pfm"],
+        "at most 15",
+    ),
+    (
+        "stereo_curvature",
+        ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "--curvature", "-1", "-o", "{out}/d.pfm"],
+        "curvature",
+    ),
+    (
         "stereo_corrupt",
         ["stereo", "{d}/corrupt.png", "{d}/a.png", "--max-disp", "8", "-o", "{out}/d.pfm"],
         "corrupt.png",

@@ -352,3 +352,47 @@ def test_median3_against_scipy():
         a = rng.random(shape).astype(np.float32)
         a[rng.random(shape) < 0.2] = np.inf
         assert np.array_equal(median3(a), median_filter(a, size=3, mode="nearest")), shape
+
+
+def test_shiftable_windows_stop_foreground_fattening():
+    from scipy.ndimage import binary_dilation, minimum_filter
+
+    from mvrecon.stereo.aggregate import shiftable_windows
+
+    S = np.random.default_rng(7).integers(0, 999, (9, 12, 4)).astype(np.uint16)
+    assert np.array_equal(shiftable_windows(S, 2), minimum_filter(S, size=(5, 5, 1), mode="nearest"))
+    for seed in (3, 4):
+        left, right, gt, _, _ = random_dot_pair(seed=seed)
+        fg = gt > 8
+        near = binary_dilation(fg, iterations=4) & ~fg & nonoccluded_mask(gt)  # background beside the square
+        near[:, :20] = False
+        fattened = []
+        for shiftable in (False, True):
+            d = match(left, right, 20, "bm", cost="ad", shiftable=shiftable, lr_tol=0, uniqueness=1, speckle_size=0)
+            fattened.append((np.abs(d - gt.max()) < 1.5)[near].mean())
+            assert (np.abs(d - gt) <= 0.5)[nonoccluded_mask(gt)].mean() > 0.97
+        # centred 9x9 windows drag the square's disparity onto the background next to it
+        assert fattened[0] > 0.01 and fattened[1] < 0.2 * fattened[0], fattened
+
+
+def test_curvature_check_rejects_textureless_pixels():
+    rng = np.random.default_rng(8)
+    H, W, d = 60, 160, 6
+    scene = rng.random((H, W + d)).astype(np.float32)
+    scene[15:45, 40:120] = 0.5  # a flat patch: every disparity matches equally well
+    left, right = scene[:, :W], scene[:, d:]  # left x shows what right x - d shows
+    # left pixels whose windows (census + box: 7 px) see only the patch at every disparity
+    flat = np.zeros((H, W), bool)
+    flat[23:37, 58:104] = True
+    plain = match(left, right, 16, "bm", lr_tol=0, uniqueness=1, speckle_size=0)
+    checked = match(left, right, 16, "bm", lr_tol=0, uniqueness=1, speckle_size=0, curvature=0.05)
+    textured = np.ones((H, W), bool)
+    textured[7:53, 12:140] = False
+    textured[:, :20] = False
+    assert np.isfinite(plain[flat]).all()
+    assert (~np.isfinite(checked[flat])).mean() > 0.9
+    assert np.isfinite(checked[textured]).mean() > 0.95
+    assert (np.abs(checked - d) <= 0.5)[textured].mean() > 0.95
+    # SGM carries the surrounding disparity into the patch: its path costs have a sharp minimum there
+    sgm = match(left, right, 16, "sgm", lr_tol=0, uniqueness=1, speckle_size=0, curvature=0.05)
+    assert (np.abs(sgm - d) <= 0.5)[flat].mean() > 0.9

@@ -149,3 +149,38 @@ def box_volume_into(C: np.ndarray, r: int, out: np.ndarray) -> np.ndarray:
         raise InputError(f"window radius {r} overflows 16-bit window sums (at most 7)")
     acc = np.zeros(1, out.dtype)
     return _box_volume(np.ascontiguousarray(C), int(r), out, strips_for(C.shape[0]), acc)
+
+
+@njit(cache=True, parallel=True)
+def _min_filter_volume(S, r, tmp, out):
+    H, W, D = S.shape
+    for y in prange(H):
+        for x in range(W):
+            t = tmp[y, x]
+            t[:] = S[y, max(x - r, 0)]
+            for xx in range(max(x - r, 0) + 1, min(x + r, W - 1) + 1):
+                s = S[y, xx]
+                for d in range(D):
+                    t[d] = min(t[d], s[d])
+    for y in prange(H):
+        o = out[y]
+        o[:] = tmp[max(y - r, 0)]
+        for yy in range(max(y - r, 0) + 1, min(y + r, H - 1) + 1):
+            t = tmp[yy]
+            for x in range(W):
+                for d in range(D):
+                    o[x, d] = min(o[x, d], t[x, d])
+    return out
+
+
+def shiftable_windows(S: np.ndarray, r: int) -> np.ndarray:
+    """Shiftable windows: each pixel takes, per disparity, the best of the (2r+1)^2 windows that contain it.
+
+    ``S`` (H, W, D) holds window sums centred on each pixel (:func:`box_volume_into` with the same
+    ``r``); a separable minimum filter of the same size moves each window off the pixel where
+    that lowers the cost, so windows need not straddle a depth discontinuity (Bobick & Intille
+    1999; Scharstein & Szeliski 2002). Near the image borders the clipped windows sum fewer
+    pixels. Returns a new array of ``S``'s dtype.
+    """
+    S = np.ascontiguousarray(S)
+    return _min_filter_volume(S, int(r), np.empty_like(S), np.empty_like(S))

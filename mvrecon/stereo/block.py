@@ -20,7 +20,9 @@ from .cost import census_cost_row
 from .refine import wta_row
 
 
-def block_match(C: np.ndarray, r: int, uniqueness: float, subpixel: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def block_match(
+    C: np.ndarray, r: int, uniqueness: float, subpixel: bool = True, min_curv: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Left and right disparities (H, W) float32 of (2r+1)^2 box sums of the uint8 costs ``C`` (H, W, D).
 
     Windows are clipped at the image borders (every disparity of a pixel sums the same pixels).
@@ -29,11 +31,11 @@ def block_match(C: np.ndarray, r: int, uniqueness: float, subpixel: bool = True)
     if 255 * (2 * r + 1) ** 2 >= 2**16:
         raise InputError(f"window radius {r} overflows 16-bit window sums (at most 7)")
     C = np.ascontiguousarray(C, np.uint8)
-    return _block_match(C, int(r), np.float32(uniqueness), bool(subpixel), strips_for(C.shape[0]))
+    return _block_match(C, int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), strips_for(C.shape[0]))
 
 
 @njit(cache=True, parallel=True)
-def _block_match(C, r, uniqueness, subpixel, n):
+def _block_match(C, r, uniqueness, min_curv, subpixel, n):
     H, W, D = C.shape
     dl = np.empty((H, W), np.float32)
     dr = np.empty((H, W), np.float32)
@@ -45,12 +47,18 @@ def _block_match(C, r, uniqueness, subpixel, n):
         window_rows_init(C, r, y0, col)
         for y in range(y0, y1):
             window_row(C, r, y, y0, col, row)
-            wta_row(row, uniqueness, subpixel, dl[y], dr[y])
+            wta_row(row, uniqueness, min_curv, subpixel, dl[y], dr[y])
     return dl, dr
 
 
 def block_match_census(
-    cL: np.ndarray, cR: np.ndarray, max_disp: int, r: int, uniqueness: float, subpixel: bool = True
+    cL: np.ndarray,
+    cR: np.ndarray,
+    max_disp: int,
+    r: int,
+    uniqueness: float,
+    subpixel: bool = True,
+    min_curv: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`block_match` of census Hamming costs computed row by row from the signatures (H, W) uint64.
 
@@ -58,11 +66,13 @@ def block_match_census(
     row leaving the window is subtracted without being recomputed.
     """
     strips = min(cL.shape[0], 2 * numba.get_num_threads())  # each strip recomputes 2r rows
-    return _block_match_census(cL, cR, int(max_disp), int(r), np.float32(uniqueness), bool(subpixel), strips)
+    return _block_match_census(
+        cL, cR, int(max_disp), int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), strips
+    )
 
 
 @njit(cache=True, parallel=True)
-def _block_match_census(cL, cR, D, r, uniqueness, subpixel, n):
+def _block_match_census(cL, cR, D, r, uniqueness, min_curv, subpixel, n):
     H, W = cL.shape
     m = 2 * r + 1
     invalid = np.uint8(48)  # as in the census cost volume: every bit differs
@@ -86,5 +96,5 @@ def _block_match_census(cL, cR, D, r, uniqueness, subpixel, n):
                     census_cost_row(cL[y + r], cR[y + r], invalid, ring[(y + r) % m])
                     add_row(col, ring[(y + r) % m])
             row_window_sums(col, r, row)
-            wta_row(row, uniqueness, subpixel, dl[y], dr[y])
+            wta_row(row, uniqueness, min_curv, subpixel, dl[y], dr[y])
     return dl, dr

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
-from .aggregate import box_volume_into
+from .aggregate import box_volume_into, shiftable_windows
 from .block import block_match, block_match_census
 from .cost import COSTS, census_transform, dob_prefilter, quantized_cost_volume, to_gray
 from .dp import scanline_dp
@@ -42,6 +42,8 @@ def match(
     speckle_size: int = 100,
     occlusion: float = 0.5,
     prefilter: bool = False,
+    shiftable: bool = False,
+    curvature: float = 0.0,
     return_right: bool = False,
 ):
     """Disparity of the left image of a rectified pair.
@@ -76,6 +78,14 @@ def match(
     prefilter : bool
         Apply the difference-of-boxes band-pass to both images first (cancels brightness
         differences for the AD / SD / BT costs; census and rank do not need it).
+    shiftable : bool
+        Shiftable windows: each pixel takes the best window that contains it, not only the one
+        centred on it (:func:`mvrecon.stereo.aggregate.shiftable_windows`), which keeps windows
+        off depth discontinuities.
+    curvature : float
+        Peak-sharpness check (bm and sgm): reject pixels whose cost curve at the minimum,
+        ``c(d - 1) + c(d + 1) - 2 c(d)``, is below this fraction of a typical wrong-match cost
+        (the cost's scale); flat minima come from textureless regions. 0 disables.
 
     Returns
     -------
@@ -111,30 +121,40 @@ def match(
     win = (9 if method == "bm" else 3) if window is None else int(window)
     if win < 1 or win % 2 == 0 or win > 15:
         raise InputError(f"window must be odd and at most 15 (got {win})")
+    if curvature < 0:
+        raise InputError(f"curvature must be >= 0 (got {curvature})")
+    r = win // 2
     voxels = H * W * int(max_disp)
-    # uint8 costs (+ float32 while quantising the float costs), uint16 window sums, two uint16 SGM passes
-    # (census block matching needs no volume: its rows are computed in the matcher)
-    per_voxel = 1 + (0 if cost in ("census", "ad-census") else 4) + {"bm": 0, "dp": 4, "sgm": 8}[method]
-    if method == "bm" and cost == "census":
-        per_voxel = 0
+    # uint8 costs (+ float32 while quantising the float costs), uint16 window sums (+ the shifted
+    # windows), two uint16 SGM passes; census block matching needs no volume: the matcher makes its rows
+    streamed = method == "bm" and cost == "census" and not shiftable
+    per_voxel = 1 + (0 if cost in ("census", "ad-census") else 4) + {"bm": 2, "dp": 4, "sgm": 8}[method]
+    per_voxel = 0 if streamed else per_voxel + 4 * shiftable
     check_memory(
         per_voxel * array_bytes((voxels,), np.uint8),
         f"stereo cost volume {W}x{H}x{max_disp}",
         "lower --max-disp or process smaller images",
     )
-    if method == "bm" and cost == "census":
+    if streamed:
+        step = float(win * win)  # census: one step per differing bit
+        min_curv = curvature * COST_SCALE[cost] * step
         cl, cr = census_transform(L, 3, 3), census_transform(R, 3, 3)
-        dl, dr = block_match_census(cl, cr, int(max_disp), win // 2, uniqueness)
-    elif method == "bm":
-        C8, _ = quantized_cost_volume(L, R, int(max_disp), cost)
-        dl, dr = block_match(C8, win // 2, uniqueness)
+        dl, dr = block_match_census(cl, cr, int(max_disp), r, uniqueness, min_curv=min_curv)
+    elif method == "bm" and not shiftable:
+        C8, unit = quantized_cost_volume(L, R, int(max_disp), cost)
+        min_curv = curvature * COST_SCALE[cost] * unit * win * win
+        dl, dr = block_match(C8, r, uniqueness, min_curv=min_curv)
     else:
         C8, unit = quantized_cost_volume(L, R, int(max_disp), cost)
-        C = box_volume_into(C8, win // 2, np.empty(C8.shape, np.uint16)) if win > 1 else C8.astype(np.uint16)
+        C = box_volume_into(C8, r, np.empty(C8.shape, np.uint16)) if win > 1 else C8.astype(np.uint16)
         del C8
+        if shiftable and r > 0:
+            C = shiftable_windows(C, r)
         step = unit * win * win  # integer steps per cost unit of the window mean
         scale = COST_SCALE[cost] * step
-        if method == "sgm":
+        if method == "bm":
+            dl, dr = wta_sum(C[None], uniqueness, min_curv=curvature * scale)
+        elif method == "sgm":
             p1 = round((0.6 * scale) if P1 is None else float(P1) * step)
             p2 = round((3.0 * scale) if P2 is None else float(P2) * step)
             # halve the costs until the 16-bit sums over all paths cannot overflow (16 paths, large P2)
@@ -145,7 +165,8 @@ def match(
                 C >>= shift
                 p1, p2 = p1 >> shift, p2 >> shift
             S = sgm_aggregate(C, L, p1, p2, 0.05, paths)
-            dl, dr = wta_sum(S, np.float32(uniqueness), True)
+            # the aggregated cost sums one path cost per path, each of the matching cost's scale
+            dl, dr = wta_sum(S, uniqueness, min_curv=curvature * paths * scale / 2**shift)
         else:
             d_int = scanline_dp(C, np.float32(occlusion * scale))
             disp = d_int.astype(np.float32)
@@ -157,7 +178,7 @@ def match(
             off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0)
             inner = (d_int > 0) & (d_int < max_disp - 1)
             dl = np.where(inner, idx + off, disp).astype(np.float32)
-            dr = wta_sum(C[None], np.float32(1.0), True)[1]
+            dr = wta_sum(C[None], 1.0)[1]
     if lr_tol > 0:
         dl = lr_check(dl, dr, np.float32(lr_tol))
     if speckle_size > 0:

@@ -17,11 +17,13 @@ def _parabola(c0, c1, c2):
 
 
 @njit(cache=True)
-def wta_row(row, uniqueness, subpixel, dl, dr):
+def wta_row(row, uniqueness, min_curv, subpixel, dl, dr):
     """Winner-take-all over one row of aggregated uint16 costs ``row`` (W, D), both ways.
 
     ``dl[x]``: the left pixel's best disparity, ``inf`` when its cost exceeds ``uniqueness`` times
-    the best at a disparity more than one away (``uniqueness`` >= 1 disables the test).
+    the best at a disparity more than one away (``uniqueness`` >= 1 disables the test), or when
+    the cost curve is too flat at its minimum: ``c(d - 1) + c(d + 1) - 2 c(d) < min_curv`` (the
+    peak-sharpness check; at the ends of the range the one neighbour counts twice; 0 disables).
     ``dr[x]``: the right pixel's disparity from the same costs: every left pixel's winner ``d``
     claims the right pixel ``x - d`` and the cheapest claim wins (OpenCV's check; ``inf`` where no
     left pixel lands, i.e. pixels occluded in the left view). With ``subpixel`` a parabola
@@ -54,6 +56,12 @@ def wta_row(row, uniqueness, subpixel, dl, dr):
             if cb > uniqueness * c2:
                 dl[x] = np.inf
                 continue
+        if min_curv > 0 and D > 1:
+            lo = float(row[x, b - 1] if b > 0 else row[x, b + 1])
+            hi = float(row[x, b + 1] if b < D - 1 else row[x, b - 1])
+            if lo + hi - 2.0 * float(cb) < min_curv:
+                dl[x] = np.inf
+                continue
         v = float(b)
         if subpixel and 0 < b < D - 1:
             v += _parabola(float(row[x, b - 1]), float(cb), float(row[x, b + 1]))
@@ -70,7 +78,7 @@ def wta_row(row, uniqueness, subpixel, dl, dr):
 
 
 @njit(cache=True, parallel=True)
-def _wta_sum(S, uniqueness, subpixel):
+def _wta_sum(S, uniqueness, min_curv, subpixel):
     n, H, W, D = S.shape
     dl = np.empty((H, W), np.float32)
     dr = np.empty((H, W), np.float32)
@@ -80,11 +88,13 @@ def _wta_sum(S, uniqueness, subpixel):
             for x in range(W):
                 for d in range(D):
                     row[x, d] = np.uint16(row[x, d] + S[k, y, x, d])
-        wta_row(row, uniqueness, subpixel, dl[y], dr[y])
+        wta_row(row, uniqueness, min_curv, subpixel, dl[y], dr[y])
     return dl, dr
 
 
-def wta_sum(S: np.ndarray, uniqueness: float, subpixel: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def wta_sum(
+    S: np.ndarray, uniqueness: float, subpixel: bool = True, min_curv: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Left and right disparities (H, W) float32 from the sum over the first axis of ``S`` (n, H, W, D).
 
     ``S`` holds uint16 costs whose sum over the parts stays below 2^16 (e.g. the two SGM passes,
@@ -93,7 +103,7 @@ def wta_sum(S: np.ndarray, uniqueness: float, subpixel: bool = True) -> tuple[np
     """
     if S.dtype != np.uint16 or S.ndim != 4:
         raise InputError(f"winner-take-all needs (n, H, W, D) uint16 costs (got {S.dtype} {S.shape})")
-    return _wta_sum(np.ascontiguousarray(S), np.float32(uniqueness), bool(subpixel))
+    return _wta_sum(np.ascontiguousarray(S), np.float32(uniqueness), np.float32(min_curv), bool(subpixel))
 
 
 @njit(cache=True, parallel=True)
