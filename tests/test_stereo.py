@@ -50,16 +50,23 @@ def test_left_right_check_marks_the_occluded_strip(dots):
     assert np.median(dense[occluded]) == pytest.approx(4, abs=0.5)
 
 
-def test_wedding_cake_pair_sgm():
+@pytest.fixture(scope="module")
+def cake_pair():
     ds, _ = build_scene("cake-stereo")
     st = ds.views
     f = st[0].camera.K[0, 0]
     B = np.linalg.norm(st[1].camera.center - st[0].camera.center)
     gt = np.where(st[0].depth > 0, f * B / np.maximum(st[0].depth, 1e-9), 0).astype(np.float32)
-    dmax = int(np.ceil(gt.max())) + 4
-    d = match(st[0].image, st[1].image, dmax, "sgm", fill_holes=True)
+    return st[0].image, st[1].image, gt
+
+
+# bad > 1 over non-occluded pixels, measured 1.2 / 0.4 / 0.2 %
+@pytest.mark.parametrize("method, limit", [("bm", 3.0), ("dp", 1.5), ("sgm", 1.0)])
+def test_wedding_cake_pair(cake_pair, method, limit):
+    left, right, gt = cake_pair
+    d = match(left, right, int(np.ceil(gt.max())) + 4, method, fill_holes=True)
     m = stereo_metrics(d, gt)
-    assert m["bad1_nonocc"] < 5.0, m
+    assert m["bad1_nonocc"] < limit, m
 
 
 def test_subpixel_refinement_on_a_slanted_plane():
@@ -230,7 +237,9 @@ def test_match_errors():
         match(a, a, 4, "gc")
 
 
-@pytest.mark.parametrize("name,limit", [("teddy", 7.5), ("cones", 4.0)])
+# the targets (bad > 1, non-occluded, dense); measured 6.34 / 3.05 with integer costs,
+# which make the result the same on every machine
+@pytest.mark.parametrize("name,limit", [("teddy", 6.5), ("cones", 3.5)])
 def test_middlebury_2003_sgm(name, limit):
     root = need_data(f"middlebury-stereo/{name}")
     L = np.asarray(Image.open(root / "im2.png"))
