@@ -115,7 +115,7 @@ def timed(fn, repeat=5):
 
 def main(argv=None) -> int:
     from mvrecon.evaluate.stereo import stereo_metrics
-    from mvrecon.stereo import match
+    from mvrecon.stereo import StereoMatcher
     from mvrecon.stereo.refine import fill_background, median3
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -134,7 +134,9 @@ def main(argv=None) -> int:
     for name, L, R, gt, nd in pairs(args.data):
         results = {}
         for method in ("bm", "dp", "sgm"):
-            t, d = timed(lambda m=method, a=L, b=R, n=nd: match(a, b, n, m), args.repeat)
+            # a matcher object, like OpenCV's, so both keep their work buffers between the timed calls
+            matcher = StereoMatcher(nd, method)
+            t, d = timed(lambda m=matcher, a=L, b=R: m.compute(a, b), args.repeat)
             results[f"mvrecon {method}"] = (t, d)
         for label, (kind, matcher) in opencv_methods(nd).items():
             t, d = timed(lambda k=kind, m=matcher, a=L, b=R: run_opencv(k, m, a, b), args.repeat)

@@ -405,3 +405,21 @@ def test_curvature_check_rejects_textureless_pixels():
     # SGM carries the surrounding disparity into the patch: its path costs have a sharp minimum there
     sgm = match(left, right, 16, "sgm", lr_tol=0, uniqueness=1, speckle_size=0, curvature=0.05)
     assert (np.abs(sgm - d) <= 0.5)[flat].mean() > 0.9
+
+
+def test_stereo_matcher_reuses_buffers_with_the_same_result(dots, cake_pair):
+    left, right, _ = dots
+    m = mv.stereo.StereoMatcher(20, "sgm", fill_holes=True)
+    first = m.compute(left, right)
+    held = {k: v.ctypes.data for k, v in m._buffers.items()}
+    assert {"costs", "windows", "paths", "sgm rows"} <= set(held)
+    again = m.compute(left, right)
+    assert {k: v.ctypes.data for k, v in m._buffers.items()} == held  # same memory, no new allocation
+    assert np.array_equal(first, again) and np.array_equal(first, match(left, right, 20, "sgm", fill_holes=True))
+    # another size: buffers replaced, result still that of a fresh call
+    cl, cr, _ = cake_pair
+    assert np.array_equal(m.compute(cl, cr), match(cl, cr, 20, "sgm", fill_holes=True))
+    for method in ("bm", "dp"):
+        mm = mv.stereo.StereoMatcher(20, method, cost="ad", shiftable=True)
+        assert np.array_equal(mm.compute(left, right), match(left, right, 20, method, cost="ad", shiftable=True))
+        assert np.array_equal(mm.compute(left, right), match(left, right, 20, method, cost="ad", shiftable=True))

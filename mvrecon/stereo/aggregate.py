@@ -173,14 +173,15 @@ def _min_filter_volume(S, r, tmp, out):
     return out
 
 
-def shiftable_windows(S: np.ndarray, r: int) -> np.ndarray:
+def shiftable_windows(S: np.ndarray, r: int, out: np.ndarray | None = None) -> np.ndarray:
     """Shiftable windows: each pixel takes, per disparity, the best of the (2r+1)^2 windows that contain it.
 
     ``S`` (H, W, D) holds window sums centred on each pixel (:func:`box_volume_into` with the same
     ``r``); a separable minimum filter of the same size moves each window off the pixel where
     that lowers the cost, so windows need not straddle a depth discontinuity (Bobick & Intille
     1999; Scharstein & Szeliski 2002). Near the image borders the clipped windows sum fewer
-    pixels. Returns a new array of ``S``'s dtype.
+    pixels. Returns ``out`` (default: a new array of ``S``'s dtype); it must not be ``S``.
     """
     S = np.ascontiguousarray(S)
-    return _min_filter_volume(S, int(r), np.empty_like(S), np.empty_like(S))
+    out = np.empty_like(S) if out is None else out
+    return _min_filter_volume(S, int(r), np.empty_like(S), out)

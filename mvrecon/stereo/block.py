@@ -21,29 +21,32 @@ from .refine import wta_row
 
 
 def block_match(
-    C: np.ndarray, r: int, uniqueness: float, subpixel: bool = True, min_curv: float = 0.0
+    C: np.ndarray, r: int, uniqueness: float, subpixel: bool = True, min_curv: float = 0.0, alloc=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Left and right disparities (H, W) float32 of (2r+1)^2 box sums of the uint8 costs ``C`` (H, W, D).
 
     Windows are clipped at the image borders (every disparity of a pixel sums the same pixels).
-    Sums are uint16 (exact for r <= 7).
+    Sums are uint16 (exact for r <= 7). ``alloc`` as in :func:`block_match_census`.
     """
     if 255 * (2 * r + 1) ** 2 >= 2**16:
         raise InputError(f"window radius {r} overflows 16-bit window sums (at most 7)")
     C = np.ascontiguousarray(C, np.uint8)
-    return _block_match(C, int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), strips_for(C.shape[0]))
+    H, W, D = C.shape
+    sums = (alloc or _new)("bm sums", (strips_for(H), 2, W, D), np.uint16)
+    return _block_match(C, int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), sums)
 
 
 @njit(cache=True, parallel=True)
-def _block_match(C, r, uniqueness, min_curv, subpixel, n):
+def _block_match(C, r, uniqueness, min_curv, subpixel, sums):
     H, W, D = C.shape
+    n = sums.shape[0]
     dl = np.empty((H, W), np.float32)
     dr = np.empty((H, W), np.float32)
     for k in prange(n):
         y0 = k * H // n
         y1 = (k + 1) * H // n
-        col = np.zeros((W, D), np.uint16)
-        row = np.empty((W, D), np.uint16)
+        col = sums[k, 0]
+        row = sums[k, 1]
         window_rows_init(C, r, y0, col)
         for y in range(y0, y1):
             window_row(C, r, y, y0, col, row)
@@ -59,31 +62,40 @@ def block_match_census(
     uniqueness: float,
     subpixel: bool = True,
     min_curv: float = 0.0,
+    alloc=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`block_match` of census Hamming costs computed row by row from the signatures (H, W) uint64.
 
     No cost volume: each strip keeps the Hamming rows of its window (2r+1 rows) in a ring, so the
-    row leaving the window is subtracted without being recomputed.
+    row leaving the window is subtracted without being recomputed. ``alloc(name, shape, dtype)``
+    supplies the strips' scratch arrays (default: new ones), so a caller can reuse them.
     """
-    strips = min(cL.shape[0], 2 * numba.get_num_threads())  # each strip recomputes 2r rows
-    return _block_match_census(
-        cL, cR, int(max_disp), int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), strips
-    )
+    alloc = alloc or _new
+    H, W = cL.shape
+    strips = min(H, 2 * numba.get_num_threads())  # each strip recomputes 2r rows
+    ring = alloc("bm ring", (strips, 2 * r + 1, W, max_disp), np.uint8)
+    sums = alloc("bm sums", (strips, 2, W, max_disp), np.uint16)
+    return _block_match_census(cL, cR, int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), ring, sums)
+
+
+def _new(name: str, shape: tuple, dtype) -> np.ndarray:
+    return np.empty(shape, dtype)
 
 
 @njit(cache=True, parallel=True)
-def _block_match_census(cL, cR, D, r, uniqueness, min_curv, subpixel, n):
+def _block_match_census(cL, cR, r, uniqueness, min_curv, subpixel, rings, sums):
     H, W = cL.shape
-    m = 2 * r + 1
+    n, m = rings.shape[0], rings.shape[1]
     invalid = np.uint8(48)  # as in the census cost volume: every bit differs
     dl = np.empty((H, W), np.float32)
     dr = np.empty((H, W), np.float32)
     for k in prange(n):
         y0 = k * H // n
         y1 = (k + 1) * H // n
-        ring = np.empty((m, W, D), np.uint8)
-        col = np.zeros((W, D), np.uint16)
-        row = np.empty((W, D), np.uint16)
+        ring = rings[k]
+        col = sums[k, 0]
+        row = sums[k, 1]
+        col[:] = 0
         for yy in range(max(y0 - r, 0), min(y0 + r + 1, H)):
             census_cost_row(cL[yy], cR[yy], invalid, ring[yy % m])
             add_row(col, ring[yy % m])

@@ -308,17 +308,26 @@ def cost_volume(
 
 
 def quantized_cost_volume(
-    left: np.ndarray, right: np.ndarray, max_disp: int, cost: str = "ad-census", *, window: int = 5
+    left: np.ndarray,
+    right: np.ndarray,
+    max_disp: int,
+    cost: str = "ad-census",
+    *,
+    window: int = 5,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Cost volume (H, W, max_disp) as uint8, and the number of steps per cost unit.
 
     The compact form the matchers aggregate in 16-bit integers (a quarter of the float volume's
     memory, twice the SIMD lanes): the largest cost maps to 254 (census: its Hamming distance as is),
-    so a step is under 0.4 % of the cost range.
+    so a step is under 0.4 % of the cost range. ``out``: a (H, W, max_disp) uint8 array to fill.
     """
     _check_cost(cost)
     L, R = to_gray(left), to_gray(right)
-    out = np.empty((*L.shape, max_disp), np.uint8)
+    if out is None:
+        out = np.empty((*L.shape, max_disp), np.uint8)
+    elif out.shape != (*L.shape, max_disp) or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise InputError(f"cost volume buffer must be a contiguous {(*L.shape, max_disp)} uint8 array")
     cmax = float((window // 2 * 2 + 1) ** 2) if cost == "rank" else COST_MAX[cost]
     unit = 1.0 if cost == "census" else 254.0 / cmax
     _fill(L, R, cost, window, out, unit)

@@ -45,6 +45,7 @@ def match(
     shiftable: bool = False,
     curvature: float = 0.0,
     return_right: bool = False,
+    buffers: dict | None = None,
 ):
     """Disparity of the left image of a rectified pair.
 
@@ -86,6 +87,10 @@ def match(
         Peak-sharpness check (bm and sgm): reject pixels whose cost curve at the minimum,
         ``c(d - 1) + c(d + 1) - 2 c(d)``, is below this fraction of a typical wrong-match cost
         (the cost's scale); flat minima come from textureless regions. 0 disables.
+    buffers : dict, optional
+        Work buffers kept between calls (cost volumes, SGM path sums), reused while the image size
+        and options stay the same: repeated calls skip allocating and faulting in tens of MB.
+        :class:`StereoMatcher` keeps one.
 
     Returns
     -------
@@ -123,6 +128,16 @@ def match(
         raise InputError(f"window must be odd and at most 15 (got {win})")
     if curvature < 0:
         raise InputError(f"curvature must be >= 0 (got {curvature})")
+
+    def buffer(name: str, shape: tuple, dtype) -> np.ndarray:
+        if buffers is None:
+            return np.empty(shape, dtype)
+        a = buffers.get(name)
+        if a is None or a.shape != shape or a.dtype != dtype:
+            buffers.pop(name, None)  # free the old one before allocating its successor
+            a = buffers[name] = np.empty(shape, dtype)
+        return a
+
     r = win // 2
     voxels = H * W * int(max_disp)
     # uint8 costs (+ float32 while quantising the float costs), uint16 window sums (+ the shifted
@@ -139,17 +154,21 @@ def match(
         step = float(win * win)  # census: one step per differing bit
         min_curv = curvature * COST_SCALE[cost] * step
         cl, cr = census_transform(L, 3, 3), census_transform(R, 3, 3)
-        dl, dr = block_match_census(cl, cr, int(max_disp), r, uniqueness, min_curv=min_curv)
+        dl, dr = block_match_census(cl, cr, int(max_disp), r, uniqueness, min_curv=min_curv, alloc=buffer)
     elif method == "bm" and not shiftable:
-        C8, unit = quantized_cost_volume(L, R, int(max_disp), cost)
+        C8, unit = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", (H, W, max_disp), np.uint8))
         min_curv = curvature * COST_SCALE[cost] * unit * win * win
-        dl, dr = block_match(C8, r, uniqueness, min_curv=min_curv)
+        dl, dr = block_match(C8, r, uniqueness, min_curv=min_curv, alloc=buffer)
     else:
-        C8, unit = quantized_cost_volume(L, R, int(max_disp), cost)
-        C = box_volume_into(C8, r, np.empty(C8.shape, np.uint16)) if win > 1 else C8.astype(np.uint16)
-        del C8
+        shape = (H, W, int(max_disp))
+        C8, unit = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", shape, np.uint8))
+        C = buffer("windows", shape, np.uint16)
+        if win > 1:
+            box_volume_into(C8, r, C)
+        else:
+            C[...] = C8
         if shiftable and r > 0:
-            C = shiftable_windows(C, r)
+            C = shiftable_windows(C, r, out=buffer("shifted", shape, np.uint16))
         step = unit * win * win  # integer steps per cost unit of the window mean
         scale = COST_SCALE[cost] * step
         if method == "bm":
@@ -164,7 +183,7 @@ def match(
             if shift:
                 C >>= shift
                 p1, p2 = p1 >> shift, p2 >> shift
-            S = sgm_aggregate(C, L, p1, p2, 0.05, paths)
+            S = sgm_aggregate(C, L, p1, p2, 0.05, paths, out=buffer("paths", (2, *shape), np.uint16), alloc=buffer)
             # the aggregated cost sums one path cost per path, each of the matching cost's scale
             dl, dr = wta_sum(S, uniqueness, min_curv=curvature * paths * scale / 2**shift)
         else:
@@ -186,3 +205,24 @@ def match(
     if fill_holes:
         dl = median3(fill_background(dl))
     return (dl, dr) if return_right else dl
+
+
+class StereoMatcher:
+    """A two-view matcher: :func:`match`'s options, and work buffers reused from call to call.
+
+    Like OpenCV's matcher objects: for a sequence of pairs of one size, ``compute`` skips
+    allocating the cost volumes and path sums each time. Not for use from several threads at once.
+
+    >>> m = StereoMatcher(64, "sgm", fill_holes=True)   # doctest: +SKIP
+    >>> disp = m.compute(left, right)                    # doctest: +SKIP
+    """
+
+    def __init__(self, max_disp: int = 64, method: str = "sgm", **options) -> None:
+        if "buffers" in options:
+            raise InputError("StereoMatcher keeps its own buffers")
+        self.max_disp, self.method, self.options = max_disp, method, options
+        self._buffers: dict = {}
+
+    def compute(self, left, right):
+        """Disparity of ``left`` (see :func:`match`)."""
+        return match(left, right, self.max_disp, self.method, buffers=self._buffers, **self.options)

@@ -58,15 +58,16 @@ def _path_step(c, prev, mprev, p1, p2, cur):
 
 
 @njit(cache=True)
-def _sgm_pass(C, guide, P1, p2_lut, dirs, down, S):
-    """Sum into ``S`` (H, W, D) of the path costs along ``dirs``; rows top-down (``down``) or bottom-up."""
+def _sgm_pass(C, guide, P1, p2_lut, dirs, down, S, buf, mbuf):
+    """Sum into ``S`` (H, W, D) of the path costs along ``dirs``; rows top-down (``down``) or bottom-up.
+
+    ``buf`` (K, 3, W, D) and ``mbuf`` (K, 3, W): the path costs of the last three rows (steps are
+    at most two rows long) and their minima; every entry is written before it is read.
+    """
     H, W, D = C.shape
     K = dirs.shape[0]
     T = C.dtype.type
     p1 = T(P1)
-    # path costs of the last three rows (steps are at most two rows long), and their minima
-    buf = np.zeros((K, 3, W, D), C.dtype)
-    mbuf = np.zeros((K, 3, W), C.dtype)
     for i in range(H):
         y = i if down else H - 1 - i
         s = y % 3
@@ -95,9 +96,9 @@ def _sgm_pass(C, guide, P1, p2_lut, dirs, down, S):
 
 
 @njit(cache=True, parallel=True)
-def _sgm_two_passes(C, guide, P1, p2_lut, down_dirs, up_dirs, S):
+def _sgm_two_passes(C, guide, P1, p2_lut, down_dirs, up_dirs, S, bufs, mbufs):
     for p in prange(2):
-        _sgm_pass(C, guide, P1, p2_lut, down_dirs if p == 0 else up_dirs, p == 0, S[p])
+        _sgm_pass(C, guide, P1, p2_lut, down_dirs if p == 0 else up_dirs, p == 0, S[p], bufs[p], mbufs[p])
     return S
 
 
@@ -107,7 +108,16 @@ def p2_table(P1: int, P2: int, edge: float) -> np.ndarray:
     return np.maximum(np.round(P2 / (1.0 + g / (255.0 * edge))), P1).astype(np.uint16)
 
 
-def sgm_aggregate(C: np.ndarray, guide: np.ndarray, P1: int, P2: int, edge: float = 0.05, paths: int = 8) -> np.ndarray:
+def sgm_aggregate(
+    C: np.ndarray,
+    guide: np.ndarray,
+    P1: int,
+    P2: int,
+    edge: float = 0.05,
+    paths: int = 8,
+    out: np.ndarray | None = None,
+    alloc=None,
+) -> np.ndarray:
     """SGM path costs of an integer cost volume, as the partial sums of the two passes.
 
     Parameters
@@ -121,6 +131,10 @@ def sgm_aggregate(C: np.ndarray, guide: np.ndarray, P1: int, P2: int, edge: floa
     edge : float
         Grey step (in [0, 1]) that halves ``P2``.
     paths : {8, 16}
+    out : (2, H, W, D) uint16 array, optional
+        Where to write the result (a reused buffer saves the page faults of a fresh one).
+    alloc : callable, optional
+        ``alloc(name, shape, dtype)`` for the passes' scratch rows (default: new arrays).
 
     Returns
     -------
@@ -140,6 +154,12 @@ def sgm_aggregate(C: np.ndarray, guide: np.ndarray, P1: int, P2: int, edge: floa
     if C.shape[2] == 1:  # one disparity: every path cost is the matching cost
         return np.stack([C * len(down), C * len(up)])
     g8 = np.rint(np.clip(guide, 0, 1) * 255).astype(np.int32)
-    # allocated by numpy, which asks for transparent huge pages: fewer page faults than numba's malloc
-    S = np.empty((2, *C.shape), np.uint16)
-    return _sgm_two_passes(np.ascontiguousarray(C), g8, P1, p2_table(P1, P2, edge), down, up, S)
+    if out is None:
+        out = np.empty((2, *C.shape), np.uint16)
+    elif out.shape != (2, *C.shape) or out.dtype != np.uint16 or not out.flags.c_contiguous:
+        raise InputError(f"SGM buffer must be a contiguous {(2, *C.shape)} uint16 array")
+    alloc = alloc or (lambda name, shape, dtype: np.empty(shape, dtype))
+    H, W, D = C.shape
+    bufs = alloc("sgm rows", (2, len(down), 3, W, D), np.uint16)
+    mbufs = alloc("sgm row minima", (2, len(down), 3, W), np.uint16)
+    return _sgm_two_passes(np.ascontiguousarray(C), g8, P1, p2_table(P1, P2, edge), down, up, out, bufs, mbufs)
