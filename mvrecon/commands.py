@@ -366,7 +366,7 @@ def _match_options(args: argparse.Namespace) -> dict:
         cost=args.cost,
         window=args.window,
         paths=args.paths,
-        shiftable=args.shiftable,
+        aggregation=args.aggregation,
         curvature=args.curvature,
     )
 
@@ -511,7 +511,7 @@ def cmd_evaluate(args) -> int:
 def add_stereo_commands(sub, common_args) -> None:
     """The ``stereo`` and ``evaluate`` commands."""
     from .stereo.cost import COSTS
-    from .stereo.match import METHODS
+    from .stereo.match import AGGREGATIONS, METHODS
 
     s = sub.add_parser(
         "stereo",
@@ -533,7 +533,12 @@ def add_stereo_commands(sub, common_args) -> None:
     s.add_argument("--fill-holes", action="store_true", help="dense output (background-favouring fill)")
     s.add_argument("--window", type=positive_int, help="aggregation window side, odd, <= 15 (bm 9, dp/sgm 3)")
     s.add_argument("--paths", type=int, choices=(8, 16), default=8, help="SGM paths (default 8)")
-    s.add_argument("--shiftable", action="store_true", help="shiftable windows (best window containing a pixel)")
+    s.add_argument(
+        "--aggregation",
+        choices=AGGREGATIONS,
+        default="box",
+        help="box (default), shiftable (best window containing the pixel) or guided (edge-aware filter)",
+    )
     s.add_argument(
         "--curvature", type=float, default=0.0, help="reject flat cost minima below this share of the cost scale"
     )

@@ -376,8 +376,8 @@ def test_shiftable_windows_stop_foreground_fattening():
         near = binary_dilation(fg, iterations=4) & ~fg & nonoccluded_mask(gt)  # background beside the square
         near[:, :20] = False
         fattened = []
-        for shiftable in (False, True):
-            d = match(left, right, 20, "bm", cost="ad", shiftable=shiftable, lr_tol=0, uniqueness=1, speckle_size=0)
+        for aggregation in ("box", "shiftable"):
+            d = match(left, right, 20, "bm", cost="ad", aggregation=aggregation, lr_tol=0, uniqueness=1, speckle_size=0)
             fattened.append((np.abs(d - gt.max()) < 1.5)[near].mean())
             assert (np.abs(d - gt) <= 0.5)[nonoccluded_mask(gt)].mean() > 0.97
         # centred 9x9 windows drag the square's disparity onto the background next to it
@@ -420,6 +420,49 @@ def test_stereo_matcher_reuses_buffers_with_the_same_result(dots, cake_pair):
     cl, cr, _ = cake_pair
     assert np.array_equal(m.compute(cl, cr), match(cl, cr, 20, "sgm", fill_holes=True))
     for method in ("bm", "dp"):
-        mm = mv.stereo.StereoMatcher(20, method, cost="ad", shiftable=True)
-        assert np.array_equal(mm.compute(left, right), match(left, right, 20, method, cost="ad", shiftable=True))
-        assert np.array_equal(mm.compute(left, right), match(left, right, 20, method, cost="ad", shiftable=True))
+        opts = dict(cost="ad", aggregation="shiftable")
+        mm = mv.stereo.StereoMatcher(20, method, **opts)
+        assert np.array_equal(mm.compute(left, right), match(left, right, 20, method, **opts))
+        assert np.array_equal(mm.compute(left, right), match(left, right, 20, method, **opts))
+
+
+def test_guided_windows_against_numpy_and_at_a_depth_edge():
+    from scipy.ndimage import binary_dilation, uniform_filter
+
+    from mvrecon.stereo.aggregate import guided_windows
+
+    rng = np.random.default_rng(9)
+    C = rng.integers(0, 255, (14, 19, 3)).astype(np.uint8)
+    guide = rng.random((14, 19)).astype(np.float32)
+    r, eps = 2, 1e-3
+
+    def mean(a):  # window means over the clipped windows
+        k = 2 * r + 1
+        return uniform_filter(a, k, mode="constant") / uniform_filter(np.ones_like(a), k, mode="constant")
+
+    ref = np.empty(C.shape)
+    for d in range(3):
+        p = C[..., d].astype(np.float64)
+        g = guide.astype(np.float64)
+        a = (mean(g * p) - mean(g) * mean(p)) / (mean(g * g) - mean(g) ** 2 + eps)
+        b = mean(p) - a * mean(g)
+        ref[..., d] = (mean(a) * g + mean(b)) * (2 * r + 1) ** 2
+    got = guided_windows(C, guide, r, eps)
+    assert got.dtype == np.uint16 and np.abs(got - np.clip(ref, 0, None)).max() <= 1.0
+    # a bright square in front of a dark background: box windows drag its disparity onto the
+    # background beside it, windows that follow the grey edges do not
+    H, W, x0, x1, y0, y1 = 100, 160, 60, 110, 30, 70
+    bg = 0.45 * rng.random((H, W + 20)).astype(np.float32)
+    fg = 0.55 + 0.45 * rng.random((H, 60)).astype(np.float32)
+    left, right = bg[:, :W].copy(), bg[:, 4 : W + 4].copy()
+    left[y0:y1, x0:x1] = fg[y0:y1, : x1 - x0]
+    right[y0:y1, x0 - 12 : x1 - 12] = fg[y0:y1, : x1 - x0]
+    square = np.zeros((H, W), bool)
+    square[y0:y1, x0:x1] = True
+    near = binary_dilation(square, iterations=4) & ~square
+    near[:, x0 - 12 : x0] = False  # background hidden in the right view
+    fattened = {}
+    for aggregation in ("box", "guided"):
+        d = match(left, right, 20, "bm", cost="ad", aggregation=aggregation, lr_tol=0, uniqueness=1, speckle_size=0)
+        fattened[aggregation] = (np.abs(d - 12) < 1.5)[near].mean()
+    assert fattened["box"] > 0.1 and fattened["guided"] < 0.3 * fattened["box"], fattened

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
-from .aggregate import box_volume_into, shiftable_windows
+from .aggregate import box_volume_into, guided_windows, shiftable_windows
 from .block import block_match, block_match_census
 from .cost import COSTS, census_transform, dob_prefilter, quantized_cost_volume, to_gray
 from .dp import scanline_dp
@@ -20,6 +20,7 @@ from .refine import fill_background, lr_check, median3, remove_speckles, wta_sum
 from .sgm import path_directions, sgm_aggregate
 
 METHODS = ("bm", "dp", "sgm")
+AGGREGATIONS = ("box", "shiftable", "guided")
 DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census"}
 #: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
 COST_SCALE = {"ad-census": 1.0, "census": 24.0, "ad": 0.1, "bt": 0.1, "sd": 0.02, "rank": 6.0, "zncc": 0.5}
@@ -42,7 +43,7 @@ def match(
     speckle_size: int = 100,
     occlusion: float = 0.5,
     prefilter: bool = False,
-    shiftable: bool = False,
+    aggregation: str = "box",
     curvature: float = 0.0,
     return_right: bool = False,
     buffers: dict | None = None,
@@ -79,10 +80,12 @@ def match(
     prefilter : bool
         Apply the difference-of-boxes band-pass to both images first (cancels brightness
         differences for the AD / SD / BT costs; census and rank do not need it).
-    shiftable : bool
-        Shiftable windows: each pixel takes the best window that contains it, not only the one
-        centred on it (:func:`mvrecon.stereo.aggregate.shiftable_windows`), which keeps windows
-        off depth discontinuities.
+    aggregation : {"box", "shiftable", "guided"}
+        How costs are summed over the window: a box centred on the pixel; shiftable windows (each
+        pixel takes the best box that contains it, :func:`mvrecon.stereo.aggregate.shiftable_windows`);
+        or a guided filter of the left image, which averages within regions of similar grey
+        (:func:`mvrecon.stereo.aggregate.guided_windows`). The last two keep windows off depth
+        discontinuities.
     curvature : float
         Peak-sharpness check (bm and sgm): reject pixels whose cost curve at the minimum,
         ``c(d - 1) + c(d + 1) - 2 c(d)``, is below this fraction of a typical wrong-match cost
@@ -142,9 +145,12 @@ def match(
     voxels = H * W * int(max_disp)
     # uint8 costs (+ float32 while quantising the float costs), uint16 window sums (+ the shifted
     # windows), two uint16 SGM passes; census block matching needs no volume: the matcher makes its rows
-    streamed = method == "bm" and cost == "census" and not shiftable
+    if aggregation not in AGGREGATIONS:
+        raise InputError(f"unknown aggregation {aggregation!r}; choose one of {', '.join(AGGREGATIONS)}")
+    boxed = aggregation == "box"
+    streamed = method == "bm" and cost == "census" and boxed
     per_voxel = 1 + (0 if cost in ("census", "ad-census") else 4) + {"bm": 2, "dp": 4, "sgm": 8}[method]
-    per_voxel = 0 if streamed else per_voxel + 4 * shiftable
+    per_voxel = 0 if streamed else per_voxel + 4 * (aggregation == "shiftable")
     check_memory(
         per_voxel * array_bytes((voxels,), np.uint8),
         f"stereo cost volume {W}x{H}x{max_disp}",
@@ -155,7 +161,7 @@ def match(
         min_curv = curvature * COST_SCALE[cost] * step
         cl, cr = census_transform(L, 3, 3), census_transform(R, 3, 3)
         dl, dr = block_match_census(cl, cr, int(max_disp), r, uniqueness, min_curv=min_curv, alloc=buffer)
-    elif method == "bm" and not shiftable:
+    elif method == "bm" and boxed:
         C8, unit = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", (H, W, max_disp), np.uint8))
         min_curv = curvature * COST_SCALE[cost] * unit * win * win
         dl, dr = block_match(C8, r, uniqueness, min_curv=min_curv, alloc=buffer)
@@ -163,11 +169,13 @@ def match(
         shape = (H, W, int(max_disp))
         C8, unit = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", shape, np.uint8))
         C = buffer("windows", shape, np.uint16)
-        if win > 1:
+        if aggregation == "guided" and r > 0:
+            guided_windows(C8, L, r, out=C)
+        elif win > 1:
             box_volume_into(C8, r, C)
         else:
             C[...] = C8
-        if shiftable and r > 0:
+        if aggregation == "shiftable" and r > 0:
             C = shiftable_windows(C, r, out=buffer("shifted", shape, np.uint16))
         step = unit * win * win  # integer steps per cost unit of the window mean
         scale = COST_SCALE[cost] * step
