@@ -61,6 +61,15 @@ def pairs(data: Path):
     yield "motorcycle", L, R, gt, int(np.ceil(np.nanmax(gt) / 16 + 1) * 16)
 
 
+MVRECON = [
+    ("mvrecon bm", "bm", {}),
+    ("mvrecon dp", "dp", {}),
+    ("mvrecon sgm", "sgm", {}),
+    # the edge-aware option: AD-census costs filtered by a guided filter of the left image
+    ("mvrecon bm guided", "bm", {"aggregation": "guided", "cost": "ad-census"}),
+]
+
+
 def opencv_methods(max_disp):
     import cv2
 
@@ -133,11 +142,11 @@ def main(argv=None) -> int:
     rows = []
     for name, L, R, gt, nd in pairs(args.data):
         results = {}
-        for method in ("bm", "dp", "sgm"):
+        for label, method, opts in MVRECON:
             # a matcher object, like OpenCV's, so both keep their work buffers between the timed calls
-            matcher = StereoMatcher(nd, method)
+            matcher = StereoMatcher(nd, method, **opts)
             t, d = timed(lambda m=matcher, a=L, b=R: m.compute(a, b), args.repeat)
-            results[f"mvrecon {method}"] = (t, d)
+            results[label] = (t, d)
         for label, (kind, matcher) in opencv_methods(nd).items():
             t, d = timed(lambda k=kind, m=matcher, a=L, b=R: run_opencv(k, m, a, b), args.repeat)
             results[label] = (t, d)
