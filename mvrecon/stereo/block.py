@@ -75,7 +75,10 @@ def block_match_census(
     strips = min(H, 2 * numba.get_num_threads())  # each strip recomputes 2r rows
     ring = alloc("bm ring", (strips, 2 * r + 1, W, max_disp), np.uint8)
     sums = alloc("bm sums", (strips, 2, W, max_disp), np.uint16)
-    return _block_match_census(cL, cR, int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), ring, sums)
+    cR_rev = np.ascontiguousarray(cR[:, ::-1])  # see census_cost_row
+    return _block_match_census(
+        cL, cR_rev, int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), ring, sums
+    )
 
 
 def _new(name: str, shape: tuple, dtype) -> np.ndarray:
@@ -83,7 +86,7 @@ def _new(name: str, shape: tuple, dtype) -> np.ndarray:
 
 
 @njit(cache=True, parallel=True)
-def _block_match_census(cL, cR, r, uniqueness, min_curv, subpixel, rings, sums):
+def _block_match_census(cL, cR_rev, r, uniqueness, min_curv, subpixel, rings, sums):
     H, W = cL.shape
     n, m = rings.shape[0], rings.shape[1]
     invalid = np.uint8(48)  # as in the census cost volume: every bit differs
@@ -97,7 +100,7 @@ def _block_match_census(cL, cR, r, uniqueness, min_curv, subpixel, rings, sums):
         row = sums[k, 1]
         col[:] = 0
         for yy in range(max(y0 - r, 0), min(y0 + r + 1, H)):
-            census_cost_row(cL[yy], cR[yy], invalid, ring[yy % m])
+            census_cost_row(cL[yy], cR_rev[yy], invalid, ring[yy % m])
             add_row(col, ring[yy % m])
         for y in range(y0, y1):
             if y > y0:
@@ -105,7 +108,7 @@ def _block_match_census(cL, cR, r, uniqueness, min_curv, subpixel, rings, sums):
                 if y - r - 1 >= 0:
                     sub_row(col, ring[(y - r - 1) % m])
                 if y + r < H:
-                    census_cost_row(cL[y + r], cR[y + r], invalid, ring[(y + r) % m])
+                    census_cost_row(cL[y + r], cR_rev[y + r], invalid, ring[(y + r) % m])
                     add_row(col, ring[(y + r) % m])
             row_window_sums(col, r, row)
             wta_row(row, uniqueness, min_curv, subpixel, dl[y], dr[y])

@@ -58,9 +58,10 @@ def census_transform(img, ry, rx):
             for dx in range(-rx, rx + 1):
                 if dy == 0 and dx == 0:
                     continue
-                o = rx + dx
+                # a view, indexed by the loop counter: no negative-index check, contiguous loads
+                seg = row[rx + dx : rx + dx + W]
                 for x in range(W):
-                    acc[x] = (acc[x] << np.uint64(1)) | np.uint64(row[o + x] < c[x])
+                    acc[x] = (acc[x] << np.uint64(1)) | np.uint64(seg[x] < c[x])
         out[y] = acc
     return out
 
@@ -133,22 +134,28 @@ def _volume_pixelwise(L, R, D, kind, invalid, out):
 
 
 @njit(cache=True)
-def census_cost_row(cl, cr, invalid, out):
-    """Hamming distances ``out[x, d]`` (W, D) between the census signatures of a left and a right row."""
+def census_cost_row(cl, cr_rev, invalid, out):
+    """Hamming distances ``out[x, d]`` (W, D) between the census signatures of a left and a right row.
+
+    ``cr_rev`` is the right row reversed, so that the loop over d reads it forwards; its unsigned
+    index spares numba's negative-index check, which would turn the loads into gathers.
+    """
     W, D = out.shape
     for x in range(W):
         c = cl[x]
+        base = np.uint64(W - 1 - x)  # right pixel x - d sits at cr_rev[W - 1 - x + d]
         n = min(D, x + 1)  # disparities whose match lies inside the right image
+        o = out[x]
         for d in range(n):
-            out[x, d] = _popcount(c ^ cr[x - d])
+            o[d] = _popcount(c ^ cr_rev[base + np.uint64(d)])
         for d in range(n, D):
-            out[x, d] = invalid
+            o[d] = invalid
 
 
 @njit(cache=True, parallel=True)
 def _volume_census(cL, cR, D, invalid, out):
     for y in prange(cL.shape[0]):
-        census_cost_row(cL[y], cR[y], invalid, out[y])
+        census_cost_row(cL[y], cR[y, ::-1].copy(), invalid, out[y])
 
 
 @njit(cache=True, parallel=True)
@@ -156,13 +163,20 @@ def _volume_adcensus(cL, cR, L8, R8, D, lut_c, lut_a, invalid, out):
     """AD-census by lookup tables: census Hamming distance and quantised absolute difference."""
     H, W = cL.shape
     for y in prange(H):
+        # right rows reversed, read forwards with unsigned indices (see census_cost_row)
+        crr = cR[y, ::-1].copy()
+        rr = R8[y, ::-1].copy()
         for x in range(W):
-            for d in range(D):
-                xr = x - d
-                if xr < 0:
-                    out[y, x, d] = invalid
-                else:
-                    out[y, x, d] = lut_c[_popcount(cL[y, x] ^ cR[y, xr])] + lut_a[abs(L8[y, x] - R8[y, xr])]
+            c = cL[y, x]
+            l8 = L8[y, x]
+            base = np.uint64(W - 1 - x)
+            n = min(D, x + 1)
+            o = out[y, x]
+            for d in range(n):
+                i = base + np.uint64(d)
+                o[d] = lut_c[_popcount(c ^ crr[i])] + lut_a[abs(l8 - rr[i])]
+            for d in range(n, D):
+                o[d] = invalid
 
 
 @njit(cache=True, parallel=True)
