@@ -466,3 +466,15 @@ def test_guided_windows_against_numpy_and_at_a_depth_edge():
         d = match(left, right, 20, "bm", cost="ad", aggregation=aggregation, lr_tol=0, uniqueness=1, speckle_size=0)
         fattened[aggregation] = (np.abs(d - 12) < 1.5)[near].mean()
     assert fattened["box"] > 0.1 and fattened["guided"] < 0.3 * fattened["box"], fattened
+
+
+@pytest.mark.parametrize("method", ["bm", "dp", "sgm"])
+def test_tiny_disparity_ranges_and_options(method):
+    a = np.random.default_rng(10).random((20, 30)).astype(np.float32)
+    for aggregation in ("box", "shiftable", "guided"):
+        for D in (1, 2, 3):
+            d = match(a, a, D, method, aggregation=aggregation, curvature=0.1, fill_holes=True)
+            assert np.isfinite(d).all() and np.all(np.abs(d) <= 0.5), (aggregation, D)  # same image: d = 0
+    assert np.all(np.abs(match(a, a, 5, method, paths=16, window=1, fill_holes=True)) <= 0.5)
+    with pytest.raises(mv.InputError, match="aggregation"):
+        match(a, a, 4, method, aggregation="cross")

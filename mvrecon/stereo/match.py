@@ -122,6 +122,8 @@ def match(
         raise InputError(f"max_disp must be a positive integer (got {max_disp!r})")
     if max_disp >= W:
         raise InputError(f"max_disp {max_disp} is not smaller than the image width {W}")
+    if max_disp >= 2**15:
+        raise InputError(f"max_disp {max_disp} is too large (disparities are 16-bit: at most 32767)")
     path_directions(paths)  # checks paths
     cost = cost or DEFAULT_COST[method]
     if cost not in COSTS:
@@ -196,15 +198,16 @@ def match(
             dl, dr = wta_sum(S, uniqueness, min_curv=curvature * paths * scale / 2**shift)
         else:
             d_int = scanline_dp(C, np.float32(occlusion * scale))
-            disp = d_int.astype(np.float32)
-            # sub-pixel: parabola through the window costs around the DP disparity
-            idx = np.clip(d_int, 1, max_disp - 2)
-            yy, xx = np.mgrid[0:H, 0:W]
-            c0, c1, c2 = (C[yy, xx, idx + k].astype(np.float32) for k in (-1, 0, 1))
-            den = c0 - 2 * c1 + c2
-            off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0)
-            inner = (d_int > 0) & (d_int < max_disp - 1)
-            dl = np.where(inner, idx + off, disp).astype(np.float32)
+            dl = d_int.astype(np.float32)
+            if max_disp >= 3:
+                # sub-pixel: parabola through the window costs around the DP disparity
+                idx = np.clip(d_int, 1, max_disp - 2)
+                yy, xx = np.mgrid[0:H, 0:W]
+                c0, c1, c2 = (C[yy, xx, idx + k].astype(np.float32) for k in (-1, 0, 1))
+                den = c0 - 2 * c1 + c2
+                off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0)
+                inner = (d_int > 0) & (d_int < max_disp - 1)
+                dl = np.where(inner, idx + off, dl).astype(np.float32)
             dr = wta_sum(C[None], 1.0)[1]
     if lr_tol > 0:
         dl = lr_check(dl, dr, np.float32(lr_tol))
