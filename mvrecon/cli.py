@@ -137,7 +137,14 @@ def cmd_scene(args) -> int:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (the contract: one line on stderr, exit status 2)."""
+    """argparse with one-line errors (the contract: one line on stderr, exit status 2).
+
+    Epilogs (the examples) keep their line breaks in every command's help.
+    """
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # noqa: D102
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -149,14 +156,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="mvrecon",
         description="Multi-view volumetric 3D reconstruction from calibrated images.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--version", action="version", version=f"mvrecon {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    s = sub.add_parser(
-        "info", help="describe a dataset", epilog=EPILOG_INFO, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    s = sub.add_parser("info", help="describe a dataset", epilog=EPILOG_INFO)
     _dataset_args(s)
     _common_args(s)
     s.set_defaults(func=cmd_info)
@@ -165,7 +169,6 @@ def build_parser() -> argparse.ArgumentParser:
         "scene",
         help="render a synthetic dataset with exact ground truth",
         epilog=EPILOG_SCENE,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     s.add_argument("name", nargs="?", help="scene name (see --list) or a .toml spec")
     s.add_argument("-o", "--output", metavar="DIR", help="output dataset folder")

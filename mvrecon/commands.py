@@ -227,7 +227,6 @@ def add_commands(sub, dataset_args, common_args) -> None:
         "depth",
         help="plane-sweep depth map of every view",
         epilog=EPILOG_DEPTH,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     dataset_args(s)
     s.add_argument("-o", "--output", required=True, type=Path, help="output depth folder")
@@ -243,7 +242,6 @@ def add_commands(sub, dataset_args, common_args) -> None:
         "fuse",
         help="TSDF fusion of a depth folder into a mesh",
         epilog=EPILOG_DEPTH,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     dataset_args(s)
     s.add_argument("depth_dir", type=Path, help="folder written by `mvrecon depth`")
@@ -261,7 +259,6 @@ def add_commands(sub, dataset_args, common_args) -> None:
         "reconstruct",
         help="full pipeline: mesh.ply, mesh.glb, report.html",
         epilog=EPILOG_RECON,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     dataset_args(s)
     s.add_argument("-o", "--output", required=True, type=Path, help="output folder")
@@ -277,7 +274,6 @@ def add_commands(sub, dataset_args, common_args) -> None:
     s = sub.add_parser(
         "demo",
         help="the main job on the embedded default scene",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="example:\n  mvrecon demo -o demo_out   # replaces demo_out/ (its own folder)\n",
     )
     s.add_argument("-o", "--output", type=Path, default=Path("demo_out"), help="output folder (demo_out)")
@@ -293,7 +289,6 @@ def add_commands(sub, dataset_args, common_args) -> None:
         "carve",
         help="visual hull, voxel coloring or space carving to a mesh",
         epilog=EPILOG_CARVE,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     dataset_args(s)
     s.add_argument("--method", default="silhouette", choices=CARVE_METHODS, help="carving method (default silhouette)")
@@ -517,7 +512,6 @@ def add_stereo_commands(sub, common_args) -> None:
         "stereo",
         help="two-view disparity of a rectified pair",
         epilog=EPILOG_STEREO,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     s.add_argument("left", type=Path, nargs="?", help="left image of a rectified pair")
     s.add_argument("right", type=Path, nargs="?", help="right image")
@@ -553,7 +547,6 @@ def add_stereo_commands(sub, common_args) -> None:
     s = sub.add_parser(
         "evaluate",
         help="score a disparity map, depth map or mesh against ground truth",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  mvrecon evaluate teddy.pfm ../shared/datasets/middlebury-stereo/teddy/disp2.png"
         " --scale 4\n  mvrecon evaluate out/mesh.ply scene/ground_truth/mesh.ply --json m.json\n",
     )

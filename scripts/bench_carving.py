@@ -12,25 +12,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import median_time
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _median_time(fn, repeat):
-    fn()  # warm-up (numba compiles, caches fill)
-    ts = []
-    out = None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts), out
 
 
 def open3d_hull(views, masks, origin, size, shape):
@@ -75,8 +63,8 @@ def bench_hull(data: Path, repeat: int) -> list[dict]:
     rows = []
     for res in (128, 256):
         shape, size = grid_shape(ds.bbox, res)
-        t_o3d, vg = _median_time(lambda s=size, sh=shape: open3d_hull(views, masks_f32, ds.bbox[0], s, sh), repeat)
-        t_mv, grid = _median_time(lambda r=res: visual_hull(ds, r), repeat)
+        t_o3d, vg = median_time(lambda s=size, sh=shape: open3d_hull(views, masks_f32, ds.bbox[0], s, sh), repeat)
+        t_mv, grid = median_time(lambda r=res: visual_hull(ds, r), repeat)
         occ_o3d = o3d_occupancy(vg, shape)
         total = int(np.prod(shape))
         assert occ_o3d.sum() < total, "Open3D carved nothing"
@@ -98,7 +86,7 @@ def bench_hull(data: Path, repeat: int) -> list[dict]:
             f"visual hull {res}^3 {shape}: Open3D {t_o3d * 1000:.0f} ms, mvrecon {t_mv * 1000:.1f} ms, "
             f"ratio {t_o3d / t_mv:.1f}x, IoU {inter / union:.4f} (kept {occ_o3d.sum()} / {grid.occupancy.sum()})"
         )
-    t512, g512 = _median_time(lambda: visual_hull(ds, 512), max(1, repeat // 2))
+    t512, g512 = median_time(lambda: visual_hull(ds, 512), max(1, repeat // 2))
     del g512
     # numpy registers its buffers with tracemalloc, so this is the grid's and the kernels' peak
     import tracemalloc

@@ -18,12 +18,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import median_time
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -112,16 +111,6 @@ def run_opencv(kind, matcher, L, R):
     return d
 
 
-def timed(fn, repeat=5):
-    fn()
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts), out
-
-
 def main(argv=None) -> int:
     from mvrecon.evaluate.stereo import stereo_metrics
     from mvrecon.stereo import StereoMatcher
@@ -145,10 +134,10 @@ def main(argv=None) -> int:
         for label, method, opts in MVRECON:
             # a matcher object, like OpenCV's, so both keep their work buffers between the timed calls
             matcher = StereoMatcher(nd, method, **opts)
-            t, d = timed(lambda m=matcher, a=L, b=R: m.compute(a, b), args.repeat)
+            t, d = median_time(lambda m=matcher, a=L, b=R: m.compute(a, b), args.repeat)
             results[label] = (t, d)
         for label, (kind, matcher) in opencv_methods(nd).items():
-            t, d = timed(lambda k=kind, m=matcher, a=L, b=R: run_opencv(k, m, a, b), args.repeat)
+            t, d = median_time(lambda k=kind, m=matcher, a=L, b=R: run_opencv(k, m, a, b), args.repeat)
             results[label] = (t, d)
         t_hh = results["OpenCV SGBM HH"][0]
         print(f"{name} ({L.shape[1]}x{L.shape[0]}, {nd} disparities; bad>1 nonocc / all; time; ratio to SGBM HH)")

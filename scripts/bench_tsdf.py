@@ -14,12 +14,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import median_time
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,22 +72,11 @@ def mv_fuse(frames, voxel, trunc, bbox):
     return vol
 
 
-def timed(fn, repeat):
-    fn()
-    ts = []
-    out = None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts), out
-
-
 def compare(name, frames, voxel, trunc, bbox, truth, repeat):
     from mvrecon.evaluate.surface import surface_metrics
 
-    t_o3d, vbg = timed(lambda: open3d_fuse(frames, voxel, trunc), repeat)
-    t_mv, vol = timed(lambda: mv_fuse(frames, voxel, trunc, bbox), repeat)
+    t_o3d, vbg = median_time(lambda: open3d_fuse(frames, voxel, trunc), repeat)
+    t_mv, vol = median_time(lambda: mv_fuse(frames, voxel, trunc, bbox), repeat)
     m_mv = vol.extract_mesh()
     m_o3d = o3d_mesh(vbg)
     n = len(frames)

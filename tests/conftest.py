@@ -27,6 +27,22 @@ def need_data(rel: str) -> Path:
     return root / rel
 
 
+def scene_set_args(overrides: dict) -> list[str]:
+    """``--set key=value`` arguments of ``mvrecon scene`` for spec overrides."""
+    return [arg for key, value in overrides.items() for arg in ("--set", f"{key}={value}")]
+
+
+#: Turntable overrides for the CLI tests that render a scene: tiny (carve, browser report), and
+#: small enough to reconstruct (demo, depth -> fuse).
+TINY_CLI = {"rig.views": 8, "rig.second_ring_views": 4, "rig.width": 96, "rig.height": 72, "object.mesh_spacing": 0.02}
+SMALL_CLI = {
+    "rig.views": 10,
+    "rig.second_ring_views": 5,
+    "rig.width": 128,
+    "rig.height": 96,
+    "object.mesh_spacing": 0.01,
+}
+
 #: Overrides that make a turntable scene small enough for unit tests.
 SMALL = {"rig.views": 12, "rig.second_ring_views": 6, "rig.width": 160, "rig.height": 120, "object.mesh_spacing": 0.008}
 

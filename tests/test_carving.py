@@ -4,7 +4,7 @@ import sys
 import numpy as np
 import pytest
 import trimesh
-from conftest import need_data
+from conftest import TINY_CLI, need_data, scene_set_args
 from scipy.ndimage import distance_transform_edt, map_coordinates
 
 import mvrecon as mv
@@ -232,18 +232,7 @@ def test_memory_guard_refuses_huge_grid(small_sphere, monkeypatch):
 def test_cli_carve_end_to_end(tmp_path):
     d = tmp_path / "scene"
     base = [sys.executable, "-m", "mvrecon.cli"]
-    sets = [
-        "--set",
-        "rig.views=8",
-        "--set",
-        "rig.second_ring_views=4",
-        "--set",
-        "rig.width=96",
-        "--set",
-        "rig.height=72",
-        "--set",
-        "object.mesh_spacing=0.02",
-    ]
+    sets = scene_set_args(TINY_CLI)
     r = subprocess.run([*base, "scene", "dimple-box", "-o", str(d), "--quiet", *sets], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "hull.glb"

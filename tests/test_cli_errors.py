@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import scene_set_args
 from PIL import Image
 
 CLI = [sys.executable, "-m", "mvrecon.cli"]
@@ -25,16 +26,15 @@ def env(tmp_path_factory):
             "-o",
             str(scene),
             "--quiet",
-            "--set",
-            "rig.views=6",
-            "--set",
-            "rig.second_ring_views=0",
-            "--set",
-            "rig.width=64",
-            "--set",
-            "rig.height=48",
-            "--set",
-            "object.mesh_spacing=0.03",
+            *scene_set_args(
+                {
+                    "rig.views": 6,
+                    "rig.second_ring_views": 0,
+                    "rig.width": 64,
+                    "rig.height": 48,
+                    "object.mesh_spacing": 0.03,
+                }
+            ),
         ],
         capture_output=True,
         text=True,

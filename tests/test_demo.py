@@ -3,6 +3,7 @@ import subprocess
 import sys
 
 import trimesh
+from conftest import SMALL_CLI, scene_set_args
 
 
 def test_demo_writes_meshes_report_and_replaces_its_folder(tmp_path):
@@ -21,16 +22,7 @@ def test_demo_writes_meshes_report_and_replaces_its_folder(tmp_path):
         "48",
         "--planes",
         "48",
-        "--set",
-        "rig.views=10",
-        "--set",
-        "rig.second_ring_views=5",
-        "--set",
-        "rig.width=128",
-        "--set",
-        "rig.height=96",
-        "--set",
-        "object.mesh_spacing=0.01",
+        *scene_set_args(SMALL_CLI),
     ]
     r = subprocess.run(args, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

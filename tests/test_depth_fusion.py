@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 import trimesh
-from conftest import need_data
+from conftest import SMALL_CLI, need_data, scene_set_args
 from PIL import Image
 
 import mvrecon as mv
@@ -199,18 +199,7 @@ def _run(*args):
     return subprocess.run([sys.executable, "-m", "mvrecon.cli", *args], capture_output=True, text=True)
 
 
-SMALL = [
-    "--set",
-    "rig.views=10",
-    "--set",
-    "rig.second_ring_views=5",
-    "--set",
-    "rig.width=128",
-    "--set",
-    "rig.height=96",
-    "--set",
-    "object.mesh_spacing=0.01",
-]
+SMALL = scene_set_args(SMALL_CLI)
 
 
 @pytest.fixture(scope="module")

@@ -11,20 +11,10 @@ import sys
 
 import pytest
 import trimesh
+from conftest import TINY_CLI, scene_set_args
 
 CLI = [sys.executable, "-m", "mvrecon.cli"]
-SMALL = [
-    "--set",
-    "rig.views=8",
-    "--set",
-    "rig.second_ring_views=4",
-    "--set",
-    "rig.width=96",
-    "--set",
-    "rig.height=72",
-    "--set",
-    "object.mesh_spacing=0.02",
-]
+SMALL = scene_set_args(TINY_CLI)
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import need_data
+from conftest import need_data, scene_set_args
 from PIL import Image
 
 import mvrecon as mv
@@ -292,12 +292,7 @@ def test_cli_stereo_pair_of_calibrated_views(tmp_path):
             "-o",
             str(d),
             "--quiet",
-            "--set",
-            "rig.width=160",
-            "--set",
-            "rig.height=120",
-            "--set",
-            "object.mesh_spacing=0.01",
+            *scene_set_args({"rig.width": 160, "rig.height": 120, "object.mesh_spacing": 0.01}),
         ],
         capture_output=True,
         text=True,

@@ -122,12 +122,12 @@ def window_row(C, r, y, y0, col, out):
 
 
 @njit(cache=True, parallel=True)
-def _box_volume(C, r, out, strips, acc):
+def _box_volume(C, r, out, strips):
     H, W, D = C.shape
     for k in prange(strips):
         y0 = k * H // strips
         y1 = (k + 1) * H // strips
-        col = np.zeros((W, D), acc.dtype)
+        col = np.zeros((W, D), out.dtype)
         window_rows_init(C, r, y0, col)
         for y in range(y0, y1):
             window_row(C, r, y, y0, col, out[y])
@@ -147,8 +147,7 @@ def box_volume_into(C: np.ndarray, r: int, out: np.ndarray) -> np.ndarray:
     """
     if out.dtype == np.uint16 and 255 * (2 * r + 1) ** 2 >= 2**16:
         raise InputError(f"window radius {r} overflows 16-bit window sums (at most 7)")
-    acc = np.zeros(1, out.dtype)
-    return _box_volume(np.ascontiguousarray(C), int(r), out, strips_for(C.shape[0]), acc)
+    return _box_volume(np.ascontiguousarray(C), int(r), out, strips_for(C.shape[0]))
 
 
 @njit(cache=True, parallel=True)

@@ -321,6 +321,15 @@ def cost_volume(
     return out
 
 
+def quantization_steps(cost: str, window: int = 5) -> float:
+    """Steps of :func:`quantized_cost_volume` per cost unit: the largest cost maps to 254, census to itself."""
+    _check_cost(cost)
+    if cost == "census":
+        return 1.0
+    cmax = float((window // 2 * 2 + 1) ** 2) if cost == "rank" else COST_MAX[cost]
+    return 254.0 / cmax
+
+
 def quantized_cost_volume(
     left: np.ndarray,
     right: np.ndarray,
@@ -342,7 +351,6 @@ def quantized_cost_volume(
         out = np.empty((*L.shape, max_disp), np.uint8)
     elif out.shape != (*L.shape, max_disp) or out.dtype != np.uint8 or not out.flags.c_contiguous:
         raise InputError(f"cost volume buffer must be a contiguous {(*L.shape, max_disp)} uint8 array")
-    cmax = float((window // 2 * 2 + 1) ** 2) if cost == "rank" else COST_MAX[cost]
-    unit = 1.0 if cost == "census" else 254.0 / cmax
+    unit = quantization_steps(cost, window)
     _fill(L, R, cost, window, out, unit)
     return out, unit

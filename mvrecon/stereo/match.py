@@ -14,7 +14,7 @@ from ..errors import InputError
 from ..memory import array_bytes, check_memory
 from .aggregate import box_volume_into, guided_windows, shiftable_windows
 from .block import block_match, block_match_census
-from .cost import COSTS, census_transform, dob_prefilter, quantized_cost_volume, to_gray
+from .cost import COSTS, census_transform, dob_prefilter, quantization_steps, quantized_cost_volume, to_gray
 from .dp import scanline_dp
 from .refine import fill_background, lr_check, median3, remove_speckles, wta_sum
 from .sgm import path_directions, sgm_aggregate
@@ -158,18 +158,17 @@ def match(
         f"stereo cost volume {W}x{H}x{max_disp}",
         "lower --max-disp or process smaller images",
     )
+    step = quantization_steps(cost) * win * win  # integer steps per cost unit of the window mean
+    scale = COST_SCALE[cost] * step
+    shape = (H, W, int(max_disp))
     if streamed:
-        step = float(win * win)  # census: one step per differing bit
-        min_curv = curvature * COST_SCALE[cost] * step
         cl, cr = census_transform(L, 3, 3), census_transform(R, 3, 3)
-        dl, dr = block_match_census(cl, cr, int(max_disp), r, uniqueness, min_curv=min_curv, alloc=buffer)
+        dl, dr = block_match_census(cl, cr, int(max_disp), r, uniqueness, min_curv=curvature * scale, alloc=buffer)
     elif method == "bm" and boxed:
-        C8, unit = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", (H, W, max_disp), np.uint8))
-        min_curv = curvature * COST_SCALE[cost] * unit * win * win
-        dl, dr = block_match(C8, r, uniqueness, min_curv=min_curv, alloc=buffer)
+        C8, _ = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", shape, np.uint8))
+        dl, dr = block_match(C8, r, uniqueness, min_curv=curvature * scale, alloc=buffer)
     else:
-        shape = (H, W, int(max_disp))
-        C8, unit = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", shape, np.uint8))
+        C8, _ = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", shape, np.uint8))
         C = buffer("windows", shape, np.uint16)
         if aggregation == "guided" and r > 0:
             guided_windows(C8, L, r, out=C)
@@ -179,8 +178,6 @@ def match(
             C[...] = C8
         if aggregation == "shiftable" and r > 0:
             C = shiftable_windows(C, r, out=buffer("shifted", shape, np.uint16))
-        step = unit * win * win  # integer steps per cost unit of the window mean
-        scale = COST_SCALE[cost] * step
         if method == "bm":
             dl, dr = wta_sum(C[None], uniqueness, min_curv=curvature * scale)
         elif method == "sgm":
