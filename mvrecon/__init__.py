@@ -14,10 +14,9 @@ from .errors import ConfigurationError, DatasetError, InputError, MemoryLimitErr
 from .fusion.tsdf import TSDFVolume
 from .io import load, save_dataset
 from .io.mesh import load_mesh, save_mesh
-from .stereo import plane_sweep
+from .mvs import plane_sweep
+from .versions import __version__ as __version__
 from .volume import VoxelGrid
-
-__version__ = "0.1.0"
 
 __all__ = [
     "Camera",

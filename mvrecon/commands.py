@@ -221,7 +221,7 @@ def cmd_reconstruct(args) -> int:
 
 def add_commands(sub, dataset_args, common_args) -> None:
     """Register the reconstruction commands on the ``mvrecon`` sub-parser."""
-    from .stereo.plane_sweep import COSTS
+    from .mvs.plane_sweep import COSTS
 
     s = sub.add_parser(
         "depth",

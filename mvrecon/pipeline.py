@@ -3,13 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
-import platform
 import shutil
-import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -17,22 +13,13 @@ import trimesh
 from tqdm import tqdm
 
 from .dataset import Dataset
-from .errors import DatasetError, InputError
+from .errors import InputError
 from .io.atomic import replace_dir
+from .mvs.depthmaps import DepthResult, compute_depths, read_depths, write_depths  # noqa: F401
+from .versions import versions
 
 #: Median gradient energy (see :func:`texture_score`) above which a dataset counts as textured.
 TEXTURE_THRESHOLD = 0.03
-
-
-@dataclass
-class DepthResult:
-    """Per-view depth and confidence maps from the plane sweep, with the neighbours used."""
-
-    depths: list[np.ndarray]
-    confs: list[np.ndarray]
-    neighbors: list[list[int]]
-    options: dict = field(default_factory=dict)
-    seconds: float = 0.0
 
 
 def texture_score(ds: Dataset, max_views: int = 8) -> float:
@@ -74,107 +61,6 @@ def choose_method(ds: Dataset) -> tuple[str, str]:
     return "tsdf", f"little texture ({score:.3f}) and no masks: plane sweep + TSDF is the only option"
 
 
-def compute_depths(
-    ds: Dataset, *, planes: int = 128, neighbors: int = 4, cost: str = "sad", window: int = 5, progress: bool = True
-) -> DepthResult:
-    """Plane-sweep depth and confidence for every view."""
-    from .stereo.plane_sweep import plane_sweep, select_neighbors
-
-    t = time.perf_counter()
-    depths, confs, nbrs = [], [], []
-    for i in tqdm(range(len(ds)), desc="plane sweep", unit="view", disable=not progress):
-        nb = select_neighbors(ds, i, neighbors)
-        if not nb:
-            v = ds.views[i]
-            depths.append(np.zeros((v.camera.height, v.camera.width), np.float32))
-            confs.append(np.zeros_like(depths[-1]))
-            nbrs.append([])
-            continue
-        d, c = plane_sweep(ds, i, nb, planes, cost=cost, window=window, return_confidence=True)
-        depths.append(d)
-        confs.append(c)
-        nbrs.append(select_neighbors(ds, i, max(6, neighbors)))
-        ds.views[i].release()
-    opts = dict(planes=planes, neighbors=neighbors, cost=cost, window=window)
-    return DepthResult(depths, confs, nbrs, opts, time.perf_counter() - t)
-
-
-def write_depths(ds: Dataset, res: DepthResult, out: str | Path, overwrite: bool = False) -> Path:
-    """Write a depth folder (``<stem>.pfm``, ``<stem>.conf.pfm``, ``depth.json``), atomically."""
-    from .io.images import write_pfm
-
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise InputError(f"{out} exists; pass --overwrite to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
-    try:
-        entries = []
-        for v, d, c, nb in zip(ds.views, res.depths, res.confs, res.neighbors, strict=True):
-            write_pfm(tmp / f"{v.stem}.pfm", d)
-            write_pfm(tmp / f"{v.stem}.conf.pfm", c)
-            entries.append(
-                {
-                    "view": v.name,
-                    "depth": f"{v.stem}.pfm",
-                    "confidence": f"{v.stem}.conf.pfm",
-                    "width": v.camera.width,
-                    "height": v.camera.height,
-                    "neighbors": nb,
-                }
-            )
-        meta = {
-            "dataset": str(ds.root) if ds.root else None,
-            "views": entries,
-            "options": res.options,
-            "seconds": res.seconds,
-            "versions": versions(),
-        }
-        (tmp / "depth.json").write_text(json.dumps(meta, indent=1))
-        replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
-
-
-def read_depths(ds: Dataset, folder: str | Path) -> DepthResult:
-    """Read a depth folder written by ``mvrecon depth``; refuse one that does not match the dataset's views."""
-    from .io.images import read_depth, read_pfm
-
-    folder = Path(folder)
-    meta_p = folder / "depth.json"
-    if not meta_p.is_file():
-        raise DatasetError(f"{folder}: no depth.json (write depth folders with `mvrecon depth`)")
-    try:
-        meta = json.loads(meta_p.read_text())
-        entries = meta["views"]
-    except (json.JSONDecodeError, KeyError, TypeError) as e:
-        raise DatasetError(f"{meta_p}: not a depth manifest ({e})") from None
-    by_name = {e.get("view"): e for e in entries if isinstance(e, dict)}
-    missing = [v.name for v in ds.views if v.name not in by_name]
-    if missing:
-        raise DatasetError(
-            f"{folder}: no depth map for {len(missing)} of the dataset's {len(ds)} views "
-            f"(e.g. {missing[0]!r}); was it made from this dataset?"
-        )
-    depths, confs, nbrs = [], [], []
-    for v in ds.views:
-        e = by_name[v.name]
-        d = read_depth(folder / Path(e["depth"]).name)
-        if d.shape != (v.camera.height, v.camera.width):
-            raise DatasetError(
-                f"{folder / e['depth']}: depth map is {d.shape[1]}x{d.shape[0]}, view {v.name} is "
-                f"{v.camera.width}x{v.camera.height}"
-            )
-        c_p = folder / Path(e.get("confidence", "")).name
-        c = read_pfm(c_p) if e.get("confidence") and c_p.is_file() else np.ones_like(d)
-        depths.append(d)
-        confs.append(np.nan_to_num(c, nan=0.0))
-        nbrs.append([int(i) for i in e.get("neighbors", []) if 0 <= int(i) < len(ds)])
-    return DepthResult(depths, confs, nbrs, meta.get("options", {}))
-
-
 def default_voxel_size(ds: Dataset, voxels: int = 256) -> float:
     """Voxel size giving ``voxels`` voxels along the longest side of the box."""
     if ds.bbox is None:
@@ -194,8 +80,8 @@ def fuse(
     min_component: float = 0.01,
 ) -> tuple[trimesh.Trimesh, dict]:
     """TSDF fusion of plane-sweep depth (filtered) or of the views' own (sensor) depth."""
-    from .fusion.filtering import filter_depths
     from .fusion.tsdf import TSDFVolume
+    from .mvs.filtering import filter_depths
 
     vs = voxel_size or default_voxel_size(ds)
     box = ds.bbox
@@ -236,27 +122,6 @@ def fuse(
         time_extract_s=time.perf_counter() - t,
     )
     return mesh, info
-
-
-def versions() -> dict:
-    """Versions of Python, mvrecon and its main dependencies."""
-    import numba
-    import open3d
-    import skimage
-
-    from . import __version__
-
-    return {
-        "mvrecon": __version__,
-        "python": sys.version.split()[0],
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "scikit-image": skimage.__version__,
-        "trimesh": trimesh.__version__,
-        "open3d": open3d.__version__,
-        "platform": platform.platform(),
-        "threads": int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
-    }
 
 
 def evaluate_mesh(ds: Dataset, mesh: trimesh.Trimesh) -> dict:

@@ -24,7 +24,7 @@ def opencv_sweep(ds, ref, nbr, planes, window=5):
     """The peer: warpPerspective of each neighbour per plane, SAD, box filter, best-k, WTA (no sub-plane step)."""
     import cv2
 
-    from mvrecon.stereo.plane_sweep import depth_bounds, plane_homographies
+    from mvrecon.mvs.plane_sweep import depth_bounds, plane_homographies
 
     near, far = depth_bounds(ds, ref)
     inv = np.linspace(1 / near, 1 / far, planes)

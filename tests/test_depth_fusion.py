@@ -10,8 +10,8 @@ from PIL import Image
 
 import mvrecon as mv
 from mvrecon.evaluate.surface import surface_metrics
-from mvrecon.fusion.filtering import consistency_count
 from mvrecon.fusion.tsdf import TSDFVolume
+from mvrecon.mvs.filtering import consistency_count
 from mvrecon.scenes import Renderer, Surface, build_scene, line
 from mvrecon.scenes.shapes import plane_mesh
 from mvrecon.stereo import multi_baseline, plane_sweep

@@ -15,11 +15,17 @@ from pathlib import Path
 from ..errors import InputError
 
 
-def check_writable(path: str | os.PathLike, overwrite: bool = True) -> Path:
-    """Refuse to replace an existing ``path`` unless ``overwrite``; return it as a Path."""
+def refuse_existing(path: str | os.PathLike, overwrite: bool) -> Path:
+    """The one overwrite refusal: an existing ``path`` is replaced only with ``overwrite``."""
     path = Path(path)
     if path.exists() and not overwrite:
         raise InputError(f"{path} exists; pass --overwrite (overwrite=True) to replace it")
+    return path
+
+
+def check_writable(path: str | os.PathLike, overwrite: bool = True) -> Path:
+    """Refuse to replace an existing ``path`` unless ``overwrite``; return it as a Path."""
+    path = refuse_existing(path, overwrite)
     if path.is_dir():
         raise InputError(f"{path} is a folder; give a file name")
     return path
@@ -68,6 +74,26 @@ def write_bytes(path: str | os.PathLike, data: bytes, overwrite: bool = True) ->
 def write_text(path: str | os.PathLike, text: str, overwrite: bool = True) -> Path:
     """Atomically write ``text`` (UTF-8) to ``path``."""
     return write_bytes(path, text.encode("utf-8"), overwrite)
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a temporary folder beside ``path``; swap it in for ``path`` when the block succeeds.
+
+    The folder is built under a hidden ``.<name>.XXXX.part`` name and removed when the
+    block raises (an error, Ctrl-C), so a half-written output folder never appears.
+    """
+    import shutil
+
+    out = refuse_existing(path, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
+    try:
+        yield tmp
+        replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def replace_dir(tmp: Path, out: Path) -> None:

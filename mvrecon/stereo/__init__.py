@@ -1,8 +1,8 @@
 """Stereo: plane sweeps for calibrated views, multi-baseline and two-view matching."""
 
+from ..mvs import plane_sweep, select_neighbors
 from .match import StereoMatcher, match
 from .multibaseline import multi_baseline
-from .plane_sweep import plane_sweep, select_neighbors
 from .rectify import depth_from_disparity, disparity_points, rectify, warp_image
 
 __all__ = [

@@ -1,0 +1,123 @@
+"""Depth maps of every view, and the depth-folder format (``mvrecon depth`` writes it, ``mvrecon fuse`` reads it).
+
+A depth folder holds ``<view stem>.pfm`` (depth in scene units, 0 / non-finite = none),
+``<view stem>.conf.pfm`` (confidence in [0, 1]) and ``depth.json`` (the dataset, each view's
+files, size and neighbours, the options and the versions).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..dataset import Dataset
+from ..errors import DatasetError
+from ..io.atomic import atomic_dir
+from ..io.images import read_depth, read_pfm, write_pfm
+from ..versions import versions
+
+
+@dataclass
+class DepthResult:
+    """Per-view depth and confidence maps, with the neighbours used for consistency checks."""
+
+    depths: list[np.ndarray]
+    confs: list[np.ndarray]
+    neighbors: list[list[int]]
+    options: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+def compute_depths(
+    ds: Dataset, *, planes: int = 128, neighbors: int = 4, cost: str = "sad", window: int = 5, progress: bool = True
+) -> DepthResult:
+    """Plane-sweep depth and confidence for every view (:func:`mvrecon.mvs.plane_sweep.plane_sweep`)."""
+    from .neighbors import select_neighbors
+    from .plane_sweep import plane_sweep
+
+    t = time.perf_counter()
+    depths, confs, nbrs = [], [], []
+    for i in tqdm(range(len(ds)), desc="plane sweep", unit="view", disable=not progress):
+        nb = select_neighbors(ds, i, neighbors)
+        if not nb:
+            v = ds.views[i]
+            depths.append(np.zeros((v.camera.height, v.camera.width), np.float32))
+            confs.append(np.zeros_like(depths[-1]))
+            nbrs.append([])
+            continue
+        d, c = plane_sweep(ds, i, nb, planes, cost=cost, window=window, return_confidence=True)
+        depths.append(d)
+        confs.append(c)
+        nbrs.append(select_neighbors(ds, i, max(6, neighbors)))
+        ds.views[i].release()
+    opts = dict(planes=planes, neighbors=neighbors, cost=cost, window=window)
+    return DepthResult(depths, confs, nbrs, opts, time.perf_counter() - t)
+
+
+def write_depths(ds: Dataset, res: DepthResult, out: str | Path, overwrite: bool = False) -> Path:
+    """Write a depth folder (``<stem>.pfm``, ``<stem>.conf.pfm``, ``depth.json``), atomically."""
+    out = Path(out)
+    with atomic_dir(out, overwrite) as tmp:
+        entries = []
+        for v, d, c, nb in zip(ds.views, res.depths, res.confs, res.neighbors, strict=True):
+            write_pfm(tmp / f"{v.stem}.pfm", d)
+            write_pfm(tmp / f"{v.stem}.conf.pfm", c)
+            entries.append(
+                {
+                    "view": v.name,
+                    "depth": f"{v.stem}.pfm",
+                    "confidence": f"{v.stem}.conf.pfm",
+                    "width": v.camera.width,
+                    "height": v.camera.height,
+                    "neighbors": nb,
+                }
+            )
+        meta = {
+            "dataset": str(ds.root) if ds.root else None,
+            "views": entries,
+            "options": res.options,
+            "seconds": res.seconds,
+            "versions": versions(),
+        }
+        (tmp / "depth.json").write_text(json.dumps(meta, indent=1))
+    return out
+
+
+def read_depths(ds: Dataset, folder: str | Path) -> DepthResult:
+    """Read a depth folder written by ``mvrecon depth``; refuse one that does not match the dataset's views."""
+    folder = Path(folder)
+    meta_p = folder / "depth.json"
+    if not meta_p.is_file():
+        raise DatasetError(f"{folder}: no depth.json (write depth folders with `mvrecon depth`)")
+    try:
+        meta = json.loads(meta_p.read_text())
+        entries = meta["views"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise DatasetError(f"{meta_p}: not a depth manifest ({e})") from None
+    by_name = {e.get("view"): e for e in entries if isinstance(e, dict)}
+    missing = [v.name for v in ds.views if v.name not in by_name]
+    if missing:
+        raise DatasetError(
+            f"{folder}: no depth map for {len(missing)} of the dataset's {len(ds)} views "
+            f"(e.g. {missing[0]!r}); was it made from this dataset?"
+        )
+    depths, confs, nbrs = [], [], []
+    for v in ds.views:
+        e = by_name[v.name]
+        d = read_depth(folder / Path(e["depth"]).name)
+        if d.shape != (v.camera.height, v.camera.width):
+            raise DatasetError(
+                f"{folder / e['depth']}: depth map is {d.shape[1]}x{d.shape[0]}, view {v.name} is "
+                f"{v.camera.width}x{v.camera.height}"
+            )
+        c_p = folder / Path(e.get("confidence", "")).name
+        c = read_pfm(c_p) if e.get("confidence") and c_p.is_file() else np.ones_like(d)
+        depths.append(d)
+        confs.append(np.nan_to_num(c, nan=0.0))
+        nbrs.append([int(i) for i in e.get("neighbors", []) if 0 <= int(i) < len(ds)])
+    return DepthResult(depths, confs, nbrs, meta.get("options", {}))
