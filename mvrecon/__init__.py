@@ -7,6 +7,7 @@ import warnings as _warnings
 _warnings.filterwarnings("ignore", message="The TBB threading layer requires TBB")
 
 from . import stereo
+from .bounds import ensure_bbox
 from .camera import Camera
 from .carving import space_carving, visual_hull, voxel_coloring
 from .dataset import Dataset, View
@@ -28,6 +29,7 @@ __all__ = [
     "MemoryLimitError",
     "MvreconError",
     "View",
+    "ensure_bbox",
     "VoxelGrid",
     "load",
     "plane_sweep",

@@ -7,13 +7,10 @@ points (robust percentiles), and, failing all, from the cameras alone.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-if TYPE_CHECKING:
-    from .dataset import Dataset
+from .dataset import Dataset
 
 
 def look_at_point(centers: np.ndarray, axes: np.ndarray) -> np.ndarray:
@@ -119,3 +116,15 @@ def estimate_bbox(ds: Dataset):
         if box is not None:
             return box, "estimated from sparse points"
     return bbox_from_cameras(ds), "estimated from cameras (no masks, depth or points)"
+
+
+def ensure_bbox(ds: Dataset) -> tuple[np.ndarray, np.ndarray] | None:
+    """The dataset's working volume, estimated (:func:`estimate_bbox`) and recorded when it has none.
+
+    The explicit box step: :func:`mvrecon.load` runs it after loading, and methods run it
+    on datasets built in memory. ``ds.bbox_source`` says where the box came from.
+    """
+    if not ds.bbox_known:
+        box, source = estimate_bbox(ds)
+        ds.set_bbox(box, source)
+    return ds.bbox

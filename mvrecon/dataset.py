@@ -128,7 +128,7 @@ class View:
         return f"View({self.name!r}, {self.camera!r})"
 
 
-def _as_bbox(bbox) -> tuple[np.ndarray, np.ndarray]:
+def as_bbox(bbox) -> tuple[np.ndarray, np.ndarray]:
     """``(min_xyz, max_xyz)`` from a pair of 3-vectors or 6 numbers, validated."""
     msg = "bbox must be (min_xyz, max_xyz) or 6 numbers x0 y0 z0 x1 y1 z1"
     try:
@@ -192,28 +192,28 @@ class Dataset:
             self.set_bbox(bbox, bbox_source or "given")
 
     def set_bbox(self, bbox, source: str = "given") -> None:
-        """Set the working volume ``(min_xyz, max_xyz)``."""
-        self._bbox = _as_bbox(bbox)
+        """Set the working volume ``(min_xyz, max_xyz)``; ``None`` records that none could be found."""
+        self._bbox = None if bbox is None else as_bbox(bbox)
         self._bbox_source = source
 
     @property
     def bbox(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Axis-aligned working volume ``(min_xyz, max_xyz)``; estimated on first use when not given."""
-        if self._bbox is None and self._bbox_source is None:
-            from .bounds import estimate_bbox
+        """Axis-aligned working volume ``(min_xyz, max_xyz)``, or None when unknown.
 
-            box, source = estimate_bbox(self)
-            if box is None:
-                self._bbox_source = source
-            else:
-                self.set_bbox(box, source)
+        Reading it never computes anything: estimation is the explicit step
+        :func:`mvrecon.bounds.ensure_bbox`, which :func:`mvrecon.load` runs after loading.
+        """
         return self._bbox
 
     @property
     def bbox_source(self) -> str:
         """Where :attr:`bbox` came from (``"file (README.txt)"``, ``"estimated from masks"``, ...)."""
-        _ = self.bbox
         return self._bbox_source or "unknown"
+
+    @property
+    def bbox_known(self) -> bool:
+        """Whether a box was given, read or estimated (or estimation was tried and recorded)."""
+        return self._bbox_source is not None
 
     def __len__(self) -> int:
         return len(self.views)

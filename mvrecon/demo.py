@@ -2,22 +2,29 @@
 
 from __future__ import annotations
 
-import json
 import shutil
-import tempfile
 import time
 from pathlib import Path
 
-from .commands import carve_grid
+from .carving import CarveOptions
 from .io import load
-from .io.atomic import replace_dir
-from .io.mesh import save_mesh
-from .pipeline import compute_depths, evaluate_mesh, fuse, versions
+from .io.atomic import atomic_dir
+from .methods import DepthFusionOptions, Method, Result, run
+from .pipeline import write_result_meshes
+from .provenance import run_record, write_run
 from .report import write_report
 from .scenes import write_scene
 
-#: (name, how) of the methods the demo runs; carving at 128^3, TSDF at 1/256 of the box.
-DEMO_METHODS = (("visual hull", "silhouette"), ("voxel coloring", "voxel-coloring"), ("plane sweep + TSDF", "tsdf"))
+#: The methods the demo runs, one per family: silhouettes, photo-consistency, depth maps.
+DEMO_METHODS = (Method.SILHOUETTE, Method.VOXEL_COLORING, Method.TSDF)
+
+
+def _print_row(res: Result) -> None:
+    m = res.metrics
+    print(
+        f"  {res.title:20s} {res.timings['total']:6.1f} s  accuracy {m['accuracy']:.4f}  "
+        f"completeness {m['completeness']:6.1%}  F-score {m['fscore']:.3f}"
+    )
 
 
 def run_demo(
@@ -28,75 +35,47 @@ def run_demo(
     planes: int = 96,
     progress: bool = True,
     overrides: dict | None = None,
+    command: list[str] | None = None,
 ) -> dict:
-    """Write the demo folder (replacing it): the scene, per-method meshes, the best mesh, report.html, run.json."""
+    """Write the demo folder (replacing it): the scene, per-method meshes, the best mesh, report.html, run.json.
+
+    Returns the ``run.json`` record.
+    """
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
-    try:
+    options = {
+        Method.SILHOUETTE: CarveOptions(resolution=resolution),
+        Method.VOXEL_COLORING: CarveOptions(resolution=resolution),
+        Method.TSDF: DepthFusionOptions(planes=planes),
+    }
+    with atomic_dir(out, overwrite=True) as tmp:
         t0 = time.perf_counter()
         print(f"rendering the {scene!r} scene (synthetic, exact ground truth) ...")
         write_scene(scene, tmp / "scene", progress=progress, overrides=overrides)
         ds = load(tmp / "scene")
-        results = {}
-        for name, how in DEMO_METHODS:
-            t = time.perf_counter()
-            timings, depth_res = {}, None
-            if how == "tsdf":
-                depth_res = compute_depths(ds, planes=planes, progress=progress)
-                timings["plane sweep"] = depth_res.seconds
-                mesh, info = fuse(ds, depth_res, progress=progress)
-                timings["TSDF"] = info["time_integrate_s"] + info["time_extract_s"]
-                params = {**depth_res.options, **info}
-            else:
-                grid = carve_grid(ds, how, resolution, progress=progress)
-                mesh = grid.to_mesh()
-                params = {k: v for k, v in grid.info.items() if not k.startswith("time")}
-            timings["total"] = time.perf_counter() - t
-            metrics = evaluate_mesh(ds, mesh)
-            folder = tmp / how
-            folder.mkdir()
-            save_mesh(mesh, folder / "mesh.ply")
-            save_mesh(mesh, folder / "mesh.glb", up=ds.up)
-            results[name] = {
-                "mesh": mesh,
-                "metrics": metrics,
-                "timings": timings,
-                "params": params,
-                "depths": depth_res,
-                "folder": how,
-            }
-            m = metrics
-            print(
-                f"  {name:20s} {timings['total']:6.1f} s  accuracy {m['accuracy']:.4f}  "
-                f"completeness {m['completeness']:6.1%}  F-score {m['fscore']:.3f}"
-            )
-        best = max(results, key=lambda k: results[k]["metrics"]["fscore"])
-        shutil.copyfile(tmp / results[best]["folder"] / "mesh.ply", tmp / "mesh.ply")
-        shutil.copyfile(tmp / results[best]["folder"] / "mesh.glb", tmp / "mesh.glb")
-        run = {
-            "command": ["mvrecon", "demo", "-o", str(out)],
-            "scene": scene,
-            "best": best,
-            "results": {
-                k: {"metrics": r["metrics"], "timings_s": r["timings"], "params": r["params"]}
-                for k, r in results.items()
-            },
-            "versions": versions(),
-            "total_s": time.perf_counter() - t0,
-        }
-        write_report(tmp / "report.html", ds, results, run, progress=progress)
-        (tmp / "run.json").write_text(json.dumps(run, indent=1, default=float))
+        results = []
+        for method in DEMO_METHODS:
+            res = run(method, ds, options[method], progress=progress)
+            (tmp / method).mkdir()
+            write_result_meshes(res, tmp / method, ds)
+            results.append(res)
+            _print_row(res)
+        best = max(results, key=lambda r: r.metrics["fscore"])
+        for name in ("mesh.ply", "mesh.glb"):
+            shutil.copyfile(tmp / best.method / name, tmp / name)
+        record = run_record(
+            command,
+            {str(k): v for k, v in options.items()},
+            scene=scene,
+            best=best.title,
+            results={r.title: {"metrics": r.metrics, "timings_s": r.timings, "params": r.params} for r in results},
+            total_s=time.perf_counter() - t0,
+        )
+        write_report(tmp / "report.html", ds, results, record, dataset_label=f"{out}/scene", progress=progress)
+        write_run(tmp / "run.json", record)
         ds = None
-        replace_dir(tmp, out)
-        for r in results.values():
-            r["folder"] = out / r["folder"]
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    print(f"best: {best} (highest F-score)")
+    print(f"best: {best.title} (highest F-score)")
     print(
         f"wrote {out}/mesh.ply and mesh.glb (best), {out}/<method>/mesh.{{ply,glb}}, {out}/report.html, "
         f"{out}/run.json, {out}/scene/ (the rendered dataset)"
     )
-    return run
+    return record

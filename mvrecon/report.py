@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from .camera import Camera
 from .dataset import Dataset
 from .evaluate.raycast import MeshCaster
 from .io.atomic import write_text
+from .methods import Result
 
 # Viridis anchors (matplotlib's colormap sampled at 9 points), interpolated linearly.
 _VIRIDIS = (
@@ -130,32 +132,9 @@ def _colorbar(lo: float, hi: float, label: str) -> str:
     )
 
 
-def write_report(
-    path: str | Path, ds: Dataset, results: dict, run: dict, max_views: int = 12, progress: bool = True
-) -> Path:
-    """Write ``report.html``.
-
-    Parameters
-    ----------
-    results : dict
-        Per method name: ``{"mesh", "metrics", "timings", "params", "depths" (DepthResult or None)}``.
-    run : dict
-        ``run.json`` content (command, versions, ...).
-    """
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(results), desc="report", unit="method", disable=not progress, leave=False)
-    parts = [
-        f"<h1>mvrecon report</h1><p>Dataset <code>{html.escape(str(ds.root))}</code> ({ds.format}), "
-        f"{len(ds)} views, box from {html.escape(ds.bbox_source)}, masks from "
-        f"{html.escape(ds.mask_source)}.</p>"
-    ]
-    step = max(1, len(ds) // max_views)
-    sel = list(range(0, len(ds), step))[:max_views]
-    parts.append("<h2>Input views</h2><div class='grid'>")
-    for i in sel:
-        v = ds.views[i]
-        parts.append(_figure(png_uri(v.image, 240), v.name))
+def _inputs_section(ds: Dataset, sel: list[int]) -> list[str]:
+    parts = ["<h2>Input views</h2><div class='grid'>"]
+    parts += [_figure(png_uri(ds.views[i].image, 240), ds.views[i].name) for i in sel]
     parts.append("</div>")
     if any(ds.views[i].mask is not None for i in sel):
         parts.append("<h2>Masks</h2><div class='grid'>")
@@ -165,75 +144,111 @@ def write_report(
                 tag = "" if ds.views[i].mask_reliable else " (unreliable)"
                 parts.append(_figure(png_uri(m.astype(np.float32), 240), ds.views[i].name + tag))
         parts.append("</div>")
+    return parts
+
+
+def _depth_section(ds: Dataset, res: Result, sel: list[int]) -> list[str]:
+    """Depth, confidence and (with ground truth) |error| maps of a few views, with colour bars."""
+    dres = res.depths
+    parts = [f"<h2>{html.escape(res.title)}: depth maps</h2><div class='grid'>"]
+    for i in sel[:4]:
+        name = ds.views[i].name
+        d = np.where(dres.depths[i] > 0, dres.depths[i], np.nan)
+        rgb, lo, hi = colormap(d)
+        parts.append(_figure(png_uri(rgb, 320), f"depth {name}") + _colorbar(lo, hi, "depth"))
+        crgb, _, _ = colormap(dres.confs[i], 0.0, 1.0)
+        parts.append(_figure(png_uri(crgb, 320), f"confidence {name}") + _colorbar(0.0, 1.0, "confidence"))
+        gt = ds.views[i].depth
+        if gt is not None:
+            err = np.where((gt > 0) & (dres.depths[i] > 0), np.abs(dres.depths[i] - gt), np.nan)
+            hi_e = float(np.nanpercentile(err, 95)) if np.isfinite(err).any() else 1.0
+            ergb, lo_e, hi_e = colormap(err, 0.0, max(hi_e, 1e-6))
+            parts.append(_figure(png_uri(ergb, 320), f"|depth error| {name}") + _colorbar(lo_e, hi_e, "error"))
+    parts.append("</div>")
+    return parts
+
+
+def _mesh_section(ds: Dataset, res: Result) -> list[str]:
+    """Renders of the mesh from four viewpoints and the method's parameters."""
+    parts = [f"<h2>{html.escape(res.title)}: mesh</h2><div class='grid'>"]
+    box = ds.bbox if ds.bbox is not None else res.mesh.bounds
+    for k, cam in enumerate(mesh_views(box)):
+        parts.append(_figure(png_uri(render_mesh(res.mesh, cam)), f"{res.title} view {k + 1}"))
+    parts.append("</div>")
+    params = sorted((k, v) for k, v in res.params.items() if not isinstance(v, dict | list))
+    parts.append(f"<h3>{html.escape(res.title)}: parameters</h3>" + _table(params, ("parameter", "value")))
+    return parts
+
+
+def _summary_tables(results: Sequence[Result]) -> str:
     metric_rows, timing_rows = [], []
-    for name, r in results.items():
-        m = r.get("metrics", {})
-        metric_rows.append(
-            (
-                name,
-                m.get("accuracy", "-"),
-                m.get("completeness", "-"),
-                m.get("fscore", "-"),
-                m.get("chamfer", "-"),
-                m.get("silhouette_iou", "-"),
-                len(r["mesh"].faces),
-            )
-        )
-        for stage, sec in r.get("timings", {}).items():
-            timing_rows.append((name, stage, sec))
-        dres = r.get("depths")
-        if dres is not None:
-            parts.append(f"<h2>{html.escape(name)}: depth maps</h2><div class='grid'>")
-            for i in sel[:4]:
-                d = np.where(dres.depths[i] > 0, dres.depths[i], np.nan)
-                rgb, lo, hi = colormap(d)
-                parts.append(_figure(png_uri(rgb, 320), f"depth {ds.views[i].name}") + _colorbar(lo, hi, "depth"))
-                crgb, _, _ = colormap(dres.confs[i], 0.0, 1.0)
-                parts.append(
-                    _figure(png_uri(crgb, 320), f"confidence {ds.views[i].name}") + _colorbar(0.0, 1.0, "confidence")
-                )
-                gt = ds.views[i].depth
-                if gt is not None:
-                    err = np.where((gt > 0) & (dres.depths[i] > 0), np.abs(dres.depths[i] - gt), np.nan)
-                    hi_e = float(np.nanpercentile(err, 95)) if np.isfinite(err).any() else 1.0
-                    ergb, lo_e, hi_e = colormap(err, 0.0, max(hi_e, 1e-6))
-                    parts.append(
-                        _figure(png_uri(ergb, 320), f"|depth error| {ds.views[i].name}")
-                        + _colorbar(lo_e, hi_e, "error")
-                    )
-            parts.append("</div>")
-        parts.append(f"<h2>{html.escape(name)}: mesh</h2><div class='grid'>")
-        box = ds.bbox if ds.bbox is not None else r["mesh"].bounds
-        for k, cam in enumerate(mesh_views(box)):
-            parts.append(_figure(png_uri(render_mesh(r["mesh"], cam)), f"{name} view {k + 1}"))
-        parts.append("</div>")
-        bar.update(1)
-        params = sorted((k, v) for k, v in r.get("params", {}).items() if not isinstance(v, dict | list))
-        parts.append(f"<h3>{html.escape(name)}: parameters</h3>" + _table(params, ("parameter", "value")))
-    parts.insert(
-        1,
+    for r in results:
+        m = r.metrics
+        keys = ("accuracy", "completeness", "fscore", "chamfer", "silhouette_iou")
+        metric_rows.append((r.title, *(m.get(k, "-") for k in keys), len(r.mesh.faces)))
+        timing_rows += [(r.title, stage, sec) for stage, sec in r.timings.items()]
+    header = ("method", "accuracy (90 %)", "completeness", "F-score", "Chamfer", "silhouette IoU", "faces")
+    return (
         "<h2>Metrics</h2>"
-        + _table(
-            metric_rows, ("method", "accuracy (90 %)", "completeness", "F-score", "Chamfer", "silhouette IoU", "faces")
-        )
+        + _table(metric_rows, header)
         + "<p>Accuracy: distance within which 90 % of the reconstruction lies from the ground truth; "
         "completeness: share of the ground truth seen by two or more views within "
-        "1.25 % of the object size (Seitz et al. 2006).</p>",
+        "1.25 % of the object size (Seitz et al. 2006).</p>"
+        + "<h2>Timings (s)</h2>"
+        + _table(timing_rows, ("method", "stage", "seconds"))
     )
-    parts.insert(2, "<h2>Timings (s)</h2>" + _table(timing_rows, ("method", "stage", "seconds")))
-    vers = sorted(run.get("versions", {}).items())
-    parts.append("<h2>Versions</h2>" + _table(vers, ("package", "version")))
+
+
+_STYLE = (
+    "body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;margin:1em 0}"
+    "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}.grid{display:flex;flex-wrap:wrap;gap:8px}"
+    "figure{margin:0}figcaption{font-size:12px;color:#555}.bar{font-size:12px;display:flex;gap:4px;"
+    "align-items:center}.bar img{width:160px;height:10px}"
+)
+
+
+def write_report(
+    path: str | Path,
+    ds: Dataset,
+    results: Sequence[Result],
+    run: dict,
+    *,
+    dataset_label: str | None = None,
+    max_views: int = 12,
+    progress: bool = True,
+) -> Path:
+    """Write ``report.html``: inputs, masks, depth maps, mesh renders, metrics, timings, parameters, versions.
+
+    Parameters
+    ----------
+    results : sequence of Result
+        One per method (:class:`mvrecon.methods.Result`).
+    run : dict
+        ``run.json`` content (command, versions, ...).
+    dataset_label : str, optional
+        The dataset as the user named it (default ``ds.root``).
+    """
+    from tqdm import tqdm
+
+    label = dataset_label if dataset_label is not None else str(ds.root)
+    parts = [
+        f"<h1>mvrecon report</h1><p>Dataset <code>{html.escape(label)}</code> ({ds.format}), "
+        f"{len(ds)} views, box from {html.escape(ds.bbox_source)}, masks from "
+        f"{html.escape(ds.mask_source)}.</p>",
+        _summary_tables(results),
+    ]
+    step = max(1, len(ds) // max_views)
+    sel = list(range(0, len(ds), step))[:max_views]
+    parts += _inputs_section(ds, sel)
+    for r in tqdm(results, desc="report", unit="method", disable=not progress, leave=False):
+        if r.depths is not None:
+            parts += _depth_section(ds, r, sel)
+        parts += _mesh_section(ds, r)
+    parts.append("<h2>Versions</h2>" + _table(sorted(run.get("versions", {}).items()), ("package", "version")))
     if run.get("command"):
         parts.append(f"<h2>Command</h2><pre>{html.escape(' '.join(run['command']))}</pre>")
-    style = (
-        "body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;margin:1em 0}"
-        "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}.grid{display:flex;flex-wrap:wrap;gap:8px}"
-        "figure{margin:0}figcaption{font-size:12px;color:#555}.bar{font-size:12px;display:flex;gap:4px;"
-        "align-items:center}.bar img{width:160px;height:10px}"
-    )
-    bar.close()
     doc = (
-        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>mvrecon report</title><style>{style}"
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>mvrecon report</title><style>{_STYLE}"
         f"</style></head><body>{''.join(parts)}</body></html>"
     )
     return write_text(path, doc)

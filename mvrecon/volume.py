@@ -128,7 +128,7 @@ class VoxelGrid:
             For occupancy, blur the 0/1 field slightly before meshing (removes the
             staircase without moving the surface by more than a fraction of a voxel).
         """
-        from .fusion.mesh import mesh_from_field
+        from .isosurface import mesh_from_field
 
         if use_sdf and self.sdf is not None:
             field = np.where(np.isfinite(self.sdf), self.sdf, self.size * 4).astype(np.float32)

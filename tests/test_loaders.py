@@ -235,7 +235,8 @@ def test_native_round_trip(tmp_path, small_sphere):
 def test_bbox_estimated_from_masks(small_sphere):
     ds, _ = small_sphere
     est = mv.Dataset(ds.views)
-    lo, hi = est.bbox
+    assert est.bbox is None and est.bbox_source == "unknown"  # reading the box computes nothing
+    lo, hi = mv.ensure_bbox(est)
     assert est.bbox_source == "estimated from masks"
     # The sphere (radius 0.5 at the origin) is inside, and the box is not much larger.
     assert np.all(lo < -0.5) and np.all(hi > 0.5)

@@ -19,8 +19,8 @@ from numba import njit, prange
 
 from ..camera import Camera
 from ..errors import InputError
+from ..isosurface import clean_mesh
 from ..memory import array_bytes, check_memory
-from .mesh import clean_mesh
 
 BLOCK = 8
 
@@ -191,9 +191,9 @@ class TSDFVolume:
         max_weight: float = 1e4,
         max_blocks: int | None = None,
     ) -> None:
-        from ..dataset import _as_bbox
+        from ..dataset import as_bbox
 
-        lo, hi = _as_bbox(bbox)
+        lo, hi = as_bbox(bbox)
         if not (isinstance(voxel_size, int | float | np.floating) and voxel_size > 0 and np.isfinite(voxel_size)):
             raise InputError(f"voxel_size must be a positive number of scene units (got {voxel_size!r})")
         self.voxel_size = float(voxel_size)

@@ -1,43 +1,34 @@
-"""Dataset loaders, one module per format, and file formats for images, depth and meshes."""
+"""Dataset loaders, one module per format, and file formats for images, depth and meshes.
+
+Each format module exposes ``detect(path) -> bool`` and ``load(path, *, masks=None, **options)``;
+:data:`FORMATS` is the registry, tried in order by :func:`detect_format`. Adding a format is
+adding a module and one entry here.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from ..bounds import ensure_bbox
 from ..dataset import Dataset
 from ..errors import DatasetError, InputError
-from .colmap import find_model, load_colmap
-from .middlebury import find_par_file, load_middlebury
-from .native import load_native, save_dataset
-from .nerf import load_nerf
-from .rgbd import find_frames_dir, load_rgbd
+from . import colmap, middlebury, native, nerf, rgbd
+from .native import save_dataset
 
-FORMATS = ("native", "middlebury", "nerf", "colmap", "rgbd")
+#: Format name -> module with ``detect`` and ``load``, in detection order.
+FORMATS = {"native": native, "middlebury": middlebury, "nerf": nerf, "colmap": colmap, "rgbd": rgbd}
 
 
 def detect_format(path: str | Path) -> str:
-    """Name of the dataset format at ``path`` (see :data:`FORMATS`)."""
+    """Name of the dataset format at ``path`` (a key of :data:`FORMATS`)."""
     p = Path(path)
     if not p.exists():
         raise DatasetError(f"{p}: no such file or folder")
+    for name, module in FORMATS.items():
+        if module.detect(p):
+            return name
     if p.is_file():
-        if p.name == "scene.json":
-            return "native"
-        if p.name.endswith("_par.txt"):
-            return "middlebury"
-        if p.name.startswith("transforms") and p.suffix == ".json":
-            return "nerf"
         raise DatasetError(f"{p}: not a dataset file (give the dataset folder)")
-    if (p / "scene.json").is_file():
-        return "native"
-    if find_par_file(p) is not None:
-        return "middlebury"
-    if any(p.glob("transforms*.json")):
-        return "nerf"
-    if find_model(p) is not None:
-        return "colmap"
-    if find_frames_dir(p) is not None:
-        return "rgbd"
     raise DatasetError(
         f"{p}: no recognisable dataset (looked for scene.json, *_par.txt, transforms*.json, "
         "a COLMAP images/ + sparse/ workspace, 7-Scenes frame-*.color.png)"
@@ -50,6 +41,7 @@ def load(
     format: str | None = None,
     masks: str | Path | None = None,
     bbox=None,
+    estimate_bbox: bool = True,
     **options,
 ) -> Dataset:
     """Load a dataset of calibrated views, detecting its format.
@@ -64,6 +56,9 @@ def load(
         Folder of masks named like the images (any format).
     bbox : (min_xyz, max_xyz) or 6 numbers, optional
         Working volume; overrides the dataset's own or the estimate.
+    estimate_bbox : bool
+        When the dataset gives no box, estimate one now (:func:`mvrecon.bounds.ensure_bbox`:
+        from masks, depth, sparse points or the cameras); ``ds.bbox_source`` says which.
     **options
         Format options: ``mask_threshold``, ``mask_dilate``, ``mask_erode`` (Middlebury),
         ``split``, ``background`` (NeRF), ``undistort`` (COLMAP), ``stride``,
@@ -74,17 +69,10 @@ def load(
     Dataset
     """
     fmt = format or detect_format(path)
-    loaders = {
-        "native": load_native,
-        "middlebury": load_middlebury,
-        "nerf": load_nerf,
-        "colmap": load_colmap,
-        "rgbd": load_rgbd,
-    }
-    if fmt not in loaders:
+    if fmt not in FORMATS:
         raise InputError(f"unknown dataset format {fmt!r}; choose one of {', '.join(FORMATS)}")
     try:
-        ds = loaders[fmt](path, masks=masks, **options)
+        ds = FORMATS[fmt].load(path, masks=masks, **options)
     except TypeError as e:
         if "unexpected keyword" in str(e):
             raise InputError(f"option not understood by the {fmt} loader: {e}") from None
@@ -93,6 +81,8 @@ def load(
         raise DatasetError(f"{e.filename}: permission denied") from None
     if bbox is not None:
         ds.set_bbox(bbox, "given")
+    elif estimate_bbox:
+        ensure_bbox(ds)
     return ds
 
 

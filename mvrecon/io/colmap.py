@@ -167,3 +167,11 @@ def _loader(p: Path, coords: np.ndarray | None):
         return out
 
     return load
+
+
+def detect(p: Path) -> bool:
+    """Whether ``p`` is a COLMAP workspace (``sparse/0`` or ``sparse`` with a model)."""
+    return p.is_dir() and find_model(p) is not None
+
+
+load = load_colmap

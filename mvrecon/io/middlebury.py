@@ -179,3 +179,41 @@ def _image_loader(p: Path):
 
 def _recipe_loader(p: Path, recipe: MaskRecipe):
     return lambda: recipe(read_image(p))
+
+
+def detect(p: Path) -> bool:
+    """Whether ``p`` is a Middlebury multi-view dataset (a ``*_par.txt`` or a folder with one)."""
+    return p.name.endswith("_par.txt") if p.is_file() else find_par_file(p) is not None
+
+
+load = load_middlebury
+
+
+def read_calib(path: str | Path) -> dict:
+    """Middlebury 2014 stereo ``calib.txt``: ``cam0=[f 0 cx; 0 f cy; 0 0 1]``, ``doffs``, ``baseline``.
+
+    Returns
+    -------
+    dict
+        ``K`` (3, 3) of the left camera, ``doffs`` (pixels: x-difference of the principal points)
+        and ``baseline`` (the file's units, mm in Middlebury's).
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read calibration ({e.strerror})") from None
+    vals = {}
+    for line in text.splitlines():
+        key, sep, val = line.partition("=")
+        if sep:
+            vals[key.strip()] = val.strip()
+    try:
+        nums = [float(x) for x in re.findall(r"[-+0-9.eE]+", vals["cam0"])]
+        K = np.array(nums[:9]).reshape(3, 3)
+        doffs = float(vals.get("doffs", 0))
+        baseline = float(vals["baseline"])
+    except (KeyError, ValueError, IndexError):
+        raise DatasetError(
+            f"{path}: expected cam0=[...], doffs=..., baseline=... (Middlebury 2014 calib.txt)"
+        ) from None
+    return {"K": K, "doffs": doffs, "baseline": baseline}

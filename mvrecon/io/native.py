@@ -189,3 +189,11 @@ def save_dataset(ds: Dataset, directory: str | Path, *, overwrite: bool = False,
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def detect(p: Path) -> bool:
+    """Whether ``p`` is a native dataset (``scene.json`` or a folder holding one)."""
+    return p.name == "scene.json" if p.is_file() else (p / "scene.json").is_file()
+
+
+load = load_native

@@ -188,3 +188,13 @@ class _RGBA:
             a = read_image_rgba(self.path)[1]
         self._alpha = None
         return None if a is None else a > 0.5
+
+
+def detect(p: Path) -> bool:
+    """Whether ``p`` is a NeRF / Blender dataset (``transforms*.json`` or a folder with one)."""
+    if p.is_file():
+        return p.name.startswith("transforms") and p.suffix == ".json"
+    return any(p.glob("transforms*.json"))
+
+
+load = load_nerf

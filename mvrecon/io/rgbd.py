@@ -131,3 +131,11 @@ def _depth_loader(p: Path, scale: float, max_depth: float | None):
         return d
 
     return load
+
+
+def detect(p: Path) -> bool:
+    """Whether ``p`` is a 7-Scenes style RGB-D sequence (``frame-XXXXXX.color.png`` files)."""
+    return p.is_dir() and find_frames_dir(p) is not None
+
+
+load = load_rgbd

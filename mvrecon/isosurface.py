@@ -1,4 +1,7 @@
-"""Marching cubes (scikit-image) and mesh clean-up (trimesh)."""
+"""Iso-surfaces of sampled fields (scikit-image marching cubes) and mesh clean-up (trimesh).
+
+Core: voxel grids and the TSDF volume both mesh their fields through these two functions.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +9,7 @@ import numpy as np
 import trimesh
 from skimage.measure import marching_cubes
 
-from ..errors import MvreconError
+from .errors import MvreconError
 
 
 def mesh_from_field(field: np.ndarray, level: float, origin, spacing: float, outside: float) -> trimesh.Trimesh:

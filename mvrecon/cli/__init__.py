@@ -1,0 +1,82 @@
+"""The ``mvrecon`` command line: one module per command group over the shared :mod:`.parser`.
+
+Every command: ``--help``; progress bars on long steps (``--quiet`` hides them); on bad input
+one line on stderr naming the input and what to do, exit status 2, no traceback unless
+``--debug``; Ctrl-C leaves no partial output and exits 130.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+
+from ..errors import InputError, MvreconError
+from ..versions import __version__
+from . import datasets, reconstruction, stereo
+from .parser import Parser, apply_config, explicit_options
+
+
+def build_parser() -> Parser:
+    """The ``mvrecon`` parser with every command."""
+    p = Parser(prog="mvrecon", description="Multi-view volumetric 3D reconstruction from calibrated images.")
+    p.add_argument("--version", action="version", version=f"mvrecon {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    datasets.register(sub)
+    reconstruction.register(sub)
+    stereo.register(sub)
+    return p
+
+
+def _set_threads(args) -> None:
+    import numba
+
+    if not 1 <= args.threads <= numba.config.NUMBA_NUM_THREADS:
+        raise InputError(
+            f"--threads must be between 1 and {numba.config.NUMBA_NUM_THREADS} (see mvrecon {args.command} --help)"
+        )
+    numba.set_num_threads(args.threads)
+
+
+def _quiet_warnings() -> None:
+    warnings.filterwarnings("ignore", category=DeprecationWarning)
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module="trimesh")
+    warnings.formatwarning = lambda msg, cat, *a, **k: f"mvrecon: warning: {msg}\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one ``mvrecon`` command; returns the exit status (0, 2 for bad input, 130 when interrupted)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    args.typed = explicit_options(parser, argv)
+    debug = getattr(args, "debug", False)
+    try:
+        if getattr(args, "config", None) is not None:
+            apply_config(parser, args, args.typed)
+        if getattr(args, "quiet", False):
+            os.environ["TQDM_DISABLE"] = "1"
+        if getattr(args, "threads", None) is not None:
+            _set_threads(args)
+        if not debug:
+            _quiet_warnings()
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
+        return 130
+    except MvreconError as e:
+        if debug:
+            raise
+        print(f"mvrecon {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as e:
+        if debug:
+            raise
+        print(f"mvrecon {args.command}: error: {e.filename}: {e.strerror}", file=sys.stderr)
+        return 2
+
+
+__all__ = ["build_parser", "main"]

@@ -1,0 +1,95 @@
+"""``mvrecon info`` (describe a dataset) and ``mvrecon scene`` (render a synthetic one)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from .parser import common_args, dataset_args, load_dataset, parse_set
+
+EPILOG_INFO = """examples:
+  mvrecon info ../shared/datasets/middlebury-mvs/dinoSparseRing
+  mvrecon info scene_dir --masks my_masks/
+"""
+
+EPILOG_SCENE = """examples:
+  mvrecon scene --list
+  mvrecon scene dimple-box -o out/dimple-box
+  mvrecon scene sphere -o out/sphere --set rig.views=12 --set rig.width=160 --set rig.height=120
+"""
+
+
+def _box_lines(ds) -> list[str]:
+    bb = ds.bbox
+    if bb is None:
+        return [f"bounding box unknown ({ds.bbox_source})"]
+    size = bb[1] - bb[0]
+    return [
+        f"bounding box {np.round(bb[0], 6).tolist()} .. {np.round(bb[1], 6).tolist()}",
+        f"             size {np.round(size, 6).tolist()}, {ds.bbox_source}",
+    ]
+
+
+def cmd_info(args) -> int:
+    ds = load_dataset(args)
+    cams = ds.cameras
+    sizes = sorted({(c.width, c.height) for c in cams})
+    K = np.array([c.K for c in cams])
+    fx, fy, cx, cy = K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]
+    centers = ds.centers
+    lines = [
+        f"dataset      {ds.root}",
+        f"format       {ds.format}",
+        f"views        {len(ds)}  (first: {ds.views[0].name}, last: {ds.views[-1].name})",
+        f"image size   {', '.join(f'{w}x{h}' for w, h in sizes)}",
+        f"focal (px)   fx {fx.min():.2f}..{fx.max():.2f}  fy {fy.min():.2f}..{fy.max():.2f}",
+        f"principal    cx {cx.min():.2f}..{cx.max():.2f}  cy {cy.min():.2f}..{cy.max():.2f}"
+        "  (top-left pixel centre = 0,0)",
+        f"cameras      centres span {np.round(centers.min(0), 4).tolist()} .. {np.round(centers.max(0), 4).tolist()}",
+        f"masks        {sum(v.has_mask for v in ds.views)} of {len(ds)} views "
+        f"({len(ds.silhouette_views())} reliable), from {ds.mask_source}",
+    ]
+    n_depth = sum(v.has_depth for v in ds.views)
+    if n_depth:
+        lines.append(f"depth        {n_depth} of {len(ds)} views")
+    if ds.points is not None:
+        lines.append(f"points       {len(ds.points)} sparse points")
+    lines += _box_lines(ds)
+    lines += [f"ground truth {k}: {v}" for k, v in ds.ground_truth.items()]
+    if ds.meta.get("undistorted"):
+        lines.append(f"note         undistorted on load from {', '.join(ds.meta['undistorted'])}")
+    print("\n".join(lines))
+    return 0
+
+
+def cmd_scene(args) -> int:
+    from ..scenes import list_scenes, write_scene
+
+    if args.list:
+        for name, spec in list_scenes().items():
+            print(f"{name:16s} {spec.get('description', '')}")
+        return 0
+    if not args.name or not args.output:
+        raise InputError("mvrecon scene: give a scene NAME and -o DIR (or --list)")
+    out = write_scene(
+        args.name, args.output, overwrite=args.overwrite, overrides=parse_set(args.set), progress=not args.quiet
+    )
+    print(f"wrote {out}/scene.json (images/, masks/, depth/, ground_truth/mesh.ply)")
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``info`` and ``scene`` to the ``mvrecon`` sub-parsers."""
+    s = sub.add_parser("info", help="describe a dataset", epilog=EPILOG_INFO)
+    dataset_args(s)
+    common_args(s)
+    s.set_defaults(func=cmd_info)
+
+    s = sub.add_parser("scene", help="render a synthetic dataset with exact ground truth", epilog=EPILOG_SCENE)
+    s.add_argument("name", nargs="?", help="scene name (see --list) or a .toml spec")
+    s.add_argument("-o", "--output", metavar="DIR", help="output dataset folder")
+    s.add_argument("--list", action="store_true", help="list the scenes, one per line")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a spec value, e.g. rig.views=12")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    common_args(s)
+    s.set_defaults(func=cmd_scene)

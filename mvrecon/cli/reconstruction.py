@@ -1,0 +1,261 @@
+"""The reconstruction commands: ``carve``, ``depth``, ``fuse``, ``reconstruct`` and ``demo``."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from ..carving import CARVE_METHODS, CarveOptions, carve
+from ..errors import InputError
+from ..fusion.depth_fusion import FuseOptions
+from ..io.atomic import check_writable, refuse_existing
+from ..io.mesh import MESH_FORMATS, decimate, save_mesh
+from ..methods import REGISTRY, DepthFusionOptions, Method
+from ..mvs.plane_sweep import COSTS
+from ..provenance import command_line, run_record, sidecar, write_run
+from .parser import (
+    common_args,
+    dataset_args,
+    load_dataset,
+    mesh_args,
+    output_args,
+    parse_set,
+    positive_float,
+    positive_int,
+    refuse_unused,
+)
+
+EPILOG_CARVE = """examples:
+  mvrecon carve ../shared/datasets/middlebury-mvs/dinoSparseRing --resolution 256 -o dino.ply
+  mvrecon carve scene_dir --method space-carving --resolution 128 -o carved.glb --voxels carved.npz
+"""
+
+EPILOG_DEPTH = """examples:
+  mvrecon depth scene_dir -o scene_depth --planes 128
+  mvrecon fuse scene_dir scene_depth -o fused.ply --voxel-size 0.005
+"""
+
+EPILOG_RECON = """examples:
+  mvrecon reconstruct scene_dir -o out/            # method chosen from the data (printed)
+  mvrecon reconstruct ../shared/datasets/middlebury-mvs/dinoSparseRing -o dino/
+  mvrecon reconstruct ../shared/datasets/rgbd-7scenes -o office/ --voxel-size 0.01
+"""
+
+#: ``reconstruct`` options and the methods that use them (typed for another method: refused).
+RECONSTRUCT_OPTION_USERS = {
+    "resolution": CARVE_METHODS,
+    "planes": (Method.TSDF.value,),
+    "voxel_size": (Method.TSDF.value,),
+}
+
+
+def _mesh_output(path: Path) -> Path:
+    if path.suffix.lower() not in MESH_FORMATS:
+        raise InputError(f"{path}: unknown mesh format {path.suffix!r}; use one of {', '.join(MESH_FORMATS)}")
+    return path
+
+
+def export_mesh(mesh, path: Path, args, ds) -> Path:
+    """Write a mesh with the CLI's --up / --recenter / --decimate options."""
+    if args.decimate:
+        mesh = decimate(mesh, args.decimate)
+    up = ds.up if args.up == "auto" else args.up
+    return save_mesh(mesh, path, overwrite=args.overwrite, up=up, recenter=args.recenter)
+
+
+def cmd_carve(args) -> int:
+    out = _mesh_output(check_writable(args.output, args.overwrite))
+    if args.voxels:
+        check_writable(args.voxels, args.overwrite)
+        if args.voxels.suffix.lower() not in (".npz", ".ply"):
+            raise InputError(f"{args.voxels}: voxel grids are saved as .npz or .ply")
+    options = CarveOptions(resolution=args.resolution, measure=args.measure, threshold=args.threshold)
+    ds = load_dataset(args)
+    t = time.perf_counter()
+    grid = carve(ds, args.method, options, progress=not args.quiet)
+    mesh = grid.to_mesh()
+    export_mesh(mesh, out, args, ds)
+    print(
+        f"{args.method}: {grid.shape[0]}x{grid.shape[1]}x{grid.shape[2]} voxels of {grid.size:.4g}, "
+        f"{grid.occupancy.sum()} occupied, {time.perf_counter() - t:.1f} s"
+    )
+    print(f"wrote {out} ({len(mesh.faces)} faces)")
+    if args.voxels:
+        grid.save(args.voxels, overwrite=args.overwrite)
+        print(f"wrote {args.voxels}")
+    run = write_run(sidecar(out), run_record(None, options, info=grid.info, faces=len(mesh.faces)))
+    print(f"wrote {run}")
+    return 0
+
+
+def cmd_depth(args) -> int:
+    from ..mvs.depthmaps import compute_depths, write_depths
+
+    refuse_existing(args.output, args.overwrite)
+    ds = load_dataset(args)
+    res = compute_depths(
+        ds, planes=args.planes, neighbors=args.neighbors, cost=args.cost, window=args.window, progress=not args.quiet
+    )
+    out = write_depths(ds, res, args.output, overwrite=args.overwrite)
+    write_run(out / "run.json", run_record(None, res.options, timings_s={"plane sweep": res.seconds}))
+    print(f"plane sweep: {len(ds)} views, {args.planes} planes, {res.seconds:.1f} s")
+    print(f"wrote {out}/ ({len(ds)} depth maps, confidences, depth.json, run.json)")
+    return 0
+
+
+def _fuse_options(args) -> FuseOptions:
+    return FuseOptions(
+        voxel_size=args.voxel_size,
+        truncation=getattr(args, "truncation", None),
+        min_conf=getattr(args, "min_conf", 0.1),
+        min_agree=getattr(args, "min_agree", 2),
+    )
+
+
+def cmd_fuse(args) -> int:
+    from ..fusion.depth_fusion import fuse_depths
+    from ..mvs.depthmaps import read_depths
+
+    out = _mesh_output(check_writable(args.output, args.overwrite))
+    options = _fuse_options(args)
+    ds = load_dataset(args)
+    depths = read_depths(ds, args.depth_dir)
+    mesh, info = fuse_depths(ds, depths, options, progress=not args.quiet)
+    export_mesh(mesh, out, args, ds)
+    print(f"TSDF: voxel {info['voxel_size']:.4g}, {info['blocks']} blocks, {info['time_integrate_s']:.1f} s")
+    print(f"wrote {out} ({len(mesh.faces)} faces)")
+    run = write_run(sidecar(out), run_record(None, options, info=info, faces=len(mesh.faces)))
+    print(f"wrote {run}")
+    return 0
+
+
+def method_options(method: Method, args):
+    """The options object of ``method`` from the ``reconstruct`` flags."""
+    if method == Method.TSDF:
+        return DepthFusionOptions(planes=args.planes, fuse=_fuse_options(args))
+    return CarveOptions(resolution=args.resolution)
+
+
+def cmd_reconstruct(args) -> int:
+    from ..pipeline import choose_method, reconstruct
+
+    refuse_existing(args.output, args.overwrite)
+    ds = load_dataset(args)
+    method, reason = (Method(args.method), "chosen with --method") if args.method else choose_method(ds)
+    refuse_unused(args, args.typed, RECONSTRUCT_OPTION_USERS, method.value)
+    print(f"method: {method} ({reason})")
+    res, _ = reconstruct(
+        ds,
+        args.output,
+        method=method,
+        options=method_options(method, args),
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+        command=command_line(),
+        up=None if args.up == "auto" else args.up,
+        decimate_to=args.decimate,
+        recenter=args.recenter,
+        dataset_label=str(args.dataset),
+    )
+    m = res.metrics
+    bits = [f"{method.value:16s}", f"{res.timings.get('total', 0):6.1f} s"]
+    if "accuracy" in m:
+        bits += [f"accuracy {m['accuracy']:.4f}", f"completeness {m['completeness']:.1%}"]
+    if "silhouette_iou" in m:
+        bits.append(f"silhouette IoU {m['silhouette_iou']:.4f}")
+    print("  ".join(bits))
+    print(f"wrote {args.output}/mesh.ply, mesh.glb, report.html, run.json")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from ..demo import run_demo
+
+    run_demo(
+        args.output,
+        scene=args.scene,
+        progress=not args.quiet,
+        overrides=parse_set(args.set),
+        resolution=args.resolution,
+        planes=args.planes,
+        command=command_line(),
+    )
+    return 0
+
+
+def _depth_parser(sub) -> None:
+    s = sub.add_parser("depth", help="plane-sweep depth map of every view", epilog=EPILOG_DEPTH)
+    dataset_args(s)
+    output_args(s, "output depth folder")
+    s.add_argument("--planes", type=positive_int, default=128, help="planes, uniform in inverse depth (128)")
+    s.add_argument("--neighbors", type=positive_int, default=4, help="neighbour views per reference (4)")
+    s.add_argument("--cost", choices=tuple(COSTS), default="sad", help="matching cost (sad)")
+    s.add_argument("--window", type=positive_int, default=5, help="aggregation window, odd pixels (5)")
+    common_args(s)
+    s.set_defaults(func=cmd_depth)
+
+
+def _fuse_parser(sub) -> None:
+    s = sub.add_parser("fuse", help="TSDF fusion of a depth folder into a mesh", epilog=EPILOG_DEPTH)
+    dataset_args(s)
+    s.add_argument("depth_dir", type=Path, help="folder written by `mvrecon depth`")
+    output_args(s, "mesh file (.ply, .obj, .glb, .stl)")
+    s.add_argument("--voxel-size", type=positive_float, help="voxel edge in scene units (default box / 256)")
+    s.add_argument("--truncation", type=positive_float, help="truncation in scene units (default 4 voxels)")
+    s.add_argument("--min-conf", type=float, default=0.1, help="drop depths with lower confidence (0.1)")
+    s.add_argument("--min-agree", type=int, default=2, help="neighbour maps that must agree (2)")
+    mesh_args(s)
+    common_args(s)
+    s.set_defaults(func=cmd_fuse)
+
+
+def _reconstruct_parser(sub) -> None:
+    s = sub.add_parser("reconstruct", help="full pipeline: mesh.ply, mesh.glb, report.html", epilog=EPILOG_RECON)
+    dataset_args(s)
+    output_args(s, "output folder")
+    s.add_argument("--method", choices=tuple(REGISTRY), help="default: chosen from the data (printed)")
+    s.add_argument("--resolution", type=positive_int, default=128, help="carving: voxels along the longest side")
+    s.add_argument("--voxel-size", type=positive_float, help="TSDF voxel edge in scene units (default box / 256)")
+    s.add_argument("--planes", type=positive_int, default=128, help="plane-sweep planes (128)")
+    mesh_args(s)
+    common_args(s)
+    s.set_defaults(func=cmd_reconstruct)
+
+
+def _carve_parser(sub) -> None:
+    s = sub.add_parser("carve", help="visual hull, voxel coloring or space carving to a mesh", epilog=EPILOG_CARVE)
+    dataset_args(s)
+    s.add_argument("--method", default="silhouette", choices=CARVE_METHODS, help="carving method (default silhouette)")
+    s.add_argument("--resolution", type=positive_int, default=128, help="voxels along the longest box side")
+    output_args(s, "mesh file (.ply, .obj, .glb, .stl)")
+    s.add_argument("--voxels", type=Path, help="also write the voxel grid (.npz, or .ply point cloud)")
+    s.add_argument("--measure", choices=("robust", "between", "std"), help="photo-consistency measure")
+    s.add_argument("--threshold", type=positive_float, help="photo-consistency threshold (colour std, 0..1)")
+    mesh_args(s)
+    common_args(s)
+    s.set_defaults(func=cmd_carve)
+
+
+def _demo_parser(sub) -> None:
+    s = sub.add_parser(
+        "demo",
+        help="the main job on the embedded default scene",
+        epilog="example:\n  mvrecon demo -o demo_out   # replaces demo_out/ (its own folder)\n",
+    )
+    s.add_argument("-o", "--output", type=Path, default=Path("demo_out"), help="output folder (demo_out)")
+    s.add_argument("--scene", default="dimple-box", help="scene to render (dimple-box)")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene spec value (smaller runs)")
+    s.add_argument("--resolution", type=positive_int, default=128, help="carving resolution (128)")
+    s.add_argument("--planes", type=positive_int, default=96, help="plane-sweep planes (96)")
+    common_args(s)
+    s.set_defaults(func=cmd_demo)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the reconstruction commands to the ``mvrecon`` sub-parsers."""
+    _depth_parser(sub)
+    _fuse_parser(sub)
+    _reconstruct_parser(sub)
+    _demo_parser(sub)
+    _carve_parser(sub)

@@ -1,0 +1,226 @@
+"""``mvrecon stereo`` (disparity of a rectified pair, or of two calibrated views) and ``mvrecon evaluate``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.atomic import atomic_path, check_writable, write_text
+from ..io.images import read_image, write_image, write_pfm
+from ..provenance import run_record, sidecar, write_run
+from .parser import common_args, output_args, positive_float, positive_int, refuse_unused
+
+EPILOG_STEREO = """examples:
+  mvrecon stereo teddy/im2.png teddy/im6.png --max-disp 64 --method sgm --fill-holes -o teddy.pfm
+      # also writes teddy.png (colour map)
+  mvrecon stereo im0.png im1.png --max-disp 128 --calib calib.txt -o d.pfm --depth z.pfm --points cloud.ply
+"""
+
+#: ``stereo`` flags and the methods that use them (typed for another method: refused).
+STEREO_OPTION_USERS = {"paths": ("sgm",), "curvature": ("bm", "sgm")}
+
+
+def _match_options(args) -> dict:
+    """Keyword arguments of :func:`mvrecon.stereo.match` from the ``stereo`` command's flags."""
+    opts = dict(fill_holes=args.fill_holes, cost=args.cost, window=args.window, aggregation=args.aggregation)
+    for dest in STEREO_OPTION_USERS:
+        if args.method in STEREO_OPTION_USERS[dest]:
+            opts[dest] = getattr(args, dest)
+    return opts
+
+
+def _outputs(args) -> tuple[Path, Path]:
+    """Check every output name up front: none exists (without --overwrite), none collides with another."""
+    out = check_writable(args.output, args.overwrite)
+    png = out.with_suffix(".png")
+    if png.resolve() == out.resolve():
+        raise InputError(f"{out}: the colour map is written to {png.name}; name the disparity *.pfm")
+    check_writable(png, args.overwrite)
+    names = {out.resolve(), png.resolve()}
+    for extra in (args.depth, args.points):
+        if extra is not None:
+            check_writable(extra, args.overwrite)
+            if extra.resolve() in names:
+                raise InputError(f"{extra}: the same file as another output of this command; give another name")
+            names.add(extra.resolve())
+    return out, png
+
+
+def _write_disparity(out: Path, png: Path, disp: np.ndarray, max_disp: int, overwrite: bool) -> None:
+    from ..report import colormap
+
+    write_pfm(out, disp, overwrite=overwrite)
+    write_image(png, colormap(np.where(np.isfinite(disp), disp, np.nan), 0, max_disp)[0], overwrite=overwrite)
+
+
+def _write_points(path: Path, pts: np.ndarray, cols: np.ndarray, overwrite: bool) -> None:
+    import trimesh
+
+    with atomic_path(path, overwrite) as tmp:
+        trimesh.PointCloud(pts, colors=cols).export(tmp, file_type="ply")
+    print(f"wrote {path} ({len(pts)} points)")
+
+
+def cmd_stereo(args) -> int:
+    from ..camera import Camera
+    from ..io.middlebury import read_calib
+    from ..stereo import depth_from_disparity, disparity_points, match
+
+    refuse_unused(args, args.typed, STEREO_OPTION_USERS, args.method)
+    out, png = _outputs(args)
+    if args.pair:
+        return _stereo_pair(args, out, png)
+    if args.left is None or args.right is None:
+        raise InputError("give LEFT and RIGHT images, or --pair DATASET VIEW_A VIEW_B")
+    if (args.depth or args.points) and not args.calib:
+        raise InputError("--depth and --points need --calib (Middlebury 2014 calib.txt) or --pair")
+    cal = read_calib(args.calib) if args.calib else None
+    left, right = read_image(args.left), read_image(args.right)
+    if left.shape != right.shape:
+        raise InputError(
+            f"{args.left} is {left.shape[1]}x{left.shape[0]} but {args.right} is "
+            f"{right.shape[1]}x{right.shape[0]}; a rectified pair has equal sizes"
+        )
+    t = time.perf_counter()
+    disp = match(left, right, args.max_disp, args.method, **_match_options(args))
+    dt = time.perf_counter() - t
+    _write_disparity(out, png, disp, args.max_disp, args.overwrite)
+    valid = np.isfinite(disp).mean()
+    print(f"{args.method}: {left.shape[1]}x{left.shape[0]}, {args.max_disp} disparities, {dt:.2f} s, {valid:.1%} valid")
+    print(f"wrote {out} (disparity, inf = invalid) and {png} (colour map 0..{args.max_disp})")
+    if cal is not None and args.depth:
+        write_pfm(args.depth, depth_from_disparity(disp, cal["K"][0, 0], cal["baseline"], cal["doffs"]), args.overwrite)
+        print(f"wrote {args.depth} (depth in the calibration's units, 0 = none)")
+    if cal is not None and args.points:
+        cam = Camera(cal["K"], np.eye(3), np.zeros(3), left.shape[1], left.shape[0])
+        _write_points(args.points, *disparity_points(disp, cam, cal["baseline"], left, cal["doffs"]), args.overwrite)
+    write_run(sidecar(out), run_record(None, _match_options(args), timings_s={"match": dt}, valid=float(valid)))
+    return 0
+
+
+def _stereo_pair(args, out: Path, png: Path) -> int:
+    """``stereo --pair``: rectify two calibrated views of a dataset, match, and write disparity, depth, points."""
+    from ..io import load
+    from ..stereo import disparity_points, match
+    from ..stereo.rectify import depth_in_view, rectified_pair
+
+    if args.calib or args.left or args.right:
+        raise InputError("--pair takes the cameras from the dataset: give no LEFT/RIGHT images and no --calib")
+    root, a, b = args.pair
+    ds = load(root)
+    va = ds.views[ds.view_index(int(a) if a.isdigit() else a)]
+    vb = ds.views[ds.view_index(int(b) if b.isdigit() else b)]
+    L, R, rect = rectified_pair(va, vb)
+    t = time.perf_counter()
+    disp = match(L, R, args.max_disp, args.method, **_match_options(args))
+    dt = time.perf_counter() - t
+    pts, cols = disparity_points(disp, rect.left, rect.baseline, L)
+    _write_disparity(out, png, disp, args.max_disp, args.overwrite)
+    print(f"{args.method}: rectified {va.name} / {vb.name} (baseline {rect.baseline:.4g}), {dt:.2f} s")
+    print(f"wrote {out} (disparity in the rectified left view) and {png}")
+    if args.depth:
+        write_pfm(args.depth, depth_in_view(pts, va.camera), overwrite=args.overwrite)
+        print(f"wrote {args.depth} (depth of {va.name} in scene units, 0 = none)")
+    if args.points:
+        _write_points(args.points, pts, cols, args.overwrite)
+    write_run(sidecar(out), run_record(None, _match_options(args), timings_s={"match": dt}, baseline=rect.baseline))
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    import json
+
+    from ..evaluate.stereo import read_ground_truth, stereo_metrics
+
+    res = args.result
+    suffix = res.suffix.lower()
+    kind = args.kind or ("mesh" if suffix in (".ply", ".obj", ".glb", ".stl", ".off") else "disparity")
+    if args.json:
+        check_writable(args.json, args.overwrite)
+    if kind == "mesh":
+        from ..evaluate.surface import surface_metrics
+        from ..io.mesh import load_mesh
+
+        metrics = surface_metrics(load_mesh(res), load_mesh(args.truth), threshold=args.threshold)
+    else:
+        from ..io.images import read_depth, read_pfm
+
+        est = read_pfm(res) if suffix == ".pfm" else read_depth(res)
+        gt = read_ground_truth(args.truth, args.scale)
+        if kind == "depth":
+            from ..evaluate.depth import depth_metrics
+
+            metrics = depth_metrics(est, gt)
+        else:
+            metrics = stereo_metrics(est, gt)
+    width = max(len(k) for k in metrics)
+    for k, v in metrics.items():
+        print(f"{k:{width}s}  {v:.4f}" if isinstance(v, float) else f"{k:{width}s}  {v}")
+    if args.json:
+        doc = {"result": str(res), "truth": str(args.truth), "kind": kind, "metrics": metrics}
+        write_text(args.json, json.dumps(doc, indent=1), overwrite=args.overwrite)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _stereo_parser(sub) -> None:
+    from ..stereo.cost import COSTS
+    from ..stereo.match import AGGREGATIONS, METHODS
+
+    s = sub.add_parser("stereo", help="two-view disparity of a rectified pair", epilog=EPILOG_STEREO)
+    s.add_argument("left", type=Path, nargs="?", help="left image of a rectified pair")
+    s.add_argument("right", type=Path, nargs="?", help="right image")
+    s.add_argument(
+        "--pair",
+        nargs=3,
+        metavar=("DATASET", "VIEW_A", "VIEW_B"),
+        help="instead of images: two calibrated views of a dataset (index or name), rectified first",
+    )
+    s.add_argument("--max-disp", type=positive_int, required=True, help="disparities searched: 0 .. D-1")
+    s.add_argument("--method", choices=METHODS, default="sgm", help=f"{', '.join(METHODS)} (default sgm)")
+    s.add_argument("--cost", choices=COSTS, help="matching cost (default per method)")
+    s.add_argument("--fill-holes", action="store_true", help="dense output (background-favouring fill)")
+    s.add_argument("--window", type=positive_int, help="aggregation window side, odd, <= 15 (bm 9, dp/sgm 3)")
+    s.add_argument("--paths", type=int, choices=(8, 16), default=8, help="SGM paths (default 8)")
+    s.add_argument(
+        "--aggregation",
+        choices=AGGREGATIONS,
+        default="box",
+        help="box (default), shiftable (best window containing the pixel) or guided (edge-aware filter)",
+    )
+    s.add_argument(
+        "--curvature", type=float, default=0.0, help="bm, sgm: reject flat cost minima below this share of the scale"
+    )
+    output_args(s, "disparity PFM (inf = invalid); a colour PNG is written beside it")
+    s.add_argument("--calib", type=Path, help="Middlebury 2014 calib.txt (cam0, doffs, baseline)")
+    s.add_argument("--depth", type=Path, help="also write depth (PFM) from --calib")
+    s.add_argument("--points", type=Path, help="also write a coloured point cloud (PLY) from --calib")
+    common_args(s)
+    s.set_defaults(func=cmd_stereo)
+
+
+def _evaluate_parser(sub) -> None:
+    s = sub.add_parser(
+        "evaluate",
+        help="score a disparity map, depth map or mesh against ground truth",
+        epilog="examples:\n  mvrecon evaluate teddy.pfm ../shared/datasets/middlebury-stereo/teddy/disp2.png"
+        " --scale 4\n  mvrecon evaluate out/mesh.ply scene/ground_truth/mesh.ply --json m.json\n",
+    )
+    s.add_argument("result", type=Path, help="disparity (.pfm), depth (.pfm/.npy) or mesh (.ply/.obj/.glb/.stl)")
+    s.add_argument("truth", type=Path, help="ground truth: disparity (.pfm/.png/.pgm) or mesh")
+    s.add_argument("--kind", choices=("disparity", "depth", "mesh"), help="default from the file extension")
+    s.add_argument("--scale", type=positive_float, help="ground-truth disparity scale (2001: 8, 2003: 4)")
+    s.add_argument("--threshold", type=positive_float, help="mesh completeness distance (default 1.25 %% of size)")
+    s.add_argument("--json", type=Path, help="also write the metrics as JSON")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing JSON")
+    common_args(s)
+    s.set_defaults(func=cmd_evaluate)
+
+
+def register(sub) -> None:
+    """Add ``stereo`` and ``evaluate`` to the ``mvrecon`` sub-parsers."""
+    _stereo_parser(sub)
+    _evaluate_parser(sub)

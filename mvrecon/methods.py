@@ -1,0 +1,217 @@
+"""The method registry: every reconstruction method registered once, by name.
+
+Each entry holds the method's options type (a keyword-only dataclass validated in its
+``__post_init__``) and a function ``run(dataset, options, progress) -> Result``.
+``mvrecon reconstruct``, ``mvrecon demo``, the CLI's choices and the report all go through
+:func:`run`; adding a method is one :func:`register` call.
+
+>>> import mvrecon as mv
+>>> from mvrecon.methods import Method, run
+>>> res = run(Method.SILHOUETTE, mv.load("scene_dir"))        # doctest: +SKIP
+>>> res.mesh, res.metrics["silhouette_iou"], res.timings       # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import trimesh
+
+from .bounds import ensure_bbox
+from .carving import CarveOptions, carve
+from .dataset import Dataset
+from .errors import InputError
+from .evaluate.reconstruction import mesh_metrics
+from .fusion.depth_fusion import FuseOptions, fuse_depths
+from .mvs.depthmaps import DepthResult, compute_depths
+from .volume import VoxelGrid
+
+
+class Method(StrEnum):
+    """Names of the reconstruction methods (the values are the CLI's ``--method`` choices)."""
+
+    SILHOUETTE = "silhouette"
+    VOXEL_COLORING = "voxel-coloring"
+    SPACE_CARVING = "space-carving"
+    TSDF = "tsdf"
+
+
+@dataclass(kw_only=True)
+class Result:
+    """What one method made of a dataset.
+
+    Attributes
+    ----------
+    method : Method
+    mesh : trimesh.Trimesh
+        The surface, closed where the volume is, outward normals.
+    grid : VoxelGrid or None
+        Carving methods: the voxel grid the mesh came from.
+    depths : DepthResult or None
+        Depth-map methods: the per-view depth and confidence maps.
+    metrics : dict
+        Scores against what the dataset knows (:func:`mvrecon.evaluate.reconstruction.mesh_metrics`).
+    timings : dict
+        Seconds per stage, and ``total``.
+    params : dict
+        The parameters the method ran with (options, and what it chose itself).
+    """
+
+    method: Method
+    mesh: trimesh.Trimesh
+    grid: VoxelGrid | None = None
+    depths: DepthResult | None = None
+    metrics: dict = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    params: dict = field(default_factory=dict)
+
+    @property
+    def title(self) -> str:
+        """The method's display name (``"visual hull"``, ``"plane sweep + TSDF"``, ...)."""
+        return REGISTRY[self.method].title
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A registered method: its name, display title, options type, runner and what it needs."""
+
+    name: Method
+    title: str
+    options: type
+    run: Callable[[Dataset, Any, bool], Result]
+    needs: str
+
+
+REGISTRY: dict[Method, MethodSpec] = {}
+
+
+def register(name: Method, title: str, options: type, needs: str):
+    """Decorator: register ``run(dataset, options, progress) -> Result`` as method ``name``."""
+
+    def deco(fn: Callable[[Dataset, Any, bool], Result]):
+        REGISTRY[Method(name)] = MethodSpec(Method(name), title, options, fn, needs)
+        return fn
+
+    return deco
+
+
+def get(method: str | Method) -> MethodSpec:
+    """The registered method of that name; one-line error naming the choices otherwise."""
+    try:
+        return REGISTRY[Method(method)]
+    except ValueError:
+        raise InputError(f"unknown method {method!r}; choose one of {', '.join(REGISTRY)}") from None
+
+
+def run(
+    method: str | Method, ds: Dataset, options=None, *, progress: bool = True, evaluate: bool = True
+) -> Result:
+    """Run one registered method on ``ds``; with ``evaluate``, score the mesh (``Result.metrics``).
+
+    ``options`` is an instance of the method's options type (``get(method).options``); default
+    its defaults. The box is estimated first when the dataset has none (:func:`~mvrecon.bounds.ensure_bbox`).
+    """
+    spec = get(method)
+    options = spec.options() if options is None else options
+    if not isinstance(options, spec.options):
+        raise InputError(f"{spec.name} takes {spec.options.__name__}, not {type(options).__name__}")
+    ensure_bbox(ds)
+    t0 = time.perf_counter()
+    res = spec.run(ds, options, progress)
+    res.timings["total"] = time.perf_counter() - t0
+    if evaluate:
+        t = time.perf_counter()
+        res.metrics = mesh_metrics(ds, res.mesh)
+        res.timings["evaluation"] = time.perf_counter() - t
+    return res
+
+
+def _carving(name: Method):
+    def run_carving(ds: Dataset, options: CarveOptions, progress: bool) -> Result:
+        t = time.perf_counter()
+        grid = carve(ds, name.value, options, progress=progress)
+        t_carve = time.perf_counter() - t
+        t = time.perf_counter()
+        mesh = grid.to_mesh()
+        timings = {name.value: t_carve, "mesh extraction": time.perf_counter() - t}
+        params = {k: v for k, v in grid.info.items() if not k.startswith("time")}
+        return Result(method=name, mesh=mesh, grid=grid, timings=timings, params=params)
+
+    return run_carving
+
+
+register(Method.SILHOUETTE, "visual hull", CarveOptions, "calibrated views with reliable masks")(
+    _carving(Method.SILHOUETTE)
+)
+register(Method.VOXEL_COLORING, "voxel coloring", CarveOptions, "texture; cameras on one side of a plane")(
+    _carving(Method.VOXEL_COLORING)
+)
+register(Method.SPACE_CARVING, "space carving", CarveOptions, "texture; any camera placement")(
+    _carving(Method.SPACE_CARVING)
+)
+
+
+@dataclass(kw_only=True)
+class DepthFusionOptions:
+    """Options of the depth-map route: plane-sweep depth of every view, then TSDF fusion.
+
+    Attributes
+    ----------
+    planes, neighbors, cost, window
+        Plane sweep (:func:`mvrecon.mvs.compute_depths`): planes uniform in inverse depth (128),
+        neighbour views per reference (4), matching cost (``"sad"``), aggregation window (5 px).
+    fuse : FuseOptions
+        Filtering and TSDF fusion (:class:`mvrecon.fusion.depth_fusion.FuseOptions`).
+    sensor : bool, optional
+        Fuse the views' own depth instead of computing it; default: when every view of an
+        RGB-D dataset carries depth.
+    """
+
+    planes: int = 128
+    neighbors: int = 4
+    cost: str = "sad"
+    window: int = 5
+    fuse: FuseOptions = field(default_factory=FuseOptions)
+    sensor: bool | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("planes", "neighbors", "window"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise InputError(f"{name} must be a positive integer (got {v!r})")
+        if self.planes < 2:
+            raise InputError(f"planes must be an integer >= 2 (got {self.planes!r})")
+        if self.window % 2 == 0:
+            raise InputError(f"window must be an odd number of pixels (got {self.window})")
+
+
+@register(Method.TSDF, "plane sweep + TSDF", DepthFusionOptions, "texture and calibration, or sensor depth")
+def _depth_fusion(ds: Dataset, options: DepthFusionOptions, progress: bool) -> Result:
+    sensor = options.sensor
+    if sensor is None:
+        sensor = ds.format == "rgbd" and all(v.has_depth for v in ds.views)
+    timings, params, depths = {}, {"sensor depth": bool(sensor)}, None
+    if not sensor:
+        depths = compute_depths(
+            ds,
+            planes=options.planes,
+            neighbors=options.neighbors,
+            cost=options.cost,
+            window=options.window,
+            progress=progress,
+        )
+        timings["plane sweep"] = depths.seconds
+        params.update(depths.options)
+    mesh, info = fuse_depths(ds, depths, options.fuse, progress=progress)
+    timings["filter"] = info.pop("time_filter_s")
+    timings["TSDF integration"] = info.pop("time_integrate_s")
+    timings["mesh extraction"] = info.pop("time_extract_s")
+    params.update(info)
+    return Result(method=Method.TSDF, mesh=mesh, depths=depths, timings=timings, params=params)
+
+
+__all__ = ["REGISTRY", "DepthFusionOptions", "Method", "MethodSpec", "Result", "get", "register", "run"]
