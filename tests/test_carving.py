@@ -127,13 +127,13 @@ def test_photo_kernels_match_numpy_reference(small_dimple_box, measure):
     s = photo_setup(ds, measure, None, True)
     rng = np.random.default_rng(2)
     V = len(ds)
-    occl = np.zeros(s.valid.shape, bool)
+    occl = np.zeros(s.views.valid.shape, bool)
     for _ in range(20):
         X = rng.uniform(-0.4, 0.4, 3)
         active = rng.random(V) > 0.3
         means, counts, var = np.zeros((V, 3)), np.zeros(V), np.zeros(V)
-        voxel_views(*X, 0.02, s.P, s.f, s.wh, s.images, s.valid, occl, True, active, means, counts, var)
-        ref = _numpy_footprint_means(X, 0.02, ds.views, s.valid, active)
+        voxel_views(*X, 0.02, s.views, occl, True, active, means, counts, var)
+        ref = _numpy_footprint_means(X, 0.02, ds.views, s.views.valid, active)
         assert set(np.flatnonzero(counts > 0)) == set(ref)
         for k, m in ref.items():
             assert np.allclose(means[k], m, atol=1e-5)
@@ -251,3 +251,45 @@ def test_cli_carve_end_to_end(tmp_path):
     )
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.ply").exists()
+
+
+@pytest.mark.parametrize(
+    ("kw", "name"),
+    [
+        ({"resolution": -3}, "resolution"),
+        ({"resolution": 1.5}, "resolution"),
+        ({"measure": "nope"}, "measure"),
+        ({"threshold": 0.0}, "threshold"),
+        ({"threshold": float("nan")}, "threshold"),
+        ({"agree": 1.5}, "agree"),
+        ({"max_angle": -1}, "max_angle"),
+        ({"min_views": 0}, "min_views"),
+        ({"max_rounds": 0}, "max_rounds"),
+        ({"use_hull": "yes"}, "use_hull"),
+    ],
+)
+def test_carve_options_refuse_bad_values_in_one_line(kw, name):
+    with pytest.raises(mv.InputError) as e:
+        mv.carving.CarveOptions(**kw)
+    msg = str(e.value)
+    assert name in msg and "must be" in msg and "\n" not in msg
+
+
+def test_carve_dispatches_and_refuses_options_a_method_does_not_use(small_dimple_box):
+    from mvrecon.carving import CARVE_METHODS, CarveOptions, carve
+
+    ds, _ = small_dimple_box
+    assert CARVE_METHODS == ("silhouette", "voxel-coloring", "space-carving")
+    with pytest.raises(mv.InputError, match="threshold does not apply to silhouette"):
+        carve(ds, "silhouette", CarveOptions(resolution=16, threshold=0.1))
+    with pytest.raises(mv.InputError, match="max_rounds does not apply to voxel-coloring"):
+        carve(ds, "voxel-coloring", CarveOptions(resolution=16, max_rounds=2))
+    with pytest.raises(mv.InputError, match="unknown carving method 'hull'"):
+        carve(ds, "hull")
+    a = carve(ds, "voxel-coloring", CarveOptions(resolution=20, min_views=3), progress=False)
+    b = mv.voxel_coloring(ds, 20, min_views=3)
+    assert np.array_equal(a.occupancy, b.occupancy)
+    h = carve(ds, "silhouette", CarveOptions(resolution=20), progress=False)
+    assert h.info["method"] == "silhouette"
+    with pytest.raises(mv.InputError, match="measure"):
+        mv.space_carving(ds, 16, measure="median")  # the functions validate through CarveOptions

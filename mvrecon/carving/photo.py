@@ -23,8 +23,10 @@ those pixels, their count and their colour variance; the measures compare them:
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..errors import InputError
 
@@ -40,6 +42,46 @@ AGREE = 0.6
 MAX_ANGLE = 70.0
 #: Radius of the tested footprint in projected half voxel edges (1 = inscribed square, sqrt(3) = circumscribed).
 FOOTPRINT = 1.0
+
+
+class ViewArrays(NamedTuple):
+    """A dataset's views as plain arrays, one argument for the numba kernels (numba takes NamedTuples).
+
+    Attributes
+    ----------
+    P : (V, 3, 4) float64 projection matrices
+    f : (V,) float64 focal lengths (pixels, geometric mean of fx and fy)
+    wh : (V, 2) int64 image sizes (W, H)
+    centers : (V, 3) float64 camera centres
+    images : (V, Hmax, Wmax, 3) float32 colours in [0, 1], zero-padded
+    valid : (V, Hmax, Wmax) bool pixels that may be used (the silhouette, or everything)
+    """
+
+    P: np.ndarray
+    f: np.ndarray
+    wh: np.ndarray
+    centers: np.ndarray
+    images: np.ndarray
+    valid: np.ndarray
+
+
+class PhotoTest(NamedTuple):
+    """How a voxel is judged: ``measure`` code (:data:`MEASURES`), ``threshold`` (colour, [0, 1]),
+    ``agree`` (robust share), ``cos_min`` (cosine of the largest view angle from the normal) and
+    ``min_views`` (views needed before a voxel can be carved)."""
+
+    measure: int
+    threshold: float
+    agree: float
+    cos_min: float
+    min_views: int
+
+
+class Lattice(NamedTuple):
+    """Grid geometry: ``origin`` (3,) float64 corner of the box, ``size`` voxel edge (scene units)."""
+
+    origin: np.ndarray
+    size: float
 
 
 def measure_code(name: str) -> int:
@@ -115,17 +157,15 @@ def facing_views(x, y, z, nrm, centers, cos_min, active, out):
 
 
 @njit(cache=True)
-def voxel_views(x, y, z, half, P, f, wh, images, valid, occl, use_occl, active, means, counts, var):
+def voxel_views(x, y, z, half, va, occl, use_occl, active, means, counts, var):
     """Footprint statistics of a voxel in each active view.
 
     Parameters
     ----------
     x, y, z : float
         Voxel centre; ``half`` half its edge (scene units).
-    P, f, wh : projection matrices (V, 3, 4), focal lengths (V,), sizes (V, 2) as (W, H)
-    images : (V, H, W, 3) float32
-    valid : (V, H, W) bool
-        Pixels that may be used (inside the silhouette, or everywhere without masks).
+    va : ViewArrays
+        Projections, images and the pixels that may be used (see :class:`ViewArrays`).
     occl : (V, H, W) bool
         Occlusion bitmaps (True = explained by a nearer voxel); ignored unless ``use_occl``.
     active : (V,) bool
@@ -137,16 +177,17 @@ def voxel_views(x, y, z, half, P, f, wh, images, valid, occl, use_occl, active, 
     -------
     int : number of views with at least one usable pixel.
     """
+    images, valid = va.images, va.valid
     seen = 0
-    for k in range(P.shape[0]):
+    for k in range(va.P.shape[0]):
         counts[k] = 0
         if not active[k]:
             continue
-        u, v, zc = project(P, k, x, y, z)
+        u, v, zc = project(va.P, k, x, y, z)
         if zc <= 0:
             continue
-        r = FOOTPRINT * half * f[k] / zc
-        x0, x1, y0, y1 = footprint(u, v, r, wh[k, 0], wh[k, 1])
+        r = FOOTPRINT * half * va.f[k] / zc
+        x0, x1, y0, y1 = footprint(u, v, r, va.wh[k, 0], va.wh[k, 1])
         s0 = s1 = s2 = q = 0.0
         n = 0
         for yy in range(y0, y1):
@@ -172,9 +213,7 @@ def voxel_views(x, y, z, half, P, f, wh, images, valid, occl, use_occl, active, 
 
 
 @njit(cache=True)
-def grid_voxel_views(
-    occ, i, j, k, origin, size, centers, cos_min, min_facing, P, f, wh, images, valid, occl, use_occl, active
-):
+def grid_voxel_views(occ, i, j, k, lat, va, cos_min, min_facing, occl, use_occl, active):
     """:func:`voxel_views` of grid voxel (i, j, k) over the active views that face it.
 
     Views farther than ``acos(cos_min)`` from the voxel's outward normal are dropped; when
@@ -184,18 +223,43 @@ def grid_voxel_views(
     -------
     (seen, means, counts, var) as :func:`voxel_views` fills them.
     """
-    V = P.shape[0]
+    V = va.P.shape[0]
     means = np.empty((V, 3))
     counts = np.zeros(V)
     var = np.empty(V)
-    x = origin[0] + (i + 0.5) * size
-    y = origin[1] + (j + 0.5) * size
-    z = origin[2] + (k + 0.5) * size
+    x, y, z = voxel_center(lat, i, j, k)
     use = np.empty(V, np.bool_)
-    if facing_views(x, y, z, outward_normal(occ, i, j, k), centers, cos_min, active, use) < min_facing:
+    if facing_views(x, y, z, outward_normal(occ, i, j, k), va.centers, cos_min, active, use) < min_facing:
         return 0, means, counts, var
-    seen = voxel_views(x, y, z, 0.5 * size, P, f, wh, images, valid, occl, use_occl, use, means, counts, var)
+    seen = voxel_views(x, y, z, 0.5 * lat.size, va, occl, use_occl, use, means, counts, var)
     return seen, means, counts, var
+
+
+@njit(cache=True)
+def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, active):
+    """Verdict on grid voxel (i, j, k): 0 unseen, 1 consistent, 2 carve; and its footprint statistics.
+
+    A voxel seen by at least one but fewer than ``test.min_views`` views gets ``few``
+    (1: keep and colour it, 0: leave it undecided).
+    """
+    seen, means, counts, var = grid_voxel_views(occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active)
+    if seen == 0:
+        return 0, means, counts
+    if seen < test.min_views:
+        return few, means, counts
+    if inconsistent(means, counts, var, test.measure, test.threshold, test.agree):
+        return 2, means, counts
+    return 1, means, counts
+
+
+@njit(cache=True, inline="always")
+def voxel_center(lat, i, j, k):
+    """World coordinates of the centre of grid voxel (i, j, k)."""
+    return (
+        lat.origin[0] + (i + 0.5) * lat.size,
+        lat.origin[1] + (j + 0.5) * lat.size,
+        lat.origin[2] + (k + 0.5) * lat.size,
+    )
 
 
 @njit(cache=True)
@@ -265,38 +329,64 @@ def consensus_color(means, counts):
     return s / max(n, 1.0)
 
 
+@njit(cache=True, inline="always")
+def store_color(colors, i, j, k, means, counts):
+    """Write the :func:`consensus_color` of the views into ``colors[i, j, k]`` as uint8."""
+    rgb = consensus_color(means, counts)
+    for t in range(3):
+        colors[i, j, k, t] = min(255, max(0, int(np.round(rgb[t] * 255))))
+
+
 @njit(cache=True)
-def mark_footprint(x, y, z, half, P, f, wh, occl, active):
+def mark_footprint(x, y, z, half, va, occl, active):
     """Mark a voxel's footprint as explained in the occlusion bitmaps of the active views.
 
     Marks the circumscribed square (radius ``sqrt(3) * half`` projected), larger than the
     tested footprint: gaps between the marks of neighbouring voxels would let voxels
     behind the surface see the surface's pixels, fail the test and be carved.
     """
-    for k in range(P.shape[0]):
+    for k in range(va.P.shape[0]):
         if not active[k]:
             continue
-        u, v, zc = project(P, k, x, y, z)
+        u, v, zc = project(va.P, k, x, y, z)
         if zc <= 0:
             continue
-        r = 1.7320508 * half * f[k] / zc
-        x0, x1, y0, y1 = footprint(u, v, max(r, 0.5), wh[k, 0], wh[k, 1])
+        r = 1.7320508 * half * va.f[k] / zc
+        x0, x1, y0, y1 = footprint(u, v, max(r, 0.5), va.wh[k, 0], va.wh[k, 1])
         for yy in range(y0, y1):
             for xx in range(x0, x1):
                 occl[k, yy, xx] = True
 
 
 @njit(cache=True, inline="always")
-def mark_voxel(origin, size, i, j, k, P, f, wh, occl, active):
+def mark_voxel(lat, i, j, k, va, occl, active):
     """:func:`mark_footprint` of grid voxel (i, j, k)."""
-    mark_footprint(
-        origin[0] + (i + 0.5) * size,
-        origin[1] + (j + 0.5) * size,
-        origin[2] + (k + 0.5) * size,
-        0.5 * size,
-        P,
-        f,
-        wh,
-        occl,
-        active,
-    )
+    x, y, z = voxel_center(lat, i, j, k)
+    mark_footprint(x, y, z, 0.5 * lat.size, va, occl, active)
+
+
+@njit(cache=True)
+def apply_verdicts(occ, idx, verdict):
+    """Carve the voxels ``idx`` (M, 3) whose verdict is 2; returns (voxels judged, voxels carved).
+
+    Verdicts of one layer or slice are all taken before any is applied, so that the
+    result does not depend on the order of the parallel loop.
+    """
+    tested = 0
+    carved = 0
+    for c in range(idx.shape[0]):
+        if verdict[c] > 0:
+            tested += 1
+        if verdict[c] == 2:
+            occ[idx[c, 0], idx[c, 1], idx[c, 2]] = False
+            carved += 1
+    return tested, carved
+
+
+@njit(cache=True, parallel=True)
+def mark_kept(occ, idx, verdict, lowest, lat, va, occl, active):
+    """Mark the footprints of the voxels ``idx`` still occupied with ``verdict >= lowest`` as explained."""
+    for c in prange(idx.shape[0]):
+        i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
+        if occ[i, j, k] and verdict[c] >= lowest:
+            mark_voxel(lat, i, j, k, va, occl, active)

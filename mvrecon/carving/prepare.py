@@ -10,24 +10,29 @@ from ..dataset import Dataset
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
 from ..volume import VoxelGrid, grid_bytes, grid_shape
-from .photo import DEFAULT_THRESHOLD, measure_code
+from .photo import DEFAULT_THRESHOLD, Lattice, PhotoTest, ViewArrays, measure_code
 from .silhouette import visual_hull
 from .views import image_stack, projection_stack
 
 
 @dataclass
 class PhotoSetup:
-    """Arrays the photo-consistency kernels take."""
+    """What the photo-consistency kernels take: the packed views and the measure's code and threshold."""
 
-    P: np.ndarray
-    f: np.ndarray
-    wh: np.ndarray
-    centers: np.ndarray
-    images: np.ndarray
-    valid: np.ndarray
+    views: ViewArrays
     measure: int
     threshold: float
     names: list[str]
+
+    def test(self, agree: float, max_angle: float, min_views: int) -> PhotoTest:
+        """The kernels' :class:`PhotoTest` (scalars typed so that numba compiles one signature)."""
+        cos_min = float(np.cos(np.radians(max_angle)))
+        return PhotoTest(int(self.measure), float(self.threshold), float(agree), cos_min, int(min_views))
+
+
+def lattice(grid: VoxelGrid) -> Lattice:
+    """The kernels' :class:`Lattice` of a grid."""
+    return Lattice(np.asarray(grid.origin, np.float64), float(grid.size))
 
 
 def photo_setup(ds: Dataset, measure: str, threshold: float | None, use_masks: bool) -> PhotoSetup:
@@ -51,7 +56,8 @@ def photo_setup(ds: Dataset, measure: str, threshold: float | None, use_masks: b
         for i, v in enumerate(views):
             if v.mask_reliable:
                 valid[i, : v.camera.height, : v.camera.width] = v.mask
-    return PhotoSetup(P, f, wh, ds.centers, images, valid, code, thr, [v.name for v in views])
+    va = ViewArrays(P, f, wh, np.asarray(ds.centers, np.float64), images, valid)
+    return PhotoSetup(va, code, thr, [v.name for v in views])
 
 
 def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> tuple[VoxelGrid, bool]:

@@ -28,6 +28,7 @@ from numba import njit, prange
 from ..dataset import Dataset
 from ..errors import ConfigurationError, InputError
 from ..volume import VoxelGrid
+from .options import CarveOptions
 from .views import image_stack, projection_stack
 
 #: Value given to points that no view sees (and to the far field).
@@ -319,6 +320,7 @@ def visual_hull(
     ----------
     A. Laurentini, "The visual hull concept for silhouette-based image understanding", PAMI 1994.
     """
+    CarveOptions.validate_arguments(locals())
     t0 = time.perf_counter()
     views = ds.silhouette_views()
     if len(views) < min_views:

@@ -20,17 +20,10 @@ from numba import njit, prange
 from tqdm import tqdm
 
 from ..dataset import Dataset
-from ..errors import InputError
 from ..volume import VoxelGrid
-from .photo import (
-    AGREE,
-    MAX_ANGLE,
-    consensus_color,
-    grid_voxel_views,
-    inconsistent,
-    mark_voxel,
-)
-from .prepare import finish_sdf, photo_setup, starting_grid
+from .options import CarveOptions
+from .photo import AGREE, MAX_ANGLE, apply_verdicts, grid_voxel_views, judge_voxel, mark_kept, store_color
+from .prepare import finish_sdf, lattice, photo_setup, starting_grid
 
 
 @njit(cache=True, inline="always")
@@ -48,66 +41,51 @@ def _is_surface(occ, i, j, k):
     )
 
 
+@njit(cache=True)
+def _slice_cells(occ, axis, s, idx):
+    """Occupied voxels of slice ``s`` across ``axis`` into ``idx``; returns their count."""
+    dims = occ.shape
+    n1, n2 = dims[(axis + 1) % 3], dims[(axis + 2) % 3]
+    m = 0
+    for p in range(n1):
+        for q in range(n2):
+            if axis == 0:
+                i, j, k = s, p, q
+            elif axis == 1:
+                i, j, k = q, s, p
+            else:
+                i, j, k = p, q, s
+            if occ[i, j, k]:
+                idx[m, 0], idx[m, 1], idx[m, 2] = i, j, k
+                m += 1
+    return m
+
+
 @njit(cache=True, parallel=True)
-def sweep(
-    occ,
-    origin,
-    size,
-    axis,
-    direction,
-    centers,
-    P,
-    f,
-    wh,
-    images,
-    valid,
-    measure,
-    threshold,
-    agree,
-    cos_min,
-    min_views,
-    slot,
-    vis,
-    sweeps_seen,
-    sweep_bit,
-):
+def sweep(occ, lat, axis, direction, va, test, slot, vis, sweeps_seen, sweep_bit):
     """One plane sweep along ``axis`` (0, 1, 2) in ``direction`` (+1 / -1); carves ``occ`` in place.
 
-    Consistent surface voxels record the views that saw them in the bitmask
-    ``vis[slot[i, j, k]]`` (64 views a word) and set ``sweep_bit`` in ``sweeps_seen``.
-    Returns (voxels tested, voxels carved).
+    ``lat``, ``va`` and ``test`` are the grid's :class:`~.photo.Lattice`, the packed
+    :class:`~.photo.ViewArrays` and the :class:`~.photo.PhotoTest`. Consistent surface
+    voxels record the views that saw them in the bitmask ``vis[slot[i, j, k]]`` (64 views
+    a word) and set ``sweep_bit`` in ``sweeps_seen``. Returns (voxels tested, voxels carved).
     """
-    nx, ny, nz = occ.shape
     n_slices = occ.shape[axis]
-    V = P.shape[0]
-    occl = np.zeros((V, images.shape[1], images.shape[2]), np.bool_)
+    V = va.P.shape[0]
+    occl = np.zeros((V, va.images.shape[1], va.images.shape[2]), np.bool_)
     active = np.zeros(V, np.bool_)
-    half = 0.5 * size
-    dims = (nx, ny, nz)
-    n1, n2 = dims[(axis + 1) % 3], dims[(axis + 2) % 3]
     tested = 0
     carved = 0
-    idx = np.empty((n1 * n2, 3), np.int64)
+    idx = np.empty((occ.size // n_slices, 3), np.int64)
     for step in range(n_slices):
         s = step if direction > 0 else n_slices - 1 - step
-        plane = origin[axis] + (s + 0.5) * size
+        plane = lat.origin[axis] + (s + 0.5) * lat.size
         n_active = 0
         for k in range(V):
             # Strictly behind the plane: on the swept side, beyond the slice's own half-thickness.
-            active[k] = direction * (centers[k, axis] - plane) < -half
+            active[k] = direction * (va.centers[k, axis] - plane) < -0.5 * lat.size
             n_active += active[k]
-        m = 0
-        for p in range(n1):
-            for q in range(n2):
-                if axis == 0:
-                    i, j, k = s, p, q
-                elif axis == 1:
-                    i, j, k = q, s, p
-                else:
-                    i, j, k = p, q, s
-                if occ[i, j, k]:
-                    idx[m, 0], idx[m, 1], idx[m, 2] = i, j, k
-                    m += 1
+        m = _slice_cells(occ, axis, s, idx)
         if m == 0 or n_active == 0:
             continue
         verdict = np.zeros(m, np.int8)  # 0 untested, 1 consistent, 2 carve
@@ -115,31 +93,23 @@ def sweep(
             i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
             if not _is_surface(occ, i, j, k):
                 continue
-            seen, means, counts, var = grid_voxel_views(
-                occ, i, j, k, origin, size, centers, cos_min, min_views, P, f, wh, images, valid, occl, True, active
-            )
-            if seen < min_views:
-                continue
-            if inconsistent(means, counts, var, measure, threshold, agree):
-                verdict[c] = 2
-            else:
-                verdict[c] = 1
-                sl = slot[i, j, k]
-                for t in range(V):
-                    if counts[t] > 0:
-                        vis[sl, t >> 6] |= np.uint64(1) << np.uint64(t & 63)
-                sweeps_seen[sl] |= sweep_bit
-        for c in range(m):
-            if verdict[c] > 0:
-                tested += 1
-            if verdict[c] == 2:
-                occ[idx[c, 0], idx[c, 1], idx[c, 2]] = False
-                carved += 1
-        for c in prange(m):
-            i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
-            if occ[i, j, k]:
-                mark_voxel(origin, size, i, j, k, P, f, wh, occl, active)
+            verdict[c], _, counts = judge_voxel(occ, i, j, k, lat, va, test, test.min_views, 0, occl, True, active)
+            if verdict[c] == 1:
+                _record_views(vis[slot[i, j, k]], counts)
+                sweeps_seen[slot[i, j, k]] |= sweep_bit
+        t, n = apply_verdicts(occ, idx[:m], verdict)
+        tested += t
+        carved += n
+        mark_kept(occ, idx[:m], verdict, 0, lat, va, occl, active)
     return tested, carved
+
+
+@njit(cache=True, inline="always")
+def _record_views(vis_row, counts):
+    """Set the bits of the views with footprint pixels (``counts > 0``) in a bitmask row."""
+    for t in range(counts.shape[0]):
+        if counts[t] > 0:
+            vis_row[t >> 6] |= np.uint64(1) << np.uint64(t & 63)
 
 
 @njit(cache=True, inline="always")
@@ -152,29 +122,10 @@ def _active_from_bits(vis_row, V, active):
 
 
 @njit(cache=True, parallel=True)
-def multi_sweep_check(
-    occ,
-    cells,
-    origin,
-    size,
-    centers,
-    P,
-    f,
-    wh,
-    images,
-    valid,
-    vis,
-    sweeps_seen,
-    slot,
-    measure,
-    threshold,
-    agree,
-    cos_min,
-    min_views,
-):
+def multi_sweep_check(occ, cells, lat, va, test, vis, sweeps_seen, slot):
     """Step 3: re-test surface voxels seen in several sweeps against the union of the cameras that saw them."""
-    V = P.shape[0]
-    carve = np.zeros(cells.shape[0], np.bool_)
+    V = va.P.shape[0]
+    verdict = np.zeros(cells.shape[0], np.int8)
     dummy = np.zeros((1, 1, 1), np.bool_)
     for c in prange(cells.shape[0]):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
@@ -189,25 +140,17 @@ def multi_sweep_check(
         if nbits < 2 or not _is_surface(occ, i, j, k):
             continue
         active = np.zeros(V, np.bool_)
-        if _active_from_bits(vis[sl], V, active) < min_views:
+        if _active_from_bits(vis[sl], V, active) < test.min_views:
             continue
-        _, means, counts, var = grid_voxel_views(
-            occ, i, j, k, origin, size, centers, cos_min, min_views, P, f, wh, images, valid, dummy, False, active
-        )
         # too few facing views: nothing sampled, and no verdict from an empty set
-        carve[c] = inconsistent(means, counts, var, measure, threshold, agree)
-    n = 0
-    for c in range(cells.shape[0]):
-        if carve[c]:
-            occ[cells[c, 0], cells[c, 1], cells[c, 2]] = False
-            n += 1
-    return n
+        verdict[c], _, _ = judge_voxel(occ, i, j, k, lat, va, test, test.min_views, 0, dummy, False, active)
+    return apply_verdicts(occ, cells, verdict)[1]
 
 
 @njit(cache=True, parallel=True)
-def surface_colors(occ, cells, origin, size, centers, P, f, wh, images, valid, vis, slot, colors):
+def surface_colors(occ, cells, lat, va, vis, slot, colors):
     """Colour surface voxels from the views recorded as seeing them (pixel-weighted mean)."""
-    V = P.shape[0]
+    V = va.P.shape[0]
     dummy = np.zeros((1, 1, 1), np.bool_)
     for c in prange(cells.shape[0]):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
@@ -218,12 +161,8 @@ def surface_colors(occ, cells, origin, size, centers, P, f, wh, images, valid, v
         if _active_from_bits(vis[sl], V, active) == 0:
             continue
         # colour from every view that saw the voxel (no normal filter: cos_min -1)
-        _, means, counts, var = grid_voxel_views(
-            occ, i, j, k, origin, size, centers, -1.0, 0, P, f, wh, images, valid, dummy, False, active
-        )
-        col = consensus_color(means, counts)
-        for t in range(3):
-            colors[i, j, k, t] = min(255, max(0, int(np.round(col[t] * 255))))
+        _, means, counts, _ = grid_voxel_views(occ, i, j, k, lat, va, -1.0, 0, dummy, False, active)
+        store_color(colors, i, j, k, means, counts)
 
 
 SWEEPS = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
@@ -278,92 +217,26 @@ def space_carving(
     ----------
     K. N. Kutulakos and S. M. Seitz, "A Theory of Shape by Space Carving", IJCV 38(3), 2000.
     """
-    if max_rounds < 1 or min_views < 1:
-        raise InputError("max_rounds and min_views must be >= 1")
+    CarveOptions.validate_arguments(locals())
     t0 = time.perf_counter()
     grid, hull = starting_grid(ds, resolution, bbox, use_hull)
     setup = photo_setup(ds, measure, threshold, hull)
+    lat, va, test = lattice(grid), setup.views, setup.test(agree, max_angle, min_views)
     occ = grid.occupancy
     start_volume = int(occ.sum())
-    tested_total = 0
-    carved_total = 0
-    rounds = 0
-    words = -(-len(ds) // 64)
-    cos_min = float(np.cos(np.radians(max_angle)))
+    tested_total = carved_total = rounds = carved = 0
+    vis = slot = None
     bar = tqdm(total=max_rounds, desc="space carving", unit="round", disable=not progress, leave=False)
     for _ in range(max_rounds):
         rounds += 1
-        cells = np.argwhere(occ).astype(np.int64)
-        slot = np.full(grid.shape, -1, np.int32)
-        slot[cells[:, 0], cells[:, 1], cells[:, 2]] = np.arange(len(cells), dtype=np.int32)
-        vis = np.zeros((len(cells), words), np.uint64)
-        seen = np.zeros(len(cells), np.int32)
-        carved_round = 0
-        for b, (axis, direction) in enumerate(SWEEPS):
-            tested, carved = sweep(
-                occ,
-                grid.origin,
-                grid.size,
-                axis,
-                direction,
-                setup.centers,
-                setup.P,
-                setup.f,
-                setup.wh,
-                setup.images,
-                setup.valid,
-                setup.measure,
-                setup.threshold,
-                agree,
-                cos_min,
-                min_views,
-                slot,
-                vis,
-                seen,
-                np.int32(1 << b),
-            )
-            tested_total += tested
-            carved_round += carved
-        carved_round += multi_sweep_check(
-            occ,
-            cells,
-            grid.origin,
-            grid.size,
-            setup.centers,
-            setup.P,
-            setup.f,
-            setup.wh,
-            setup.images,
-            setup.valid,
-            vis,
-            seen,
-            slot,
-            setup.measure,
-            setup.threshold,
-            agree,
-            cos_min,
-            min_views,
-        )
-        carved_total += carved_round
+        tested, carved, vis, slot = _carve_round(occ, lat, va, test)
+        tested_total += tested
+        carved_total += carved
         bar.update(1)
-        if carved_round == 0:
+        if carved == 0:
             break
     bar.close()
-    surface_colors(
-        occ,
-        np.argwhere(grid.surface_mask()).astype(np.int64),
-        grid.origin,
-        grid.size,
-        setup.centers,
-        setup.P,
-        setup.f,
-        setup.wh,
-        setup.images,
-        setup.valid,
-        vis,
-        slot,
-        grid.colors,
-    )
+    surface_colors(occ, np.argwhere(grid.surface_mask()).astype(np.int64), lat, va, vis, slot, grid.colors)
     finish_sdf(grid)
     dt = time.perf_counter() - t0
     grid.info.update(
@@ -375,10 +248,26 @@ def space_carving(
         rounds=rounds,
         voxels_tested=int(tested_total),
         voxels_carved=int(carved_total),
-        converged=bool(carved_round == 0),
+        converged=bool(carved == 0),
         start_voxels=start_volume,
         occupied=int(occ.sum()),
         time_s=dt,
         voxels_tested_per_s=tested_total / dt if dt > 0 else 0.0,
     )
     return grid
+
+
+def _carve_round(occ, lat, va, test):
+    """Six sweeps and the multi-sweep check; returns (tested, carved, visibility bitmasks, slot map)."""
+    cells = np.argwhere(occ).astype(np.int64)
+    slot = np.full(occ.shape, -1, np.int32)
+    slot[cells[:, 0], cells[:, 1], cells[:, 2]] = np.arange(len(cells), dtype=np.int32)
+    vis = np.zeros((len(cells), -(-va.P.shape[0] // 64)), np.uint64)
+    seen = np.zeros(len(cells), np.int32)
+    tested = carved = 0
+    for b, (axis, direction) in enumerate(SWEEPS):
+        t, c = sweep(occ, lat, axis, direction, va, test, slot, vis, seen, np.int32(1 << b))
+        tested += t
+        carved += c
+    carved += multi_sweep_check(occ, cells, lat, va, test, vis, seen, slot)
+    return tested, carved, vis, slot

@@ -22,8 +22,9 @@ from tqdm import tqdm
 from ..dataset import Dataset
 from ..errors import ConfigurationError
 from ..volume import VoxelGrid
-from .photo import AGREE, consensus_color, grid_voxel_views, inconsistent, mark_voxel
-from .prepare import finish_sdf, photo_setup, starting_grid
+from .options import CarveOptions
+from .photo import AGREE, apply_verdicts, judge_voxel, mark_kept, store_color
+from .prepare import finish_sdf, lattice, photo_setup, starting_grid
 
 #: Thresholds per measure: one sweep decides each voxel once, so it can be stricter than space carving.
 DEFAULT_THRESHOLD = {"robust": 0.08, "between": 0.08, "std": 0.12}
@@ -68,93 +69,32 @@ def sweep_direction(centers: np.ndarray, bbox) -> tuple[np.ndarray, np.ndarray, 
 
 
 @njit(cache=True, parallel=True)
-def color_layers(
-    occ,
-    order,
-    starts,
-    origin,
-    size,
-    centers,
-    P,
-    f,
-    wh,
-    images,
-    valid,
-    measure,
-    threshold,
-    agree,
-    cos_min,
-    min_views,
-    colors,
-    occl,
-):
+def color_layers(occ, order, starts, lat, va, test, colors, occl):
     """Visit voxels ``order`` (M, 3) layer by layer (``starts``); carve ``occ`` and fill ``colors`` in place.
 
-    ``occl`` (V, H, W) are the occlusion bitmaps, carried from one call to the next so that
-    the sweep can run in chunks of layers. Returns (voxels tested, voxels carved).
+    ``lat``, ``va`` and ``test`` are the grid's :class:`~.photo.Lattice`, the packed
+    :class:`~.photo.ViewArrays` and the :class:`~.photo.PhotoTest`. ``occl`` (V, H, W) are
+    the occlusion bitmaps, carried from one call to the next so that the sweep can run in
+    chunks of layers. Returns (voxels tested, voxels carved).
     """
-    V = P.shape[0]
-    active = np.ones(V, np.bool_)
+    active = np.ones(va.P.shape[0], np.bool_)
     tested = 0
     carved = 0
     for layer in range(starts.shape[0] - 1):
         a, b = starts[layer], starts[layer + 1]
         m = b - a
         verdict = np.zeros(m, np.int8)  # 0 unseen (kept), 1 coloured, 2 carved
-        col = np.zeros((m, 3), np.uint8)
         for c in prange(m):
             i, j, k = order[a + c, 0], order[a + c, 1], order[a + c, 2]
-            seen, means, counts, var = grid_voxel_views(
-                occ, i, j, k, origin, size, centers, cos_min, 0, P, f, wh, images, valid, occl, True, active
-            )
-            if seen == 0:
-                continue
-            if seen >= min_views and inconsistent(means, counts, var, measure, threshold, agree):
-                verdict[c] = 2
-            else:
-                verdict[c] = 1
-                rgb = consensus_color(means, counts)
-                for t in range(3):
-                    col[c, t] = min(255, max(0, int(np.round(rgb[t] * 255))))
-        for c in range(m):
-            i, j, k = order[a + c, 0], order[a + c, 1], order[a + c, 2]
-            if verdict[c] > 0:
-                tested += 1
-            if verdict[c] == 2:
-                occ[i, j, k] = False
-                carved += 1
-            elif verdict[c] == 1:
-                colors[i, j, k, 0] = col[c, 0]
-                colors[i, j, k, 1] = col[c, 1]
-                colors[i, j, k, 2] = col[c, 2]
-        for c in prange(m):
+            # voxels seen by too few views to judge are kept and coloured (few=1)
+            verdict[c], means, counts = judge_voxel(occ, i, j, k, lat, va, test, 0, 1, occl, True, active)
             if verdict[c] == 1:
-                i, j, k = order[a + c, 0], order[a + c, 1], order[a + c, 2]
-                mark_voxel(origin, size, i, j, k, P, f, wh, occl, active)
+                store_color(colors, i, j, k, means, counts)
+        t, n = apply_verdicts(occ, order[a:b], verdict)
+        tested += t
+        carved += n
+        mark_kept(occ, order[a:b], verdict, 1, lat, va, occl, active)
     return tested, carved
-
-
-def _run_layers(occ, ijk, starts, grid, setup, agree, max_angle, min_views, occl):
-    return color_layers(
-        occ,
-        ijk,
-        starts,
-        grid.origin,
-        grid.size,
-        setup.centers,
-        setup.P,
-        setup.f,
-        setup.wh,
-        setup.images,
-        setup.valid,
-        setup.measure,
-        setup.threshold,
-        agree,
-        float(np.cos(np.radians(max_angle))),
-        min_views,
-        grid.colors,
-        occl,
-    )
 
 
 def voxel_coloring(
@@ -204,6 +144,7 @@ def voxel_coloring(
     ----------
     S. M. Seitz and C. R. Dyer, "Photorealistic Scene Reconstruction by Voxel Coloring", CVPR 1997.
     """
+    CarveOptions.validate_arguments(locals())
     t0 = time.perf_counter()
     box = bbox if bbox is not None else ds.bbox
     if box is None:
@@ -237,15 +178,14 @@ def voxel_coloring(
     order = np.argsort(layer, kind="stable")
     ijk = ijk[order].astype(np.int64)
     starts = np.searchsorted(layer[order], np.arange(layer.max() + 2)).astype(np.int64)
-    occl = np.zeros(setup.valid.shape, np.bool_)
+    lat, va, test = lattice(grid), setup.views, setup.test(agree, max_angle, min_views)
+    occl = np.zeros(va.valid.shape, np.bool_)
     tested = carved = 0
     n_layers = len(starts) - 1
     chunk = max(1, n_layers // 20)
     bar = tqdm(total=n_layers, desc="voxel coloring", unit="layer", disable=not progress, leave=False)
     for c0 in range(0, n_layers, chunk):
-        t_c, c_c = _run_layers(
-            occ, ijk, starts[c0 : min(c0 + chunk, n_layers) + 1], grid, setup, agree, max_angle, min_views, occl
-        )
+        t_c, c_c = color_layers(occ, ijk, starts[c0 : min(c0 + chunk, n_layers) + 1], lat, va, test, grid.colors, occl)
         tested += t_c
         carved += c_c
         bar.update(min(chunk, n_layers - c0))
