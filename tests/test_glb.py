@@ -51,7 +51,9 @@ def check_gltf_file(path: Path, source: trimesh.Trimesh, *, up="z") -> dict:
     assert prim["material"] == 0
     pbr = mat["pbrMetallicRoughness"]
     assert pbr["metallicFactor"] == 0 and 0.8 <= pbr["roughnessFactor"] <= 1
-    assert pbr["baseColorFactor"] == [1, 1, 1, 1]
+    coloured = source.visual.kind in ("vertex", "texture")
+    grey = float(srgb_to_linear(0.8))  # uncoloured: light grey, so that lit faces do not saturate
+    assert pbr["baseColorFactor"] == pytest.approx([1, 1, 1, 1] if coloured else [grey, grey, grey, 1])
     closed = source.is_watertight
     assert mat["doubleSided"] is (not closed)
     # normals: unit, area-weighted, from the file's own (Y-up) positions
@@ -209,18 +211,23 @@ def test_textured_glb_uses_the_texture_as_base_colour(tmp_path):
 def test_foreign_glb_colours_are_read_as_trimesh_reads_them(tmp_path):
     mesh = _coloured(trimesh.creation.icosphere(1))
     p = tmp_path / "foreign.glb"
-    p.write_bytes(trimesh.Scene(mesh).export(file_type="glb"))  # trimesh's exporter: not ours
+    p.write_bytes(trimesh.Scene(mesh).export(file_type="glb"))  # trimesh's exporter, not ours: bad-glb-on-purpose
     assert np.array_equal(np.asarray(load_mesh(p).visual.vertex_colors), np.asarray(mesh.visual.vertex_colors))
 
 
 def test_no_other_mesh_writer_in_the_project():
-    """Every GLB/glTF/OBJ goes through save_mesh: no `.export(` of those formats elsewhere."""
+    """Every GLB/glTF/OBJ goes through save_mesh: no `.export(` of those formats elsewhere.
+
+    Tests that build a bad file in memory, to show the failure, mark the line ``# bad-glb-on-purpose``.
+    """
     bad = []
     for sub in ("mvrecon", "scripts", "tests"):
         for f in (ROOT / sub).rglob("*.py"):
-            if (f.name == "mesh.py" and f.parent.name == "io") or f.name == "test_glb.py":
+            if f in (ROOT / "mvrecon" / "io" / "mesh.py", Path(__file__).resolve()):  # the writer, this guard
                 continue
             for i, line in enumerate(f.read_text().splitlines(), 1):
+                if "bad-glb-on-purpose" in line:
+                    continue
                 if re.search(r"\.export\(|export_glb|export_gltf|export_obj", line) and re.search(
                     r"glb|gltf|obj\b", line, re.I
                 ):

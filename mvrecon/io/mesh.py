@@ -102,9 +102,8 @@ def area_weighted_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray
     f = np.asarray(faces, np.int64)
     # the cross product's length is twice the face area: summing it weights each face by area
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    acc = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(acc, f[:, k], cross)
+    idx = f.ravel()  # each face's cross product goes to its three corners (bincount: fast scatter-add)
+    acc = np.stack([np.bincount(idx, np.repeat(cross[:, c], 3), minlength=len(v)) for c in range(3)], axis=1)
     norm = np.linalg.norm(acc, axis=1)
     ok = norm > 0
     acc[ok] /= norm[ok, None]
@@ -189,7 +188,7 @@ def gltf_parts(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[dict, bytes]:
     One node, one triangle primitive with ``POSITION``, ``NORMAL`` (area-weighted, outward) and
     either ``COLOR_0`` (float32 linear RGB, converted from the sRGB vertex colours) or
     ``TEXCOORD_0`` with the texture as ``baseColorTexture``; one material: base colour white (the
-    colours show as they are), ``metallicFactor`` 0, ``roughnessFactor`` :data:`ROUGHNESS`,
+    colours show as they are; light grey without colours), ``metallicFactor`` 0, ``roughnessFactor`` :data:`ROUGHNESS`,
     double-sided only when the mesh is open. The mesh is used as given (no axis change).
 
     Returns
@@ -200,7 +199,12 @@ def gltf_parts(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[dict, bytes]:
         The buffer, 4-byte aligned.
     """
     mesh, closed = prepare(mesh.copy())
-    pbr = {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}
+    tex = _texture(mesh)
+    rgb = None if tex is not None else _srgb_vertex_colors(mesh)
+    # white lets the colours show as they are; an uncoloured mesh gets a light grey (sRGB 0.8), so
+    # that lit faces do not all saturate to white and the shading still shows the shape
+    base = [1.0, 1.0, 1.0, 1.0] if tex is not None or rgb is not None else [*srgb_to_linear([0.8] * 3), 1.0]
+    pbr = {"baseColorFactor": [float(c) for c in base], "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}
     material = {"name": "mvrecon-diffuse", "pbrMetallicRoughness": pbr, "doubleSided": not closed}
     gltf = {
         "asset": {"version": "2.0", "generator": GENERATOR},
@@ -217,8 +221,6 @@ def gltf_parts(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[dict, bytes]:
     attrs = prim["attributes"]
     attrs["POSITION"] = b.accessor(np.asarray(mesh.vertices, np.float32), "VEC3", minmax=True)
     attrs["NORMAL"] = b.accessor(np.asarray(mesh.vertex_normals, np.float32), "VEC3")
-    tex = _texture(mesh)
-    rgb = None if tex is not None else _srgb_vertex_colors(mesh)
     if rgb is not None:
         attrs["COLOR_0"] = b.accessor(srgb_to_linear(rgb / 255.0).astype(np.float32), "VEC3")
     if tex is not None:

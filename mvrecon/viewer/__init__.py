@@ -18,6 +18,7 @@ import base64
 import html
 import itertools
 import json
+import math
 import urllib.parse
 from functools import cache
 from importlib import resources
@@ -132,8 +133,8 @@ def viewer_html(
     include_library: bool = True,
     element_id: str | None = None,
     sky=(1.0, 1.0, 1.0),
-    ground=(1.0, 1.0, 1.0),
-    intensity: float = 3.14159,
+    ground=(0.7, 0.7, 0.7),
+    intensity: float = math.pi,
 ) -> str:
     """An HTML snippet that shows a GLB in an interactive 3D view (drag to orbit, wheel to zoom).
 
@@ -150,7 +151,10 @@ def viewer_html(
     element_id : str, optional
         The id of the viewer's ``<div>`` (unique per page; default ``mvrecon-viewer-<n>``).
     sky, ground : (3,) floats in [0, 1] or '#rrggbb'
-        Colours of the hemisphere light from above (+Y) and from below.
+        sRGB colours of the hemisphere light from above (+Y) and from below. The default grey
+        from below darkens downward-facing sides a little (shape cues) and keeps the colours:
+        the dimple box's mean rendered colour is 0.83 of its mean vertex colour (0.95 with a
+        white ``ground``).
     intensity : float
         The hemisphere light's intensity. three.js divides the diffuse reflection by pi, so pi
         with white sky and ground shows a non-metallic surface at its own colour from every side.
