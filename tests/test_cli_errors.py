@@ -97,6 +97,27 @@ CASES = [
     ("evaluate_missing", ["evaluate", "{d}/nope.ply", "{d}/nope2.ply"], "mesh file not found"),
     ("threads", ["info", "{scene}", "--threads", "0"], "--threads"),
     ("unknown_option", ["info", "{scene}", "--colour", "red"], "unrecognized arguments"),
+    ("up_choice", ["carve", "{scene}", "--resolution", "8", "--up", "sideways", "-o", "{out}/m.glb"], "invalid choice"),
+    (
+        "reconstruct_unused_option",
+        ["reconstruct", "{scene}", "--method", "silhouette", "--planes", "64", "-o", "{out}/r"],
+        "--planes does not apply to method silhouette",
+    ),
+    (
+        "carve_unused_option",
+        ["carve", "{scene}", "--resolution", "8", "--threshold", "0.1", "-o", "{out}/m.ply"],
+        "threshold does not apply to silhouette",
+    ),
+    (
+        "stereo_unused_option",
+        ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "--method", "bm", "--paths", "16", "-o", "{out}/d.pfm"],
+        "--paths does not apply to method bm",
+    ),
+    (
+        "stereo_png_output",
+        ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "-o", "{out}/d.png"],
+        "name the disparity *.pfm",
+    ),
 ]
 
 
