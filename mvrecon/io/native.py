@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,7 @@ import numpy as np
 from ..camera import Camera
 from ..dataset import Dataset, View
 from ..errors import DatasetError, InputError
-from .atomic import replace_dir
+from .atomic import atomic_dir
 from .images import image_size, is_8bit, read_depth, read_image, write_image, write_pfm
 from .masks import mask_loader, masks_from_folder
 from .paths import inside
@@ -130,11 +129,7 @@ def save_dataset(ds: Dataset, directory: str | Path, *, overwrite: bool = False,
         Files to copy in as ground truth, ``{"mesh": Path}``; written as ``ground_truth/<name>``.
     """
     out = Path(directory)
-    if out.exists() and not overwrite:
-        raise InputError(f"{out} exists; pass --overwrite (overwrite=True) to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
-    try:
+    with atomic_dir(out, overwrite) as tmp:
         for sub in ("images", "masks", "depth"):
             (tmp / sub).mkdir()
         entries = []
@@ -184,10 +179,6 @@ def save_dataset(ds: Dataset, directory: str | Path, *, overwrite: bool = False,
             meta["bbox"] = [ds._bbox[0].tolist(), ds._bbox[1].tolist()]
             meta["bbox_source"] = ds._bbox_source
         (tmp / "scene.json").write_text(json.dumps(meta, indent=1))
-        replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 
