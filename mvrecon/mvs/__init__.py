@@ -4,10 +4,11 @@ the depth-folder format, and cross-view consistency filtering."""
 from .depthmaps import DepthResult, compute_depths, read_depths, write_depths
 from .filtering import consistency_count, filter_depths
 from .neighbors import depth_bounds, select_neighbors
-from .plane_sweep import plane_sweep
+from .plane_sweep import SweepOptions, plane_sweep
 
 __all__ = [
     "DepthResult",
+    "SweepOptions",
     "compute_depths",
     "consistency_count",
     "depth_bounds",

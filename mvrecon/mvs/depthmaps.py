@@ -9,17 +9,21 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from ..dataset import Dataset
-from ..errors import DatasetError
+from ..errors import DatasetError, InputError
 from ..io.atomic import atomic_dir
 from ..io.images import read_depth, read_pfm, write_pfm
 from ..versions import versions
+from .neighbors import select_neighbors
+from .plane_sweep import SweepOptions, plane_sweep
+
+__all__ = ["DepthResult", "compute_depths", "read_depths", "write_depths"]
 
 
 @dataclass
@@ -34,28 +38,42 @@ class DepthResult:
 
 
 def compute_depths(
-    ds: Dataset, *, planes: int = 128, neighbors: int = 4, cost: str = "sad", window: int = 5, progress: bool = True
+    ds: Dataset,
+    *,
+    planes: int | None = None,
+    neighbors: int | None = None,
+    cost: str | None = None,
+    window: int | None = None,
+    progress: bool = True,
+    options: SweepOptions | None = None,
 ) -> DepthResult:
-    """Plane-sweep depth and confidence for every view (:func:`mvrecon.mvs.plane_sweep.plane_sweep`)."""
-    from .neighbors import select_neighbors
-    from .plane_sweep import plane_sweep
+    """Plane-sweep depth and confidence for every view (:func:`mvrecon.mvs.plane_sweep.plane_sweep`).
 
+    ``options`` (:class:`~mvrecon.mvs.plane_sweep.SweepOptions`) gives every sweep option;
+    ``planes``, ``neighbors``, ``cost`` and ``window`` replace its fields (defaults 128, 4, "sad", 5).
+    ``neighbors`` must be a count here: each view picks its own.
+    """
+    given = {k: v for k, v in (("planes", planes), ("neighbors", neighbors), ("cost", cost), ("window", window)) if v}
+    o = replace(options, **given) if options is not None else SweepOptions(**given)
+    if not isinstance(o.neighbors, int):
+        raise InputError("compute_depths: neighbors must be a number of views (each view picks its own)")
     t = time.perf_counter()
     depths, confs, nbrs = [], [], []
     for i in tqdm(range(len(ds)), desc="plane sweep", unit="view", disable=not progress):
-        nb = select_neighbors(ds, i, neighbors)
+        nb = select_neighbors(ds, i, o.neighbors)
         if not nb:
             v = ds.views[i]
             depths.append(np.zeros((v.camera.height, v.camera.width), np.float32))
             confs.append(np.zeros_like(depths[-1]))
             nbrs.append([])
             continue
-        d, c = plane_sweep(ds, i, nb, planes, cost=cost, window=window, return_confidence=True)
+        d, c = plane_sweep(ds, i, options=replace(o, neighbors=nb), return_confidence=True)
         depths.append(d)
         confs.append(c)
-        nbrs.append(select_neighbors(ds, i, max(6, neighbors)))
+        nbrs.append(select_neighbors(ds, i, max(6, o.neighbors)))
         ds.views[i].release()
-    opts = dict(planes=planes, neighbors=neighbors, cost=cost, window=window)
+    opts = dict(planes=o.planes, neighbors=o.neighbors, cost=o.cost, window=o.window)
+    opts.update((k, v) for k, v in asdict(o).items() if k not in opts)
     return DepthResult(depths, confs, nbrs, opts, time.perf_counter() - t)
 
 

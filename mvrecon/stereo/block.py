@@ -14,10 +14,19 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from ..errors import InputError
-from .aggregate import add_row, row_window_sums, strips_for, sub_row, window_row, window_rows_init
-from .cost import census_cost_row
+from ..kernels.costs import census_cost_row
+from ..kernels.windows import (
+    add_row,
+    check_window16,
+    row_window_sums,
+    strips_for,
+    sub_row,
+    window_row,
+    window_rows_init,
+)
 from .refine import wta_row
+
+__all__ = ["block_match", "block_match_census"]
 
 
 def block_match(
@@ -28,8 +37,7 @@ def block_match(
     Windows are clipped at the image borders (every disparity of a pixel sums the same pixels).
     Sums are uint16 (exact for r <= 7). ``alloc`` as in :func:`block_match_census`.
     """
-    if 255 * (2 * r + 1) ** 2 >= 2**16:
-        raise InputError(f"window radius {r} overflows 16-bit window sums (at most 7)")
+    check_window16(r)
     C = np.ascontiguousarray(C, np.uint8)
     H, W, D = C.shape
     sums = (alloc or _new)("bm sums", (strips_for(H), 2, W, D), np.uint16)

@@ -2,13 +2,17 @@
 
 A left pixel ``(x, y)`` matches the right pixel ``(x - d, y)``. Costs:
 
-- ``ad`` / ``sd``: absolute / squared grey difference;
+- ``sad`` / ``ssd`` (aliases ``ad`` / ``sd``): absolute / squared grey difference, summed over the
+  window by the aggregation;
 - ``bt``: Birchfield & Tomasi's sampling-insensitive difference (against the linearly
   interpolated right scanline, both ways), robust to the half-pixel sampling of edges;
 - ``census`` (Zabih & Woodfill 1994): Hamming distance of 7x7 census signatures, robust to
   gain and bias changes between the cameras; ``rank`` compares rank transforms;
 - ``zncc``: 1 - zero-mean normalised cross-correlation over a window;
 - ``ad-census`` (Mei et al. 2011): ``rho(census, 30) + rho(ad * 255, 10)`` with ``rho(c, l) = 1 - exp(-c / l)``.
+
+The names are the sweep family's one vocabulary (:mod:`mvrecon.kernels.costs`); census
+signatures and their Hamming rows are the shared kernels of that module.
 
 Pixels whose match falls outside the right image get the cost ``invalid`` (the largest
 value of the cost), so they never win against a real match.
@@ -23,47 +27,33 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
-from .aggregate import box_sum
+from ..kernels.costs import COST_ALIASES, canonical_cost, census_cost_row, census_transform, popcount, zncc_cost
+from ..kernels.windows import box_sum
 
-COSTS = ("ad", "sd", "bt", "census", "rank", "zncc", "ad-census")
+__all__ = [
+    "COSTS",
+    "COST_MAX",
+    "STEREO_COSTS",
+    "census_cost_row",
+    "census_transform",
+    "cost_volume",
+    "dob_prefilter",
+    "quantization_steps",
+    "quantized_cost_volume",
+    "rank_transform",
+    "resolve_cost",
+    "to_gray",
+]
+
+#: the costs of two-view matching (canonical names)
+STEREO_COSTS = ("sad", "ssd", "bt", "census", "rank", "zncc", "ad-census")
+#: every name ``cost=`` accepts: the canonical ones and the old aliases (``ad``, ``sd``)
+COSTS = STEREO_COSTS + tuple(a for a, t in COST_ALIASES.items() if t in STEREO_COSTS)
 
 
-@njit(cache=True, inline="always")
-def _popcount(x):
-    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
-    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
-    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-    return (x * np.uint64(0x0101010101010101)) >> np.uint64(56)
-
-
-@njit(cache=True, parallel=True)
-def census_transform(img, ry, rx):
-    """Census signature (H, W) uint64 over a (2ry+1) x (2rx+1) window (at most 64 neighbours).
-
-    Bits in row-major window order, first neighbour most significant; the image is extended by
-    its border pixels. One window offset at a time over a whole row, so the loop over x vectorises.
-    """
-    H, W = img.shape
-    pad = np.empty((H + 2 * ry, W + 2 * rx), img.dtype)
-    for y in prange(H + 2 * ry):
-        ys = min(max(y - ry, 0), H - 1)
-        for x in range(W + 2 * rx):
-            pad[y, x] = img[ys, min(max(x - rx, 0), W - 1)]
-    out = np.empty((H, W), np.uint64)
-    for y in prange(H):
-        acc = np.zeros(W, np.uint64)
-        c = img[y]
-        for dy in range(-ry, ry + 1):
-            row = pad[y + ry + dy]
-            for dx in range(-rx, rx + 1):
-                if dy == 0 and dx == 0:
-                    continue
-                # a view, indexed by the loop counter: no negative-index check, contiguous loads
-                seg = row[rx + dx : rx + dx + W]
-                for x in range(W):
-                    acc[x] = (acc[x] << np.uint64(1)) | np.uint64(seg[x] < c[x])
-        out[y] = acc
-    return out
+def resolve_cost(cost: str) -> str:
+    """Canonical name of a two-view cost (``ad`` -> ``sad``, ``sd`` -> ``ssd``); refuses unknown names."""
+    return canonical_cost(cost, STEREO_COSTS, "two-view matching")
 
 
 @njit(cache=True, parallel=True)
@@ -108,7 +98,7 @@ def _half_sample_extrema(row):
 
 @njit(cache=True, parallel=True)
 def _volume_pixelwise(L, R, D, kind, invalid, out):
-    """AD (0), SD (1) or BT (2) of grey images into out (H, W, D)."""
+    """SAD (0), SSD (1) or BT (2) per-pixel costs of grey images into out (H, W, D)."""
     H, W = L.shape
     for y in prange(H):
         # O(W) per row, against O(W D) for the volume: computed for every cost so that no
@@ -133,25 +123,6 @@ def _volume_pixelwise(L, R, D, kind, invalid, out):
                     out[y, x, d] = min(a, b)
 
 
-@njit(cache=True)
-def census_cost_row(cl, cr_rev, invalid, out):
-    """Hamming distances ``out[x, d]`` (W, D) between the census signatures of a left and a right row.
-
-    ``cr_rev`` is the right row reversed, so that the loop over d reads it forwards; its unsigned
-    index spares numba's negative-index check, which would turn the loads into gathers.
-    """
-    W, D = out.shape
-    for x in range(W):
-        c = cl[x]
-        base = np.uint64(W - 1 - x)  # right pixel x - d sits at cr_rev[W - 1 - x + d]
-        n = min(D, x + 1)  # disparities whose match lies inside the right image
-        o = out[x]
-        for d in range(n):
-            o[d] = _popcount(c ^ cr_rev[base + np.uint64(d)])
-        for d in range(n, D):
-            o[d] = invalid
-
-
 @njit(cache=True, parallel=True)
 def _volume_census(cL, cR, D, invalid, out):
     for y in prange(cL.shape[0]):
@@ -174,7 +145,7 @@ def _volume_adcensus(cL, cR, L8, R8, D, lut_c, lut_a, invalid, out):
             o = out[y, x]
             for d in range(n):
                 i = base + np.uint64(d)
-                o[d] = lut_c[_popcount(c ^ crr[i])] + lut_a[abs(l8 - rr[i])]
+                o[d] = lut_c[popcount(c ^ crr[i])] + lut_a[abs(l8 - rr[i])]
             for d in range(n, D):
                 o[d] = invalid
 
@@ -209,11 +180,7 @@ def _volume_zncc(L, R, D, r, out):
                 if sv[y, x] < area:
                     out[y, x, d] = 2.0
                     continue
-                ml = sl[y, x] / area
-                mr = sr[y, x] / area
-                vl = max(sll[y, x] / area - ml * ml, 1e-6)
-                vr = max(srr[y, x] / area - mr * mr, 1e-6)
-                out[y, x, d] = 1.0 - (slr[y, x] / area - ml * mr) / np.sqrt(vl * vr)
+                out[y, x, d] = zncc_cost(sl[y, x], sr[y, x], sll[y, x], srr[y, x], slr[y, x], area)
 
 
 @njit(cache=True, parallel=True)
@@ -265,7 +232,7 @@ def dob_prefilter(gray: np.ndarray, small: int = 1, large: int = 4) -> np.ndarra
 
 #: largest value of each cost (the cost of a match outside the right image)
 #: (rank: that of the default 5x5 window)
-COST_MAX = {"ad": 1.0, "sd": 1.0, "bt": 1.0, "census": 48.0, "rank": 25.0, "zncc": 2.0, "ad-census": 2.0}
+COST_MAX = {"sad": 1.0, "ssd": 1.0, "bt": 1.0, "census": 48.0, "rank": 25.0, "zncc": 2.0, "ad-census": 2.0}
 
 
 def _adcensus_luts(unit: float, dtype) -> tuple[np.ndarray, np.ndarray]:
@@ -295,8 +262,8 @@ def _fill(L: np.ndarray, R: np.ndarray, cost: str, window: int, out: np.ndarray,
         np.multiply(f, unit, out=f)
         np.rint(f, out=f)
         out[...] = np.clip(f, 0, 255)
-    elif cost in ("ad", "sd", "bt"):
-        _volume_pixelwise(L, R, D, ("ad", "sd", "bt").index(cost), np.float32(1.0), out)
+    elif cost in ("sad", "ssd", "bt"):
+        _volume_pixelwise(L, R, D, ("sad", "ssd", "bt").index(cost), np.float32(1.0), out)
     elif cost == "rank":
         r = window // 2
         rl, rr = rank_transform(L, r), rank_transform(R, r)
@@ -305,16 +272,11 @@ def _fill(L: np.ndarray, R: np.ndarray, cost: str, window: int, out: np.ndarray,
         _volume_zncc(L, R, D, window // 2, out)
 
 
-def _check_cost(cost: str) -> None:
-    if cost not in COSTS:
-        raise InputError(f"unknown cost {cost!r}; choose one of {', '.join(COSTS)}")
-
-
 def cost_volume(
     left: np.ndarray, right: np.ndarray, max_disp: int, cost: str = "ad-census", *, window: int = 5
 ) -> np.ndarray:
     """Matching cost volume (H, W, max_disp) float32 of a rectified pair of grey images in [0, 1]."""
-    _check_cost(cost)
+    cost = resolve_cost(cost)
     L, R = to_gray(left), to_gray(right)
     out = np.empty((*L.shape, max_disp), np.float32)
     _fill(L, R, cost, window, out, 1.0)
@@ -323,7 +285,7 @@ def cost_volume(
 
 def quantization_steps(cost: str, window: int = 5) -> float:
     """Steps of :func:`quantized_cost_volume` per cost unit: the largest cost maps to 254, census to itself."""
-    _check_cost(cost)
+    cost = resolve_cost(cost)
     if cost == "census":
         return 1.0
     cmax = float((window // 2 * 2 + 1) ** 2) if cost == "rank" else COST_MAX[cost]
@@ -345,7 +307,7 @@ def quantized_cost_volume(
     memory, twice the SIMD lanes): the largest cost maps to 254 (census: its Hamming distance as is),
     so a step is under 0.4 % of the cost range. ``out``: a (H, W, max_disp) uint8 array to fill.
     """
-    _check_cost(cost)
+    cost = resolve_cost(cost)
     L, R = to_gray(left), to_gray(right)
     if out is None:
         out = np.empty((*L.shape, max_disp), np.uint8)

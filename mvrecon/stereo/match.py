@@ -1,52 +1,244 @@
 """Two-view stereo on a rectified pair: ``match(left, right, max_disp, method="bm" | "dp" | "sgm")``.
 
-The special case of the plane sweep: two views, fronto-parallel planes that are
-horizontal shifts. Cost (``mvrecon.stereo.cost``) -> aggregation (box windows, or SGM
-paths, or scanline DP) -> winner-take-all with sub-pixel parabola -> left-right check,
-uniqueness, speckle removal -> optional hole filling (background-favouring) and median.
+The special case of the plane sweep: two views, fronto-parallel planes that are horizontal
+shifts. It shares the sweep family's kernels (:mod:`mvrecon.kernels`: cost vocabulary, census,
+window sums, winner-take-all + parabola + confidence) and runs in stages: validate the options
+(:class:`MatchOptions`) -> plan the memory -> costs (``mvrecon.stereo.cost``) -> aggregation (box,
+shiftable or guided windows) -> optimisation (winner-take-all, SGM paths or scanline DP) ->
+refinement (left-right check, uniqueness, speckle removal, optional background fill and median).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, replace
+
 import numpy as np
 
 from ..errors import InputError
+from ..kernels.checks import check_choice, check_odd_window, check_positive_int, check_range
 from ..memory import array_bytes, check_memory
 from .aggregate import box_volume_into, guided_windows, shiftable_windows
 from .block import block_match, block_match_census
-from .cost import COSTS, census_transform, dob_prefilter, quantization_steps, quantized_cost_volume, to_gray
+from .cost import census_transform, dob_prefilter, quantization_steps, quantized_cost_volume, resolve_cost, to_gray
 from .dp import scanline_dp
-from .refine import fill_background, lr_check, median3, remove_speckles, wta_sum
-from .sgm import path_directions, sgm_aggregate
+from .refine import fill_background, lr_check, median3, remove_speckles, subpixel_disparity, wta_sum
+from .sgm import sgm_aggregate
 
+__all__ = ["AGGREGATIONS", "COST_SCALE", "DEFAULT_COST", "METHODS", "PATHS", "MatchOptions", "StereoMatcher", "match"]
+
+#: ``method=``: box-window block matching, scanline dynamic programming, semi-global matching
 METHODS = ("bm", "dp", "sgm")
+#: ``aggregation=``: centred boxes, shiftable windows, guided-filter (edge-aware) windows
 AGGREGATIONS = ("box", "shiftable", "guided")
+#: ``paths=`` of SGM
+PATHS = (8, 16)
+#: the cost each method uses when ``cost`` is not given
 DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census"}
+#: the window each method uses when ``window`` is not given (sgm and dp pre-aggregate)
+DEFAULT_WINDOW = {"bm": 9, "dp": 3, "sgm": 3}
 #: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
-COST_SCALE = {"ad-census": 1.0, "census": 24.0, "ad": 0.1, "bt": 0.1, "sd": 0.02, "rank": 6.0, "zncc": 0.5}
+COST_SCALE = {"ad-census": 1.0, "census": 24.0, "sad": 0.1, "bt": 0.1, "ssd": 0.02, "rank": 6.0, "zncc": 0.5}
+#: bytes per pixel and disparity of each method's integer volumes (uint8 costs, uint16 sums and paths)
+_BYTES_PER_VOXEL = {"bm": 2, "dp": 4, "sgm": 8}
+
+
+def _opt(default, help: str, **meta):
+    """A dataclass field with its help text (and choices) in the metadata, for the command line."""
+    return field(default=default, metadata={"help": help, **meta})
+
+
+@dataclass(kw_only=True)
+class MatchOptions:
+    """Options of :func:`match` and :class:`StereoMatcher`, validated on creation (and by ``replace``).
+
+    The command line and ``--config`` files build the same object: each field's ``metadata`` holds
+    its help text and, where it has them, its ``choices``.
+    """
+
+    max_disp: int = _opt(64, "disparities searched: 0 .. max_disp - 1 (pixels, < image width, <= 32767)")
+    method: str = _opt("sgm", "bm (box windows), dp (scanline DP) or sgm (semi-global)", choices=METHODS)
+    cost: str | None = _opt(
+        None, "matching cost (default census for bm, ad-census for dp and sgm); ad/sd are aliases of sad/ssd"
+    )
+    window: int | None = _opt(None, "aggregation window side, odd, at most 15 pixels (default bm 9, dp and sgm 3)")
+    aggregation: str = _opt("box", "box, shiftable (best box containing the pixel) or guided", choices=AGGREGATIONS)
+    P1: float | None = _opt(None, "SGM penalty of a disparity change of one (cost units; default 0.6 x cost scale)")
+    P2: float | None = _opt(None, "SGM penalty of a larger change (default 3.0 x cost scale; lower across edges)")
+    paths: int = _opt(8, "SGM paths (8 or 16)", choices=PATHS)
+    lr_tol: float = _opt(1.0, "left-right consistency tolerance in pixels (0 disables)")
+    uniqueness: float = _opt(0.97, "reject pixels whose best cost exceeds this share of the runner-up (1 disables)")
+    speckle_size: int = _opt(100, "remove disparity regions smaller than this many pixels (0 disables)")
+    occlusion: float = _opt(0.5, "DP cost of one pixel of occlusion, as a share of the cost scale")
+    prefilter: bool = _opt(False, "difference-of-boxes band-pass of both images first (for sad/ssd/bt)")
+    curvature: float = _opt(0.0, "reject flat cost minima: curvature below this share of the cost scale (0 disables)")
+    fill_holes: bool = _opt(False, "return a dense map: background-favouring fill and a 3x3 median")
+
+    def __post_init__(self) -> None:
+        check_choice("stereo method", self.method, METHODS)
+        check_positive_int("max_disp", self.max_disp)
+        if self.max_disp >= 2**15:
+            raise InputError(f"max_disp {self.max_disp} is too large (disparities are 16-bit: at most 32767)")
+        if self.cost is not None:
+            self.cost = resolve_cost(self.cost)
+        if self.window is not None:
+            check_odd_window("window", self.window, 15)
+        check_choice("aggregation", self.aggregation, AGGREGATIONS)
+        if self.paths not in PATHS:
+            raise InputError(f"paths must be 8 or 16 (got {self.paths})")
+        for name in ("P1", "P2"):
+            if getattr(self, name) is not None:
+                check_range(name, getattr(self, name), 0)
+        check_range("lr_tol", self.lr_tol, 0)
+        check_range("uniqueness", self.uniqueness, 0, open_lo=True)
+        check_positive_int("speckle_size", self.speckle_size, 0)
+        check_range("occlusion", self.occlusion, 0)
+        check_range("curvature", self.curvature, 0)
+
+    @property
+    def cost_name(self) -> str:
+        """The cost used: ``cost``, or the method's default."""
+        return self.cost or DEFAULT_COST[self.method]
+
+    @property
+    def window_size(self) -> int:
+        """The window used: ``window``, or the method's default."""
+        return DEFAULT_WINDOW[self.method] if self.window is None else int(self.window)
+
+    @property
+    def streamed(self) -> bool:
+        """Census block matching with box windows: rows streamed, no cost volume."""
+        return self.method == "bm" and self.cost_name == "census" and self.aggregation == "box"
+
+
+def _options(options: MatchOptions | None, **given) -> MatchOptions:
+    """``options`` with the given fields replaced (``None``: not given), or new options from them."""
+    given = {k: v for k, v in given.items() if v is not None or k not in ("max_disp", "method")}
+    return replace(options, **given) if options is not None else MatchOptions(**given)
+
+
+def _prepare_images(left, right, o: MatchOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Grey float32 images (band-passed with ``prefilter``), checked against each other and ``max_disp``."""
+    L, R = to_gray(left), to_gray(right)
+    if o.prefilter and L.shape == R.shape:
+        # shift the band-passed images back into [0, 1] so the costs' scales still apply
+        L = np.clip(dob_prefilter(L) + 0.5, 0, 1).astype(np.float32)
+        R = np.clip(dob_prefilter(R) + 0.5, 0, 1).astype(np.float32)
+    if L.shape != R.shape:
+        raise InputError(
+            f"left and right images differ in size: {L.shape[1]}x{L.shape[0]} vs {R.shape[1]}x{R.shape[0]}"
+        )
+    if o.max_disp >= L.shape[1]:
+        raise InputError(f"max_disp {o.max_disp} is not smaller than the image width {L.shape[1]}")
+    return L, R
+
+
+def _plan_memory(o: MatchOptions, H: int, W: int) -> None:
+    """Refuse a cost volume that does not fit: bytes per pixel and disparity of the volumes the method keeps.
+
+    uint8 costs (+ float32 while quantising the float costs), uint16 window sums (+ the shifted
+    windows), two uint16 SGM passes; census block matching needs no volume: it makes its rows.
+    """
+    if o.streamed:
+        return
+    per_voxel = 1 + (0 if o.cost_name in ("census", "ad-census") else 4) + _BYTES_PER_VOXEL[o.method]
+    per_voxel += 4 * (o.aggregation == "shiftable")
+    check_memory(
+        per_voxel * array_bytes((H * W * int(o.max_disp),), np.uint8),
+        f"stereo cost volume {W}x{H}x{o.max_disp}",
+        "lower --max-disp or process smaller images",
+    )
+
+
+def _allocator(buffers: dict | None):
+    """``alloc(name, shape, dtype)``: a buffer of ``buffers`` reused while its shape and type stay, else new."""
+
+    def alloc(name: str, shape: tuple, dtype) -> np.ndarray:
+        if buffers is None:
+            return np.empty(shape, dtype)
+        a = buffers.get(name)
+        if a is None or a.shape != shape or a.dtype != dtype:
+            buffers.pop(name, None)  # free the old one before allocating its successor
+            a = buffers[name] = np.empty(shape, dtype)
+        return a
+
+    return alloc
+
+
+def _aggregate(C8: np.ndarray, L: np.ndarray, o: MatchOptions, alloc) -> np.ndarray:
+    """uint16 window sums (H, W, D) of the uint8 costs: box, guided or shiftable windows."""
+    r = o.window_size // 2
+    C = alloc("windows", C8.shape, np.uint16)
+    if o.aggregation == "guided" and r > 0:
+        guided_windows(C8, L, r, out=C)
+    elif r > 0:
+        box_volume_into(C8, r, C)
+    else:
+        C[...] = C8
+    if o.aggregation == "shiftable" and r > 0:
+        C = shiftable_windows(C, r, out=alloc("shifted", C8.shape, np.uint16))
+    return C
+
+
+def _sgm(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: float, alloc):
+    """SGM path sums, then winner-take-all of both images."""
+    win = o.window_size
+    p1 = round((0.6 * scale) if o.P1 is None else float(o.P1) * step)
+    p2 = round((3.0 * scale) if o.P2 is None else float(o.P2) * step)
+    # halve the costs until the 16-bit sums over all paths cannot overflow (16 paths, large P2)
+    shift = 0
+    while o.paths * ((254 * win * win >> shift) + (p2 >> shift)) >= 2**16:
+        shift += 1
+    if shift:
+        C >>= shift
+        p1, p2 = p1 >> shift, p2 >> shift
+    S = sgm_aggregate(C, L, p1, p2, 0.05, o.paths, out=alloc("paths", (2, *C.shape), np.uint16), alloc=alloc)
+    # the aggregated cost sums one path cost per path, each of the matching cost's scale
+    return wta_sum(S, o.uniqueness, min_curv=o.curvature * o.paths * scale / 2**shift)
+
+
+def _optimise(L: np.ndarray, R: np.ndarray, o: MatchOptions, alloc) -> tuple[np.ndarray, np.ndarray]:
+    """Costs -> aggregation -> optimisation: the left and right disparities (H, W) float32 before refinement."""
+    cost, D, r = o.cost_name, int(o.max_disp), o.window_size // 2
+    step = quantization_steps(cost) * o.window_size**2  # integer steps per cost unit of the window mean
+    scale = COST_SCALE[cost] * step
+    if o.streamed:
+        cl, cr = census_transform(L, 3, 3), census_transform(R, 3, 3)
+        return block_match_census(cl, cr, D, r, o.uniqueness, min_curv=o.curvature * scale, alloc=alloc)
+    C8, _ = quantized_cost_volume(L, R, D, cost, out=alloc("costs", (*L.shape, D), np.uint8))
+    if o.method == "bm" and o.aggregation == "box":
+        # window sums fused with the winner-take-all, row by row: no aggregated volume
+        return block_match(C8, r, o.uniqueness, min_curv=o.curvature * scale, alloc=alloc)
+    C = _aggregate(C8, L, o, alloc)
+    if o.method == "bm":
+        return wta_sum(C[None], o.uniqueness, min_curv=o.curvature * scale)
+    if o.method == "sgm":
+        return _sgm(C, L, o, step, scale, alloc)
+    d_int = scanline_dp(C, np.float32(o.occlusion * scale))
+    # sub-pixel: the shared parabola through the window costs around the DP disparity
+    return subpixel_disparity(C, d_int), wta_sum(C[None], 1.0)[1]
+
+
+def _refine(dl: np.ndarray, dr: np.ndarray, o: MatchOptions) -> np.ndarray:
+    """Left-right check, speckle removal, and with ``fill_holes`` the background fill and 3x3 median."""
+    if o.lr_tol > 0:
+        dl = lr_check(dl, dr, np.float32(o.lr_tol))
+    if o.speckle_size > 0:
+        dl = remove_speckles(dl, int(o.speckle_size), 1.0)
+    if o.fill_holes:
+        dl = median3(fill_background(dl))
+    return dl
 
 
 def match(
     left,
     right,
-    max_disp: int = 64,
-    method: str = "sgm",
+    max_disp: int | None = None,
+    method: str | None = None,
     *,
-    fill_holes: bool = False,
-    cost: str | None = None,
-    window: int | None = None,
-    P1: float | None = None,
-    P2: float | None = None,
-    paths: int = 8,
-    lr_tol: float = 1.0,
-    uniqueness: float = 0.97,
-    speckle_size: int = 100,
-    occlusion: float = 0.5,
-    prefilter: bool = False,
-    aggregation: str = "box",
-    curvature: float = 0.0,
+    options: MatchOptions | None = None,
     return_right: bool = False,
     buffers: dict | None = None,
+    **kwargs,
 ):
     """Disparity of the left image of a rectified pair.
 
@@ -55,41 +247,27 @@ def match(
     left, right : (H, W) or (H, W, 3) arrays, uint8 or float
         Rectified pair; a left pixel ``(x, y)`` matches the right pixel ``(x - d, y)``.
     max_disp : int
-        Disparities searched: ``0 .. max_disp - 1``.
+        Disparities searched: ``0 .. max_disp - 1`` (default 64, or ``options.max_disp``).
     method : {"bm", "dp", "sgm"}
         Box-window block matching, scanline dynamic programming with occlusion costs, or
-        semi-global matching.
-    fill_holes : bool
-        Return a dense map (invalid pixels filled from the background side, then a 3x3 median).
-    cost : str, optional
-        One of :data:`mvrecon.stereo.cost.COSTS` (default: census for bm, ad-census for dp and sgm).
-    window : int, optional
-        Aggregation window side, odd, at most 15 (bm default 9; sgm and dp pre-aggregate over 3).
-    P1, P2 : float, optional
-        SGM penalties for disparity changes of one and of more than one (default 0.6 and 3.0 of
-        the ad-census scale, scaled for other costs); P2 drops across intensity edges.
-    paths : {8, 16}
-    lr_tol : float
-        Left-right consistency tolerance (pixels); 0 disables the check.
-    uniqueness : float
-        Reject pixels whose best cost exceeds this fraction of the second-best (1 disables).
-    speckle_size : int
-        Remove disparity regions smaller than this (pixels); 0 disables.
-    occlusion : float
-        DP cost per pixel of occlusion (per unit of disparity change).
-    prefilter : bool
-        Apply the difference-of-boxes band-pass to both images first (cancels brightness
-        differences for the AD / SD / BT costs; census and rank do not need it).
-    aggregation : {"box", "shiftable", "guided"}
-        How costs are summed over the window: a box centred on the pixel; shiftable windows (each
-        pixel takes the best box that contains it, :func:`mvrecon.stereo.aggregate.shiftable_windows`);
-        or a guided filter of the left image, which averages within regions of similar grey
-        (:func:`mvrecon.stereo.aggregate.guided_windows`). The last two keep windows off depth
-        discontinuities.
-    curvature : float
-        Peak-sharpness check (bm and sgm): reject pixels whose cost curve at the minimum,
-        ``c(d - 1) + c(d + 1) - 2 c(d)``, is below this fraction of a typical wrong-match cost
-        (the cost's scale); flat minima come from textureless regions. 0 disables.
+        semi-global matching (default "sgm", or ``options.method``).
+    options : MatchOptions, optional
+        All options at once; keyword arguments replace its fields.
+    **kwargs
+        Any field of :class:`MatchOptions`: ``fill_holes``, ``cost`` (one of
+        :data:`mvrecon.stereo.cost.COSTS`: ``sad``, ``ssd``, ``bt``, ``census``, ``rank``, ``zncc``,
+        ``ad-census``; ``ad`` / ``sd`` are aliases), ``window`` (odd, at most 15), ``aggregation``
+        (``box``; ``shiftable``: each pixel takes the best box that contains it; ``guided``: a guided
+        filter of the left image averages within regions of similar grey), ``P1`` / ``P2`` (SGM
+        penalties, in cost units; P2 drops across intensity edges), ``paths`` (8 or 16),
+        ``lr_tol`` (pixels; 0 disables), ``uniqueness`` (reject a pixel whose confidence, see
+        :mod:`mvrecon.kernels.wta`, is below ``1 - uniqueness``; 1 disables), ``speckle_size``,
+        ``occlusion`` (DP), ``prefilter`` (difference-of-boxes band-pass, cancels brightness
+        differences for sad / ssd / bt), ``curvature`` (bm and sgm: reject pixels whose cost curve
+        at the minimum, ``c(d - 1) + c(d + 1) - 2 c(d)``, is below this share of a typical
+        wrong-match cost; flat minima come from textureless regions).
+    return_right : bool
+        Also return the right image's disparity.
     buffers : dict, optional
         Work buffers kept between calls (cost volumes, SGM path sums), reused while the image size
         and options stay the same: repeated calls skip allocating and faulting in tens of MB.
@@ -106,112 +284,11 @@ def match(
     A. F. Bobick and S. S. Intille, "Large Occlusion Stereo", IJCV 33(3), 1999.
     R. Zabih and J. Woodfill, "Non-parametric Local Transforms for Computing Visual Correspondence", ECCV 1994.
     """
-    if method not in METHODS:
-        raise InputError(f"unknown stereo method {method!r}; choose one of {', '.join(METHODS)}")
-    L, R = to_gray(left), to_gray(right)
-    if prefilter and L.shape == R.shape:
-        # shift the band-passed images back into [0, 1] so the costs' scales still apply
-        L = np.clip(dob_prefilter(L) + 0.5, 0, 1).astype(np.float32)
-        R = np.clip(dob_prefilter(R) + 0.5, 0, 1).astype(np.float32)
-    if L.shape != R.shape:
-        raise InputError(
-            f"left and right images differ in size: {L.shape[1]}x{L.shape[0]} vs {R.shape[1]}x{R.shape[0]}"
-        )
-    H, W = L.shape
-    if not isinstance(max_disp, int | np.integer) or max_disp <= 0:
-        raise InputError(f"max_disp must be a positive integer (got {max_disp!r})")
-    if max_disp >= W:
-        raise InputError(f"max_disp {max_disp} is not smaller than the image width {W}")
-    if max_disp >= 2**15:
-        raise InputError(f"max_disp {max_disp} is too large (disparities are 16-bit: at most 32767)")
-    path_directions(paths)  # checks paths
-    cost = cost or DEFAULT_COST[method]
-    if cost not in COSTS:
-        raise InputError(f"unknown cost {cost!r}; choose one of {', '.join(COSTS)}")
-    win = (9 if method == "bm" else 3) if window is None else int(window)
-    if win < 1 or win % 2 == 0 or win > 15:
-        raise InputError(f"window must be odd and at most 15 (got {win})")
-    if curvature < 0:
-        raise InputError(f"curvature must be >= 0 (got {curvature})")
-
-    def buffer(name: str, shape: tuple, dtype) -> np.ndarray:
-        if buffers is None:
-            return np.empty(shape, dtype)
-        a = buffers.get(name)
-        if a is None or a.shape != shape or a.dtype != dtype:
-            buffers.pop(name, None)  # free the old one before allocating its successor
-            a = buffers[name] = np.empty(shape, dtype)
-        return a
-
-    r = win // 2
-    voxels = H * W * int(max_disp)
-    # uint8 costs (+ float32 while quantising the float costs), uint16 window sums (+ the shifted
-    # windows), two uint16 SGM passes; census block matching needs no volume: the matcher makes its rows
-    if aggregation not in AGGREGATIONS:
-        raise InputError(f"unknown aggregation {aggregation!r}; choose one of {', '.join(AGGREGATIONS)}")
-    boxed = aggregation == "box"
-    streamed = method == "bm" and cost == "census" and boxed
-    per_voxel = 1 + (0 if cost in ("census", "ad-census") else 4) + {"bm": 2, "dp": 4, "sgm": 8}[method]
-    per_voxel = 0 if streamed else per_voxel + 4 * (aggregation == "shiftable")
-    check_memory(
-        per_voxel * array_bytes((voxels,), np.uint8),
-        f"stereo cost volume {W}x{H}x{max_disp}",
-        "lower --max-disp or process smaller images",
-    )
-    step = quantization_steps(cost) * win * win  # integer steps per cost unit of the window mean
-    scale = COST_SCALE[cost] * step
-    shape = (H, W, int(max_disp))
-    if streamed:
-        cl, cr = census_transform(L, 3, 3), census_transform(R, 3, 3)
-        dl, dr = block_match_census(cl, cr, int(max_disp), r, uniqueness, min_curv=curvature * scale, alloc=buffer)
-    elif method == "bm" and boxed:
-        C8, _ = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", shape, np.uint8))
-        dl, dr = block_match(C8, r, uniqueness, min_curv=curvature * scale, alloc=buffer)
-    else:
-        C8, _ = quantized_cost_volume(L, R, int(max_disp), cost, out=buffer("costs", shape, np.uint8))
-        C = buffer("windows", shape, np.uint16)
-        if aggregation == "guided" and r > 0:
-            guided_windows(C8, L, r, out=C)
-        elif win > 1:
-            box_volume_into(C8, r, C)
-        else:
-            C[...] = C8
-        if aggregation == "shiftable" and r > 0:
-            C = shiftable_windows(C, r, out=buffer("shifted", shape, np.uint16))
-        if method == "bm":
-            dl, dr = wta_sum(C[None], uniqueness, min_curv=curvature * scale)
-        elif method == "sgm":
-            p1 = round((0.6 * scale) if P1 is None else float(P1) * step)
-            p2 = round((3.0 * scale) if P2 is None else float(P2) * step)
-            # halve the costs until the 16-bit sums over all paths cannot overflow (16 paths, large P2)
-            shift = 0
-            while paths * ((254 * win * win >> shift) + (p2 >> shift)) >= 2**16:
-                shift += 1
-            if shift:
-                C >>= shift
-                p1, p2 = p1 >> shift, p2 >> shift
-            S = sgm_aggregate(C, L, p1, p2, 0.05, paths, out=buffer("paths", (2, *shape), np.uint16), alloc=buffer)
-            # the aggregated cost sums one path cost per path, each of the matching cost's scale
-            dl, dr = wta_sum(S, uniqueness, min_curv=curvature * paths * scale / 2**shift)
-        else:
-            d_int = scanline_dp(C, np.float32(occlusion * scale))
-            dl = d_int.astype(np.float32)
-            if max_disp >= 3:
-                # sub-pixel: parabola through the window costs around the DP disparity
-                idx = np.clip(d_int, 1, max_disp - 2)
-                yy, xx = np.mgrid[0:H, 0:W]
-                c0, c1, c2 = (C[yy, xx, idx + k].astype(np.float32) for k in (-1, 0, 1))
-                den = c0 - 2 * c1 + c2
-                off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0)
-                inner = (d_int > 0) & (d_int < max_disp - 1)
-                dl = np.where(inner, idx + off, dl).astype(np.float32)
-            dr = wta_sum(C[None], 1.0)[1]
-    if lr_tol > 0:
-        dl = lr_check(dl, dr, np.float32(lr_tol))
-    if speckle_size > 0:
-        dl = remove_speckles(dl, int(speckle_size), 1.0)
-    if fill_holes:
-        dl = median3(fill_background(dl))
+    o = _options(options, max_disp=max_disp, method=method, **kwargs)
+    L, R = _prepare_images(left, right, o)
+    _plan_memory(o, *L.shape)
+    dl, dr = _optimise(L, R, o, _allocator(buffers))
+    dl = _refine(dl, dr, o)
     return (dl, dr) if return_right else dl
 
 
@@ -220,17 +297,28 @@ class StereoMatcher:
 
     Like OpenCV's matcher objects: for a sequence of pairs of one size, ``compute`` skips
     allocating the cost volumes and path sums each time. Not for use from several threads at once.
+    The options are validated when the matcher is made.
 
     >>> m = StereoMatcher(64, "sgm", fill_holes=True)   # doctest: +SKIP
     >>> disp = m.compute(left, right)                    # doctest: +SKIP
     """
 
-    def __init__(self, max_disp: int = 64, method: str = "sgm", **options) -> None:
-        if "buffers" in options:
+    def __init__(
+        self, max_disp: int | None = None, method: str | None = None, *, options: MatchOptions | None = None, **kw
+    ) -> None:
+        if "buffers" in kw:
             raise InputError("StereoMatcher keeps its own buffers")
-        self.max_disp, self.method, self.options = max_disp, method, options
+        self.options = _options(options, max_disp=max_disp, method=method, **kw)
         self._buffers: dict = {}
+
+    @property
+    def max_disp(self) -> int:
+        return self.options.max_disp
+
+    @property
+    def method(self) -> str:
+        return self.options.method
 
     def compute(self, left, right):
         """Disparity of ``left`` (see :func:`match`)."""
-        return match(left, right, self.max_disp, self.method, buffers=self._buffers, **self.options)
+        return match(left, right, options=self.options, buffers=self._buffers)

@@ -9,120 +9,124 @@ that matches at a wrong disparity for one baseline does not for the others, whil
 the true minimum is shared. Short baselines keep the search unambiguous, long ones
 make it precise, so the search runs at sub-pixel steps (a quarter pixel per step or
 finer by default) with a parabola through the SSSD minimum.
+
+The kernels are the sweep family's (:mod:`mvrecon.kernels`): views warped by horizontal
+shifts, the per-view window costs (``cost="ssd"`` by default; ``sad``, ``zncc`` and ``census``
+too), the best-k combination, and the winner-take-all + parabola + confidence.
 """
 
 from __future__ import annotations
+
+from collections import namedtuple
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
+from ..kernels.checks import check_odd_window, check_positive_int, check_range
+from ..kernels.costs import (
+    COST_ALIASES,
+    COST_CODES,
+    CostParams,
+    best_k_mean,
+    canonical_cost,
+    census_transform,
+    cost_scratch,
+    view_cost,
+)
+from ..kernels.sampling import warp_shift
+from ..kernels.wta import wta_volume
 from ..memory import array_bytes, check_memory
-from .aggregate import box_sum
+
+__all__ = ["BASELINE_COSTS", "COSTS", "BaselineInputs", "MultiBaselineOptions", "multi_baseline", "sssd_volume"]
+
+#: multi-baseline costs (canonical names)
+BASELINE_COSTS = ("ssd", "sad", "zncc", "census")
+#: every name ``cost=`` accepts: the canonical ones and the aliases ``ad`` / ``sd``
+COSTS = BASELINE_COSTS + tuple(a for a, t in COST_ALIASES.items() if t in BASELINE_COSTS)
+
+
+def _opt(default, help: str, **meta):
+    return field(default=default, metadata={"help": help, **meta})
+
+
+@dataclass(kw_only=True)
+class MultiBaselineOptions:
+    """Options of :func:`multi_baseline`, validated on creation (``metadata``: help text and choices)."""
+
+    max_disp: float = _opt(16.0, "largest disparity per ONE baseline step (pixels)")
+    min_disp: float = _opt(0.0, "smallest disparity per baseline step (pixels)")
+    step: float = _opt(0.25, "disparity sampling per baseline step, in (0, 1] pixels")
+    window: int = _opt(5, "cost window side, odd pixels")
+    cost: str = _opt("ssd", "matching cost (ssd: Okutomi and Kanade's SSSD); ad/sd are aliases", choices=COSTS)
+    k_best: int | None = _opt(None, "mean of the best k views per pixel (default 3/4 of the others)")
+    positions: tuple[float, ...] | None = _opt(None, "baseline position of each view in steps (default 0, 1, 2, ...)")
+
+    def __post_init__(self) -> None:
+        check_range("max_disp", self.max_disp)
+        check_range("min_disp", self.min_disp)
+        if not self.max_disp > self.min_disp:
+            raise InputError(f"max_disp must be larger than min_disp (got {self.max_disp})")
+        if not 0 < self.step <= 1:
+            raise InputError(f"step must be in (0, 1] pixels (got {self.step})")
+        check_odd_window("window", self.window)
+        self.cost = canonical_cost(self.cost, BASELINE_COSTS, "multi-baseline stereo")
+        if self.k_best is not None:
+            check_positive_int("k_best", self.k_best)
+        if self.positions is not None:
+            self.positions = tuple(float(p) for p in self.positions)
+
+
+#: the SSSD kernel's inputs: the views (V, H, W, C) float32, the reference index, the census of the
+#: reference grey (H, W) uint64 (``census`` only), the other views' indices (N,) int64 and their
+#: baselines in steps (N,) float64 (negative before the reference)
+BaselineInputs = namedtuple("BaselineInputs", ["images", "ref", "ref_census", "others", "baselines"])
 
 
 @njit(cache=True, parallel=True)
-def sssd_volume(images, ref, positions, disps, radius, k_best, out):
-    """SSSD (D, H, W): windowed SSD at disparity ``d * b_j``, averaged over the best ``k_best`` views per pixel.
+def sssd_volume(inp, disps, p, k_best, out):
+    """SSSD (D, H, W): window cost at disparity ``d * b_j``, averaged over the best ``k_best`` views per pixel.
 
-    ``k_best`` >= the number of other views gives Okutomi & Kanade's plain sum (as a mean).
+    ``k_best`` >= the number of other views gives Okutomi & Kanade's plain sum (as a mean). Each
+    view's cost is the mean over the valid part of its window, so border pixels are not favoured;
+    :data:`~mvrecon.kernels.costs.INVALID` where no view has one.
     """
+    images, ref, ref_census, others, baselines = inp
     V, H, W, C = images.shape
-    D = disps.shape[0]
-    for di in prange(D):
-        d = disps[di]
-        per = np.full((V, H, W), np.inf, np.float32)
-        c = np.empty((H, W), np.float32)
-        valid = np.empty((H, W), np.float32)
-        tmp = np.empty((H, W), np.float32)
-        sc = np.empty((H, W), np.float32)
-        sv = np.empty((H, W), np.float32)
-        for j in range(V):
-            b = positions[j] - positions[ref]
-            if b == 0:
-                continue
-            shift = d * b
-            for y in range(H):
-                for x in range(W):
-                    xs = x - shift
-                    if xs < 0 or xs > W - 1:
-                        c[y, x] = 0.0
-                        valid[y, x] = 0.0
-                        continue
-                    x0 = int(np.floor(xs))
-                    f = xs - x0
-                    x1 = min(x0 + 1, W - 1)
-                    e = 0.0
-                    for ch in range(C):
-                        s = images[j, y, x0, ch] * (1 - f) + images[j, y, x1, ch] * f
-                        e += (images[ref, y, x, ch] - s) ** 2
-                    c[y, x] = e / C
-                    valid[y, x] = 1.0
-            box_sum(c, radius, sc, tmp)
-            box_sum(valid, radius, sv, tmp)
-            for y in range(H):
-                for x in range(W):
-                    if sv[y, x] > 0:
-                        # mean over the valid part of the window, so border pixels are not favoured
-                        per[j, y, x] = sc[y, x] / sv[y, x]
-        best = np.empty(V, np.float32)
-        for y in range(H):
-            for x in range(W):
-                n = 0
-                for j in range(V):
-                    if np.isfinite(per[j, y, x]):
-                        best[n] = per[j, y, x]
-                        n += 1
-                if n == 0:
-                    out[di, y, x] = np.inf
-                    continue
-                srt = np.sort(best[:n])
-                k = min(k_best, n)
-                out[di, y, x] = srt[:k].sum() / k
+    N = others.shape[0]
+    for di in prange(disps.shape[0]):
+        scratch = cost_scratch(H, W, C)
+        per = np.empty((N, H, W), np.float32)
+        best = np.empty(max(k_best, 1), np.float32)
+        for j in range(N):
+            warp_shift(images[others[j]], disps[di] * baselines[j], scratch[0], scratch[1])
+            view_cost(images[ref], ref_census, scratch, p, per[j])
+        best_k_mean(per, k_best, best, out[di])
 
 
-@njit(cache=True, parallel=True)
-def argmin_subpixel(vol, disps, disp, conf):
-    """Minimum over the first axis with a parabola through its neighbours; peak-ratio confidence."""
-    D, H, W = vol.shape
-    step = disps[1] - disps[0] if D > 1 else 1.0
-    for y in prange(H):
-        for x in range(W):
-            b = 0
-            cb = vol[0, y, x]
-            for d in range(1, D):
-                if vol[d, y, x] < cb:
-                    cb = vol[d, y, x]
-                    b = d
-            if not np.isfinite(cb):
-                disp[y, x] = np.inf
-                conf[y, x] = 0.0
-                continue
-            off = 0.0
-            if 0 < b < D - 1:
-                c0, c2 = vol[b - 1, y, x], vol[b + 1, y, x]
-                den = c0 - 2 * cb + c2
-                if den > 0 and np.isfinite(c0) and np.isfinite(c2):
-                    off = min(max(0.5 * (c0 - c2) / den, -0.5), 0.5)
-            disp[y, x] = disps[b] + off * step
-            c2nd = np.inf
-            for d in range(D):
-                if abs(d - b) > 2 and vol[d, y, x] < c2nd:
-                    c2nd = vol[d, y, x]
-            conf[y, x] = 0.0 if not np.isfinite(c2nd) else min(max(1 - (cb + 1e-6) / (c2nd + 1e-6), 0.0), 1.0)
+def _stack(images) -> np.ndarray:
+    """The views as one (V, H, W, C) float32 stack in [0, 1] (8-bit ranges rescaled)."""
+    imgs = [np.asarray(a, np.float32) for a in images]
+    if len(imgs) < 2:
+        raise InputError("multi_baseline needs at least two images")
+    shapes = {a.shape for a in imgs}
+    if len(shapes) != 1:
+        raise InputError(f"multi_baseline: images differ in size ({sorted(shapes)})")
+    stack = np.stack([a if a.ndim == 3 else a[..., None] for a in imgs])
+    if stack.dtype != np.float32 or stack.max() > 1.5:
+        stack = stack / 255.0
+    return np.ascontiguousarray(stack, np.float32)
 
 
 def multi_baseline(
     images,
     ref: int = 0,
-    max_disp: float = 16,
+    max_disp: float | None = None,
     *,
-    positions=None,
-    step: float = 0.25,
-    window: int = 5,
-    min_disp: float = 0.0,
-    k_best: int | None = None,
+    options: MultiBaselineOptions | None = None,
     return_confidence: bool = False,
+    **kwargs,
 ):
     """Disparity per baseline step of ``images[ref]`` by SSSD over all views.
 
@@ -133,61 +137,61 @@ def multi_baseline(
     ref : int
         Reference view.
     max_disp : float
-        Largest disparity per ONE baseline step (pixels).
-    positions : sequence of float, optional
-        Baseline position of each view in steps (default ``0, 1, 2, ...``).
-    step : float
-        Disparity sampling per baseline step (default a quarter pixel).
-    window : int
-        SSD window side (odd, pixels).
-    k_best : int, optional
-        Average only the ``k_best`` smallest per-view SSDs at each pixel (occlusion-robust,
-        Kang, Szeliski & Chai 2001): default three quarters of the other views; ``len(images) - 1``
-        gives Okutomi & Kanade's plain SSSD.
+        Largest disparity per ONE baseline step (pixels; default 16).
+    options : MultiBaselineOptions, optional
+        All options at once; ``max_disp`` and keyword arguments replace its fields.
+    **kwargs
+        Any field of :class:`MultiBaselineOptions`: ``positions`` (baseline position of each view
+        in steps, default ``0, 1, 2, ...``), ``step`` (disparity sampling per baseline step, default
+        a quarter pixel), ``window`` (odd, pixels), ``min_disp``, ``cost`` (:data:`COSTS`, default
+        ``ssd``), ``k_best`` (average only the ``k_best`` smallest per-view costs at each pixel,
+        occlusion-robust, Kang, Szeliski & Chai 2001: default three quarters of the other views;
+        ``len(images) - 1`` gives Okutomi & Kanade's plain SSSD).
+    return_confidence : bool
+        Also return the confidence (:mod:`mvrecon.kernels.wta`).
 
     Returns
     -------
     disp : (H, W) float32
-        Disparity per baseline step; multiply by ``b`` for the disparity between views ``b`` steps apart.
-    conf : (H, W) float32, with ``return_confidence``
+        Disparity per baseline step (``inf`` where no view overlaps); multiply by ``b`` for the
+        disparity between views ``b`` steps apart.
+    conf : (H, W) float32 in [0, 1], with ``return_confidence``
 
     References
     ----------
     M. Okutomi and T. Kanade, "A Multiple-Baseline Stereo", PAMI 15(4), 1993.
     """
-    imgs = [np.asarray(a, np.float32) for a in images]
-    if len(imgs) < 2:
-        raise InputError("multi_baseline needs at least two images")
-    shapes = {a.shape for a in imgs}
-    if len(shapes) != 1:
-        raise InputError(f"multi_baseline: images differ in size ({sorted(shapes)})")
-    stack = np.stack([a if a.ndim == 3 else a[..., None] for a in imgs])
-    if stack.dtype != np.float32 or stack.max() > 1.5:
-        stack = stack / 255.0
-    if not 0 <= ref < len(imgs):
-        raise InputError(f"ref must index the images (0..{len(imgs) - 1}), got {ref}")
-    if not max_disp > min_disp:
-        raise InputError(f"max_disp must be larger than min_disp (got {max_disp})")
-    if not 0 < step <= 1:
-        raise InputError(f"step must be in (0, 1] pixels (got {step})")
-    if window < 1 or window % 2 == 0:
-        raise InputError(f"window must be odd (got {window})")
-    pos = np.arange(len(imgs), dtype=np.float64) if positions is None else np.asarray(positions, np.float64)
-    if len(pos) != len(imgs):
+    given = {"max_disp": max_disp} if max_disp is not None else {}
+    o = replace(options, **given, **kwargs) if options is not None else MultiBaselineOptions(**given, **kwargs)
+    stack = _stack(images)
+    V, H, W, C = stack.shape
+    if not 0 <= ref < V:
+        raise InputError(f"ref must index the images (0..{V - 1}), got {ref}")
+    pos = np.arange(V, dtype=np.float64) if o.positions is None else np.asarray(o.positions, np.float64)
+    if len(pos) != V:
         raise InputError("positions must give one baseline position per image")
-    disps = np.arange(min_disp, max_disp + 1e-9, step)
-    H, W = stack.shape[1:3]
+    disps = np.arange(o.min_disp, o.max_disp + 1e-9, o.step)
     check_memory(
         array_bytes((len(disps), H, W), np.float32),
         f"SSSD volume {len(disps)}x{W}x{H}",
         "use a coarser step or a smaller max_disp",
     )
+    b = pos - pos[ref]
+    others = np.flatnonzero(b != 0).astype(np.int64)
+    k = max(1, int(np.ceil(0.75 * (V - 1)))) if o.k_best is None else int(o.k_best)
+    if o.cost == "census":
+        ref_census = census_transform(np.ascontiguousarray(stack[ref].mean(axis=2, dtype=np.float64), np.float32), 3, 3)
+    else:
+        ref_census = np.zeros((1, 1), np.uint64)
+    radius = o.window // 2
+    # sad / ssd untruncated; a window counts where one of its pixels overlaps
+    p = CostParams(COST_CODES[o.cost], radius, np.inf, 0.5)
     vol = np.empty((len(disps), H, W), np.float32)
-    k = max(1, int(np.ceil(0.75 * (len(imgs) - 1)))) if k_best is None else int(k_best)
-    if k < 1:
-        raise InputError(f"k_best must be >= 1 (got {k_best})")
-    sssd_volume(np.ascontiguousarray(stack, np.float32), int(ref), pos, disps, window // 2, k, vol)
-    disp = np.empty((H, W), np.float32)
+    sssd_volume(BaselineInputs(stack, int(ref), ref_census, others, b[others]), disps, p, k, vol)
+    best = np.empty((H, W), np.int32)
+    off = np.empty((H, W), np.float64)
     conf = np.empty((H, W), np.float32)
-    argmin_subpixel(vol, disps, disp, conf)
+    wta_volume(vol, best, off, conf)
+    step = disps[1] - disps[0] if len(disps) > 1 else 1.0
+    disp = np.where(best >= 0, disps[np.maximum(best, 0)] + off * step, np.inf).astype(np.float32)
     return (disp, conf) if return_confidence else disp

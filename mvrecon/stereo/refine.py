@@ -1,5 +1,10 @@
-"""Disparity refinement: winner-take-all with sub-pixel parabola, left-right check, uniqueness,
-speckle removal, hole filling that favours the background, median filter."""
+"""Disparity refinement: winner-take-all of both images with sub-pixel parabola, left-right check,
+uniqueness, speckle removal, hole filling that favours the background, median filter.
+
+The winner-take-all, the parabola and the runner-up behind the uniqueness test are the shared
+kernels of :mod:`mvrecon.kernels.wta`; this module adds what only two views have (the right
+image's disparities from the left winners' claims).
+"""
 
 from __future__ import annotations
 
@@ -7,65 +12,57 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
+from ..kernels.wta import parabola, runner_up, subpixel_at, winner
 
-
-@njit(cache=True, inline="always")
-def _parabola(c0, c1, c2):
-    """Sub-pixel offset in [-0.5, 0.5] of the minimum of the parabola through three costs."""
-    den = c0 - 2.0 * c1 + c2
-    return min(max(0.5 * (c0 - c2) / den, -0.5), 0.5) if den > 0 else 0.0
+__all__ = [
+    "fill_background",
+    "lr_check",
+    "median3",
+    "remove_speckles",
+    "subpixel_disparity",
+    "wta_row",
+    "wta_sum",
+]
 
 
 @njit(cache=True)
 def wta_row(row, uniqueness, min_curv, subpixel, dl, dr):
     """Winner-take-all over one row of aggregated uint16 costs ``row`` (W, D), both ways.
 
-    ``dl[x]``: the left pixel's best disparity, ``inf`` when its cost exceeds ``uniqueness`` times
-    the best at a disparity more than one away (``uniqueness`` >= 1 disables the test), or when
-    the cost curve is too flat at its minimum: ``c(d - 1) + c(d + 1) - 2 c(d) < min_curv`` (the
+    ``dl[x]``: the left pixel's best disparity, ``inf`` when its confidence is below ``1 - uniqueness``
+    (its cost exceeds ``uniqueness`` times the runner-up, the best at a disparity more than one
+    away; see :mod:`mvrecon.kernels.wta`; ``uniqueness`` >= 1 disables the test), or when the cost
+    curve is too flat at its minimum: ``c(d - 1) + c(d + 1) - 2 c(d) < min_curv`` (the
     peak-sharpness check; at the ends of the range the one neighbour counts twice; 0 disables).
     ``dr[x]``: the right pixel's disparity from the same costs: every left pixel's winner ``d``
     claims the right pixel ``x - d`` and the cheapest claim wins (OpenCV's check; ``inf`` where no
     left pixel lands, i.e. pixels occluded in the left view). With ``subpixel`` a parabola
     through the costs at ``d - 1, d, d + 1`` refines both. Ties go to the smaller disparity.
 
-    The minimum, its disparity and the runner-up are three 16-bit reductions over d, which
-    vectorise at full width.
+    The shared kernels (:func:`~mvrecon.kernels.wta.winner`, :func:`~mvrecon.kernels.wta.runner_up`)
+    run as 16-bit reductions over d, which vectorise at full width.
     """
     W, D = row.shape
     top = np.uint16(65535)
-    nd = np.uint16(D)
     rcost = np.full(W, top, np.uint16)  # cheapest claim on each right pixel, and its disparity
-    rdisp = np.full(W, nd, np.uint16)
+    rdisp = np.full(W, np.uint16(D), np.uint16)
     for x in range(W):
-        cb = row[x, 0]
-        for d in range(1, D):
-            cb = min(cb, row[x, d])
-        bu = nd
-        for d in range(D):
-            bu = min(bu, np.uint16(d) if row[x, d] == cb else nd)
-        b = np.int64(bu)
+        c = row[x]
+        b, cb = winner(c)
         t = x - b
         if t >= 0 and (cb < rcost[t] or (cb == rcost[t] and b < rdisp[t])):
             rcost[t] = cb
             rdisp[t] = b
-        if uniqueness < 1.0:
-            c2 = top
-            for d in range(D):
-                c2 = min(c2, row[x, d] if abs(d - b) > 1 else top)
-            if cb > uniqueness * c2:
-                dl[x] = np.inf
-                continue
+        if uniqueness < 1.0 and cb > uniqueness * runner_up(c, b, top, False):
+            dl[x] = np.inf
+            continue
         if min_curv > 0 and D > 1:
-            lo = float(row[x, b - 1] if b > 0 else row[x, b + 1])
-            hi = float(row[x, b + 1] if b < D - 1 else row[x, b - 1])
+            lo = float(c[b - 1] if b > 0 else c[b + 1])
+            hi = float(c[b + 1] if b < D - 1 else c[b - 1])
             if lo + hi - 2.0 * float(cb) < min_curv:
                 dl[x] = np.inf
                 continue
-        v = float(b)
-        if subpixel and 0 < b < D - 1:
-            v += _parabola(float(row[x, b - 1]), float(cb), float(row[x, b + 1]))
-        dl[x] = v
+        dl[x] = b + subpixel_at(c, b) if subpixel else b
     for x in range(W):
         b = np.int64(rdisp[x])
         if b == D:
@@ -73,7 +70,7 @@ def wta_row(row, uniqueness, min_curv, subpixel, dl, dr):
             continue
         v = float(b)
         if subpixel and 0 < b < D - 1 and x + b + 1 < W:
-            v += _parabola(float(row[x + b - 1, b - 1]), float(rcost[x]), float(row[x + b + 1, b + 1]))
+            v += parabola(float(row[x + b - 1, b - 1]), float(rcost[x]), float(row[x + b + 1, b + 1]))
         dr[x] = v
 
 
@@ -104,6 +101,22 @@ def wta_sum(
     if S.dtype != np.uint16 or S.ndim != 4:
         raise InputError(f"winner-take-all needs (n, H, W, D) uint16 costs (got {S.dtype} {S.shape})")
     return _wta_sum(np.ascontiguousarray(S), np.float32(uniqueness), np.float32(min_curv), bool(subpixel))
+
+
+@njit(cache=True, parallel=True)
+def subpixel_disparity(C, d_int):
+    """Integer disparities ``d_int`` (H, W) refined by the parabola through the costs ``C`` (H, W, D) around them.
+
+    For optimisers that choose the disparity themselves (scanline DP): the offset is the shared
+    :func:`mvrecon.kernels.wta.subpixel_at`, 0 at the ends of the range. Returns float32 (H, W).
+    """
+    H, W = d_int.shape
+    out = np.empty((H, W), np.float32)
+    for y in prange(H):
+        for x in range(W):
+            b = d_int[y, x]
+            out[y, x] = b + subpixel_at(C[y, x], b)
+    return out
 
 
 @njit(cache=True, parallel=True)
