@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
-from .parser import common_args, dataset_args, load_dataset, parse_set
+from .parser import command, load_dataset, parse_set
 
 EPILOG_INFO = """examples:
   mvrecon info ../shared/datasets/middlebury-mvs/dinoSparseRing
@@ -80,16 +80,12 @@ def cmd_scene(args) -> int:
 
 def register(sub) -> None:
     """Add ``info`` and ``scene`` to the ``mvrecon`` sub-parsers."""
-    s = sub.add_parser("info", help="describe a dataset", epilog=EPILOG_INFO)
-    dataset_args(s)
-    common_args(s)
-    s.set_defaults(func=cmd_info)
-
-    s = sub.add_parser("scene", help="render a synthetic dataset with exact ground truth", epilog=EPILOG_SCENE)
-    s.add_argument("name", nargs="?", help="scene name (see --list) or a .toml spec")
-    s.add_argument("-o", "--output", metavar="DIR", help="output dataset folder")
-    s.add_argument("--list", action="store_true", help="list the scenes, one per line")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a spec value, e.g. rig.views=12")
-    s.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
-    common_args(s)
-    s.set_defaults(func=cmd_scene)
+    with command(sub, "info", "describe a dataset", cmd_info, epilog=EPILOG_INFO, dataset=True):
+        pass
+    help = "render a synthetic dataset with exact ground truth"
+    with command(sub, "scene", help, cmd_scene, epilog=EPILOG_SCENE) as s:
+        s.add_argument("name", nargs="?", help="scene name (see --list) or a .toml spec")
+        s.add_argument("-o", "--output", metavar="DIR", help="output dataset folder")
+        s.add_argument("--list", action="store_true", help="list the scenes, one per line")
+        s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a spec value, e.g. rig.views=12")
+        s.add_argument("--overwrite", action="store_true", help="replace an existing output folder")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
 
 from ..errors import InputError
@@ -84,6 +85,24 @@ def mesh_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--up", default="auto", choices=UP_CHOICES, help="GLB up axis (default auto: from the cameras)")
     p.add_argument("--recenter", action="store_true", help="GLB: move the mesh centre to the origin")
     p.add_argument("--decimate", type=positive_int, metavar="FACES", help="simplify to about this many faces")
+
+
+@contextlib.contextmanager
+def command(sub, name: str, help: str, func, *, epilog: str | None = None, dataset: bool = False, mesh: bool = False):
+    """Add sub-command ``name``: yields its parser for the command's own options, then adds the shared ones.
+
+    ``dataset`` adds the dataset positional with ``--masks``/``--bbox`` first; ``mesh`` the mesh-writing
+    options (``--up``, ``--recenter``, ``--decimate``); every command gets ``--debug``, ``--quiet``,
+    ``--threads`` and ``--config``.
+    """
+    s = sub.add_parser(name, help=help, epilog=epilog)
+    if dataset:
+        dataset_args(s)
+    yield s
+    if mesh:
+        mesh_args(s)
+    common_args(s)
+    s.set_defaults(func=func)
 
 
 def parse_set(items: list[str] | None) -> dict:

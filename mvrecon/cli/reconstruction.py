@@ -15,10 +15,8 @@ from ..methods import REGISTRY, DepthFusionOptions, Method
 from ..mvs.plane_sweep import COSTS
 from ..provenance import command_line, run_record, sidecar, write_run
 from .parser import (
-    common_args,
-    dataset_args,
+    command,
     load_dataset,
-    mesh_args,
     output_args,
     parse_set,
     positive_float,
@@ -185,71 +183,55 @@ def cmd_demo(args) -> int:
 
 
 def _depth_parser(sub) -> None:
-    s = sub.add_parser("depth", help="plane-sweep depth map of every view", epilog=EPILOG_DEPTH)
-    dataset_args(s)
-    output_args(s, "output depth folder")
-    s.add_argument("--planes", type=positive_int, default=128, help="planes, uniform in inverse depth (128)")
-    s.add_argument("--neighbors", type=positive_int, default=4, help="neighbour views per reference (4)")
-    s.add_argument("--cost", choices=tuple(COSTS), default="sad", help="matching cost (sad)")
-    s.add_argument("--window", type=positive_int, default=5, help="aggregation window, odd pixels (5)")
-    common_args(s)
-    s.set_defaults(func=cmd_depth)
+    help = "plane-sweep depth map of every view"
+    with command(sub, "depth", help, cmd_depth, epilog=EPILOG_DEPTH, dataset=True) as s:
+        output_args(s, "output depth folder")
+        s.add_argument("--planes", type=positive_int, default=128, help="planes, uniform in inverse depth (128)")
+        s.add_argument("--neighbors", type=positive_int, default=4, help="neighbour views per reference (4)")
+        s.add_argument("--cost", choices=tuple(COSTS), default="sad", help="matching cost (sad)")
+        s.add_argument("--window", type=positive_int, default=5, help="aggregation window, odd pixels (5)")
 
 
 def _fuse_parser(sub) -> None:
-    s = sub.add_parser("fuse", help="TSDF fusion of a depth folder into a mesh", epilog=EPILOG_DEPTH)
-    dataset_args(s)
-    s.add_argument("depth_dir", type=Path, help="folder written by `mvrecon depth`")
-    output_args(s, "mesh file (.ply, .obj, .glb, .stl)")
-    s.add_argument("--voxel-size", type=positive_float, help="voxel edge in scene units (default box / 256)")
-    s.add_argument("--truncation", type=positive_float, help="truncation in scene units (default 4 voxels)")
-    s.add_argument("--min-conf", type=float, default=0.1, help="drop depths with lower confidence (0.1)")
-    s.add_argument("--min-agree", type=int, default=2, help="neighbour maps that must agree (2)")
-    mesh_args(s)
-    common_args(s)
-    s.set_defaults(func=cmd_fuse)
+    help = "TSDF fusion of a depth folder into a mesh"
+    with command(sub, "fuse", help, cmd_fuse, epilog=EPILOG_DEPTH, dataset=True, mesh=True) as s:
+        s.add_argument("depth_dir", type=Path, help="folder written by `mvrecon depth`")
+        output_args(s, "mesh file (.ply, .obj, .glb, .stl)")
+        s.add_argument("--voxel-size", type=positive_float, help="voxel edge in scene units (default box / 256)")
+        s.add_argument("--truncation", type=positive_float, help="truncation in scene units (default 4 voxels)")
+        s.add_argument("--min-conf", type=float, default=0.1, help="drop depths with lower confidence (0.1)")
+        s.add_argument("--min-agree", type=int, default=2, help="neighbour maps that must agree (2)")
 
 
 def _reconstruct_parser(sub) -> None:
-    s = sub.add_parser("reconstruct", help="full pipeline: mesh.ply, mesh.glb, report.html", epilog=EPILOG_RECON)
-    dataset_args(s)
-    output_args(s, "output folder")
-    s.add_argument("--method", choices=tuple(REGISTRY), help="default: chosen from the data (printed)")
-    s.add_argument("--resolution", type=positive_int, default=128, help="carving: voxels along the longest side")
-    s.add_argument("--voxel-size", type=positive_float, help="TSDF voxel edge in scene units (default box / 256)")
-    s.add_argument("--planes", type=positive_int, default=128, help="plane-sweep planes (128)")
-    mesh_args(s)
-    common_args(s)
-    s.set_defaults(func=cmd_reconstruct)
+    help = "full pipeline: mesh.ply, mesh.glb, report.html"
+    with command(sub, "reconstruct", help, cmd_reconstruct, epilog=EPILOG_RECON, dataset=True, mesh=True) as s:
+        output_args(s, "output folder")
+        s.add_argument("--method", choices=tuple(REGISTRY), help="default: chosen from the data (printed)")
+        s.add_argument("--resolution", type=positive_int, default=128, help="carving: voxels along the longest side")
+        s.add_argument("--voxel-size", type=positive_float, help="TSDF voxel edge in scene units (default box / 256)")
+        s.add_argument("--planes", type=positive_int, default=128, help="plane-sweep planes (128)")
 
 
 def _carve_parser(sub) -> None:
-    s = sub.add_parser("carve", help="visual hull, voxel coloring or space carving to a mesh", epilog=EPILOG_CARVE)
-    dataset_args(s)
-    s.add_argument("--method", default="silhouette", choices=CARVE_METHODS, help="carving method (default silhouette)")
-    s.add_argument("--resolution", type=positive_int, default=128, help="voxels along the longest box side")
-    output_args(s, "mesh file (.ply, .obj, .glb, .stl)")
-    s.add_argument("--voxels", type=Path, help="also write the voxel grid (.npz, or .ply point cloud)")
-    s.add_argument("--measure", choices=("robust", "between", "std"), help="photo-consistency measure")
-    s.add_argument("--threshold", type=positive_float, help="photo-consistency threshold (colour std, 0..1)")
-    mesh_args(s)
-    common_args(s)
-    s.set_defaults(func=cmd_carve)
+    help = "visual hull, voxel coloring or space carving to a mesh"
+    with command(sub, "carve", help, cmd_carve, epilog=EPILOG_CARVE, dataset=True, mesh=True) as s:
+        s.add_argument("--method", default="silhouette", choices=CARVE_METHODS, help="default silhouette")
+        s.add_argument("--resolution", type=positive_int, default=128, help="voxels along the longest box side")
+        output_args(s, "mesh file (.ply, .obj, .glb, .stl)")
+        s.add_argument("--voxels", type=Path, help="also write the voxel grid (.npz, or .ply point cloud)")
+        s.add_argument("--measure", choices=("robust", "between", "std"), help="photo-consistency measure")
+        s.add_argument("--threshold", type=positive_float, help="photo-consistency threshold (colour std, 0..1)")
 
 
 def _demo_parser(sub) -> None:
-    s = sub.add_parser(
-        "demo",
-        help="the main job on the embedded default scene",
-        epilog="example:\n  mvrecon demo -o demo_out   # replaces demo_out/ (its own folder)\n",
-    )
-    s.add_argument("-o", "--output", type=Path, default=Path("demo_out"), help="output folder (demo_out)")
-    s.add_argument("--scene", default="dimple-box", help="scene to render (dimple-box)")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene spec value (smaller runs)")
-    s.add_argument("--resolution", type=positive_int, default=128, help="carving resolution (128)")
-    s.add_argument("--planes", type=positive_int, default=96, help="plane-sweep planes (96)")
-    common_args(s)
-    s.set_defaults(func=cmd_demo)
+    epilog = "example:\n  mvrecon demo -o demo_out   # replaces demo_out/ (its own folder)\n"
+    with command(sub, "demo", "the main job on the embedded default scene", cmd_demo, epilog=epilog) as s:
+        s.add_argument("-o", "--output", type=Path, default=Path("demo_out"), help="output folder (demo_out)")
+        s.add_argument("--scene", default="dimple-box", help="scene to render (dimple-box)")
+        s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene spec value")
+        s.add_argument("--resolution", type=positive_int, default=128, help="carving resolution (128)")
+        s.add_argument("--planes", type=positive_int, default=96, help="plane-sweep planes (96)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -11,7 +11,7 @@ from ..errors import InputError
 from ..io.atomic import atomic_path, check_writable, write_text
 from ..io.images import read_image, write_image, write_pfm
 from ..provenance import run_record, sidecar, write_run
-from .parser import common_args, output_args, positive_float, positive_int, refuse_unused
+from .parser import command, output_args, positive_float, positive_int, refuse_unused
 
 EPILOG_STEREO = """examples:
   mvrecon stereo teddy/im2.png teddy/im6.png --max-disp 64 --method sgm --fill-holes -o teddy.pfm
@@ -167,10 +167,14 @@ def cmd_evaluate(args) -> int:
 
 
 def _stereo_parser(sub) -> None:
+    with command(sub, "stereo", "two-view disparity of a rectified pair", cmd_stereo, epilog=EPILOG_STEREO) as s:
+        _stereo_options(s)
+
+
+def _stereo_options(s) -> None:
     from ..stereo.cost import COSTS
     from ..stereo.match import AGGREGATIONS, METHODS
 
-    s = sub.add_parser("stereo", help="two-view disparity of a rectified pair", epilog=EPILOG_STEREO)
     s.add_argument("left", type=Path, nargs="?", help="left image of a rectified pair")
     s.add_argument("right", type=Path, nargs="?", help="right image")
     s.add_argument(
@@ -198,26 +202,22 @@ def _stereo_parser(sub) -> None:
     s.add_argument("--calib", type=Path, help="Middlebury 2014 calib.txt (cam0, doffs, baseline)")
     s.add_argument("--depth", type=Path, help="also write depth (PFM) from --calib")
     s.add_argument("--points", type=Path, help="also write a coloured point cloud (PLY) from --calib")
-    common_args(s)
-    s.set_defaults(func=cmd_stereo)
 
 
 def _evaluate_parser(sub) -> None:
-    s = sub.add_parser(
-        "evaluate",
-        help="score a disparity map, depth map or mesh against ground truth",
-        epilog="examples:\n  mvrecon evaluate teddy.pfm ../shared/datasets/middlebury-stereo/teddy/disp2.png"
-        " --scale 4\n  mvrecon evaluate out/mesh.ply scene/ground_truth/mesh.ply --json m.json\n",
+    epilog = (
+        "examples:\n  mvrecon evaluate teddy.pfm ../shared/datasets/middlebury-stereo/teddy/disp2.png"
+        " --scale 4\n  mvrecon evaluate out/mesh.ply scene/ground_truth/mesh.ply --json m.json\n"
     )
-    s.add_argument("result", type=Path, help="disparity (.pfm), depth (.pfm/.npy) or mesh (.ply/.obj/.glb/.stl)")
-    s.add_argument("truth", type=Path, help="ground truth: disparity (.pfm/.png/.pgm) or mesh")
-    s.add_argument("--kind", choices=("disparity", "depth", "mesh"), help="default from the file extension")
-    s.add_argument("--scale", type=positive_float, help="ground-truth disparity scale (2001: 8, 2003: 4)")
-    s.add_argument("--threshold", type=positive_float, help="mesh completeness distance (default 1.25 %% of size)")
-    s.add_argument("--json", type=Path, help="also write the metrics as JSON")
-    s.add_argument("--overwrite", action="store_true", help="replace an existing JSON")
-    common_args(s)
-    s.set_defaults(func=cmd_evaluate)
+    help = "score a disparity map, depth map or mesh against ground truth"
+    with command(sub, "evaluate", help, cmd_evaluate, epilog=epilog) as s:
+        s.add_argument("result", type=Path, help="disparity (.pfm), depth (.pfm/.npy) or mesh (.ply/.obj/.glb/.stl)")
+        s.add_argument("truth", type=Path, help="ground truth: disparity (.pfm/.png/.pgm) or mesh")
+        s.add_argument("--kind", choices=("disparity", "depth", "mesh"), help="default from the file extension")
+        s.add_argument("--scale", type=positive_float, help="ground-truth disparity scale (2001: 8, 2003: 4)")
+        s.add_argument("--threshold", type=positive_float, help="mesh completeness distance (default 1.25 %% of size)")
+        s.add_argument("--json", type=Path, help="also write the metrics as JSON")
+        s.add_argument("--overwrite", action="store_true", help="replace an existing JSON")
 
 
 def register(sub) -> None:
