@@ -52,7 +52,7 @@ def _browser() -> str:
     pytest.skip("Chromium not installed (Debian: apt-get install chromium; scripts/setup.sh does it as root)")
 
 
-def render(page_html: str, tmp_path: Path) -> list[dict]:
+def render(page_html: str, tmp_path: Path, status: str = "rendered") -> list[dict]:
     """Open a page in headless Chromium; the data attributes of each viewer after its first frame."""
     page = tmp_path / "viewer.html"
     page.write_text(page_html)
@@ -66,7 +66,7 @@ def render(page_html: str, tmp_path: Path) -> list[dict]:
     assert tags, f"no viewer in the page Chromium returned (exit {r.returncode}):\n{r.stderr[-2000:]}"
     views = [dict(re.findall(r'data-([a-z-]+)="([^"]*)"', t)) for t in tags]
     for v in views:
-        assert v.get("status") == "rendered", f"viewer did not render: {v}\n{r.stderr[-2000:]}"
+        assert v.get("status") == status, f"viewer status is not {status!r}: {v}\n{r.stderr[-2000:]}"
     return views
 
 
@@ -188,3 +188,8 @@ def test_viewer_page_of_a_synthetic_sphere_matches_its_colour(tmp_path):
     assert read_gltf(p)[0]["materials"][0]["pbrMetallicRoughness"]["metallicFactor"] == 0
     (view,) = render(viewer_page(p.read_bytes(), height=300, ground=(1, 1, 1)), tmp_path)
     assert np.allclose(mean_rgb(view), [200, 120, 60], atol=1.5), view
+
+
+def test_viewer_reports_a_bad_file_on_the_page(tmp_path):
+    (view,) = render(viewer_page(b"not a GLB", height=200), tmp_path, status="error")
+    assert view["error"]

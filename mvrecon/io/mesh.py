@@ -13,6 +13,7 @@ import io
 import json
 import struct
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import trimesh
@@ -135,21 +136,31 @@ def _png_bytes(img) -> bytes:
     return buf.getvalue()
 
 
-def prepare(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, bool]:
-    """The mesh as written: outward winding where closed, area-weighted normals cached.
+class Surface(NamedTuple):
+    """A mesh's triangles as written: outward winding where closed, area-weighted normals."""
 
-    Returns
-    -------
-    mesh : trimesh.Trimesh
-        ``mesh`` itself, or inverted when it is closed with inward winding (negative volume).
-    closed : bool
-        Watertight: viewers may cull back faces; an open mesh's material is double-sided.
+    vertices: np.ndarray  #: (N, 3) float64
+    faces: np.ndarray  #: (F, 3) int64, counter-clockwise seen from outside where the mesh is closed
+    normals: np.ndarray  #: (N, 3) float32 unit vectors
+    closed: bool  #: every edge in exactly two faces: viewers may cull back faces
+
+
+def prepare(mesh: trimesh.Trimesh) -> Surface:
+    """The :class:`Surface` of ``mesh`` (which is not changed).
+
+    A closed mesh with inward winding (negative volume) has its faces flipped, so that the
+    normals point out; an open mesh keeps its winding (it has no inside to test against).
     """
-    closed = bool(mesh.is_watertight)
-    if closed and mesh.volume < 0:
-        mesh.invert()
-    mesh.vertex_normals = area_weighted_normals(mesh.vertices, mesh.faces)
-    return mesh, closed
+    v = np.asarray(mesh.vertices, np.float64)
+    f = np.asarray(mesh.faces, np.int64)
+    # closed: every undirected edge shared by exactly two faces (as trimesh's is_watertight)
+    e = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(e[:, 0] * len(v) + e[:, 1], return_counts=True)
+    closed = bool(len(f) and np.all(counts == 2))
+    # signed volume (divergence theorem): negative when the faces wind inward
+    if closed and np.einsum("ij,ij->", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])) < 0:
+        f = f[:, ::-1].copy()
+    return Surface(v, f, area_weighted_normals(v, f), closed)
 
 
 class _Bin:
@@ -198,14 +209,14 @@ def gltf_parts(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[dict, bytes]:
     bin : bytes
         The buffer, 4-byte aligned.
     """
-    mesh, closed = prepare(mesh.copy())
+    surf = prepare(mesh)
     tex = _texture(mesh)
     rgb = None if tex is not None else _srgb_vertex_colors(mesh)
     # white lets the colours show as they are; an uncoloured mesh gets a light grey (sRGB 0.8), so
     # that lit faces do not all saturate to white and the shading still shows the shape
     base = [1.0, 1.0, 1.0, 1.0] if tex is not None or rgb is not None else [*srgb_to_linear([0.8] * 3), 1.0]
     pbr = {"baseColorFactor": [float(c) for c in base], "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}
-    material = {"name": "mvrecon-diffuse", "pbrMetallicRoughness": pbr, "doubleSided": not closed}
+    material = {"name": "mvrecon-diffuse", "pbrMetallicRoughness": pbr, "doubleSided": not surf.closed}
     gltf = {
         "asset": {"version": "2.0", "generator": GENERATOR},
         "scene": 0,
@@ -219,8 +230,8 @@ def gltf_parts(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[dict, bytes]:
     b = _Bin(gltf)
     prim = gltf["meshes"][0]["primitives"][0]
     attrs = prim["attributes"]
-    attrs["POSITION"] = b.accessor(np.asarray(mesh.vertices, np.float32), "VEC3", minmax=True)
-    attrs["NORMAL"] = b.accessor(np.asarray(mesh.vertex_normals, np.float32), "VEC3")
+    attrs["POSITION"] = b.accessor(surf.vertices.astype(np.float32), "VEC3", minmax=True)
+    attrs["NORMAL"] = b.accessor(surf.normals, "VEC3")
     if rgb is not None:
         attrs["COLOR_0"] = b.accessor(srgb_to_linear(rgb / 255.0).astype(np.float32), "VEC3")
     if tex is not None:
@@ -231,7 +242,7 @@ def gltf_parts(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[dict, bytes]:
         gltf["samplers"] = [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}]
         gltf["textures"] = [{"sampler": 0, "source": 0}]
         pbr["baseColorTexture"] = {"index": 0}
-    prim["indices"] = b.accessor(np.asarray(mesh.faces, np.uint32).ravel(), "SCALAR", target=34963)
+    prim["indices"] = b.accessor(surf.faces.astype(np.uint32).ravel(), "SCALAR", target=34963)
     data = b.data()
     gltf["buffers"] = [{"byteLength": len(data)}]
     return gltf, data
@@ -279,14 +290,14 @@ def obj_files(mesh: trimesh.Trimesh, stem: str) -> dict[str, bytes]:
     highlight), so that vertex colours (written as ``v x y z r g b``, sRGB in [0, 1], the common
     extension) or the texture (``map_Kd``) show as they are; ``vn`` holds the area-weighted normals.
     """
-    mesh, _ = prepare(mesh.copy())
+    surf = prepare(mesh)
     tex = _texture(mesh)
     rgb = None if tex is not None else _srgb_vertex_colors(mesh)
-    v = np.asarray(mesh.vertices, float)
+    v = surf.vertices
     head = f"# written by {GENERATOR}\nmtllib {stem}.mtl\n"
     verts = _fmt_rows(v if rgb is None else np.column_stack([v, rgb / 255.0]), "v ", "%.7g")
-    body = [head, verts, _fmt_rows(np.asarray(mesh.vertex_normals, float), "vn ", "%.6f")]
-    f = np.asarray(mesh.faces, np.int64) + 1
+    body = [head, verts, _fmt_rows(surf.normals, "vn ", "%.6f")]
+    f = surf.faces + 1
     if tex is not None:
         body.append(_fmt_rows(tex[0], "vt ", "%.7g"))
         face_fmt, cols = "%d/%d/%d", np.repeat(f, 3, axis=1)
@@ -362,7 +373,8 @@ def save_mesh(
         return path
     with atomic_path(path, overwrite) as tmp:
         if ext == ".ply":
-            out, _ = prepare(out)
+            surf = prepare(out)
+            out.faces, out.vertex_normals = surf.faces, surf.normals
             data = trimesh.exchange.ply.export_ply(out, encoding="binary", vertex_normal=True)
         elif ext == ".glb":
             data = glb_bytes(out, path.stem)

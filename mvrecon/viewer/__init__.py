@@ -76,7 +76,10 @@ import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/OrbitControls.js';
 const el = document.getElementById(%(id)s);
-const fail = (e) => { el.dataset.status = 'error'; el.dataset.error = String(e && e.message || e); };
+const fail = (e) => {
+  el.dataset.status = 'error'; el.dataset.error = String(e && e.message || e);
+  el.textContent = '3D view unavailable: ' + el.dataset.error;
+};
 try {
   const renderer = new THREE.WebGLRenderer({antialias: true, alpha: true, preserveDrawingBuffer: true});
   // transparent background: the canvas alpha is the object's mask, the page shows through
