@@ -197,10 +197,11 @@ def gltf_parts(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[dict, bytes]:
     """The glTF 2.0 JSON and binary buffer of one mesh, as mvrecon writes it.
 
     One node, one triangle primitive with ``POSITION``, ``NORMAL`` (area-weighted, outward) and
-    either ``COLOR_0`` (float32 linear RGB, converted from the sRGB vertex colours) or
-    ``TEXCOORD_0`` with the texture as ``baseColorTexture``; one material: base colour white (the
-    colours show as they are; light grey without colours), ``metallicFactor`` 0, ``roughnessFactor`` :data:`ROUGHNESS`,
-    double-sided only when the mesh is open. The mesh is used as given (no axis change).
+    either ``COLOR_0`` (float32 linear RGB, converted from the sRGB vertex colours; alpha is
+    dropped, the material is opaque) or ``TEXCOORD_0`` with the texture as ``baseColorTexture``;
+    one material: base colour white (the colours show as they are; light grey without colours),
+    ``metallicFactor`` 0, ``roughnessFactor`` :data:`ROUGHNESS`, double-sided only when the mesh
+    is open. The mesh is used as given (no axis change) and is not modified.
 
     Returns
     -------
