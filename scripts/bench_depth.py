@@ -3,7 +3,9 @@
 homography-warp sweep (OpenCV warpPerspective per plane, box-filtered SAD: the peer), and
 multi-baseline SSSD against two-view block matching on the Middlebury 2001 nine-view sets.
 
-    .venv/bin/python scripts/bench_depth.py [--json out.json]
+Plane-sweep times are medians of ``--repeat`` calls after a warm-up, for both sides.
+
+    .venv/bin/python scripts/bench_depth.py [--json out.json] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -12,10 +14,10 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import median_time
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,7 +56,7 @@ def opencv_sweep(ds, ref, nbr, planes, window=5):
     return 1 / inv[arg]
 
 
-def bench_sweep(rows):
+def bench_sweep(rows, repeat: int = 3):
     from mvrecon.scenes import build_scene
     from mvrecon.stereo import plane_sweep, select_neighbors
 
@@ -63,13 +65,8 @@ def bench_sweep(rows):
         refs = [0, len(ds) // 3] if name != "multi-baseline" else [3]
         for ref in refs:
             nb = select_neighbors(ds, ref, 4)
-            plane_sweep(ds, ref, nb, 128)  # warm-up
-            t = time.perf_counter()
-            d = plane_sweep(ds, ref, nb, 128, use_mask=False)
-            t_mv = time.perf_counter() - t
-            t = time.perf_counter()
-            d_cv = opencv_sweep(ds, ref, nb, 128)
-            t_cv = time.perf_counter() - t
+            t_mv, d = median_time(lambda ds=ds, r=ref, n=nb: plane_sweep(ds, r, n, 128, use_mask=False), repeat)
+            t_cv, d_cv = median_time(lambda ds=ds, r=ref, n=nb: opencv_sweep(ds, r, n, 128), repeat)
             gt = ds.views[ref].depth
             m = gt > 0
             e_mv = np.abs(d - gt)[m] / gt[m]
@@ -127,10 +124,11 @@ def main(argv=None) -> int:
         "--data", type=Path, default=Path(os.environ.get("MVRECON_DATA", ROOT.parent / "shared" / "datasets"))
     )
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--repeat", type=int, default=3, help="timed calls per plane sweep, after a warm-up (3)")
     args = ap.parse_args(argv)
     rows = []
     bench_multibaseline(args.data, rows)
-    bench_sweep(rows)
+    bench_sweep(rows, args.repeat)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

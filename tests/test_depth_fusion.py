@@ -240,3 +240,58 @@ def test_depth_then_fuse_and_mismatched_depth_folder(small_scene_dir, tmp_path):
     r = _run("fuse", str(small_scene_dir), str(dd), "-o", str(tmp_path / "g.ply"))
     assert r.returncode == 2 and "no depth map for 12 of the dataset's 15 views" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "g.ply").exists()
+
+
+def test_sweep_costs_share_one_vocabulary_and_options():
+    from mvrecon.mvs import SweepOptions, compute_depths
+
+    ds = _plane_dataset((0, -1, 0))
+    nb = [0, 1, 3, 4]
+    gt = ds.views[2].depth
+    inner = np.zeros_like(gt, bool)
+    inner[10:-10, 10:-10] = True
+    for old, new in (("ad", "sad"), ("sd", "ssd")):
+        assert np.array_equal(plane_sweep(ds, 2, nb, 48, cost=old), plane_sweep(ds, 2, nb, 48, cost=new))
+    for cost in ("census", "zncc", "ssd", "variance"):
+        d, c = plane_sweep(ds, 2, nb, 96, cost=cost, return_confidence=True)
+        rel = np.abs(d - gt)[inner] / gt[inner]
+        assert (rel < 0.01).mean() > 0.9, cost
+        assert 0 <= c.min() and c.max() <= 1
+        # same input, same output (planes run in parallel, each with its own buffers)
+        assert np.array_equal(d, plane_sweep(ds, 2, nb, 96, cost=cost)), cost
+    o = SweepOptions(planes=48, cost="census", window=7, k_best=3)
+    assert np.array_equal(
+        plane_sweep(ds, 2, nb, options=o), plane_sweep(ds, 2, nb, 48, cost="census", window=7, k_best=3)
+    )
+    for bad, message in ((dict(cost="mi"), "unknown cost"), (dict(window=4), "odd"), (dict(planes=1), "planes")):
+        with pytest.raises(mv.InputError, match=message):
+            SweepOptions(**bad)
+    res = compute_depths(ds, options=SweepOptions(planes=32, neighbors=2), progress=False)
+    again = compute_depths(ds, planes=32, neighbors=2, progress=False)
+    assert all(np.array_equal(a, b) for a, b in zip(res.depths, again.depths, strict=True))
+    assert res.options["planes"] == 32 and res.options["cost"] == "sad"
+
+
+def test_multi_baseline_costs_and_confidence():
+    from mvrecon.stereo import MultiBaselineOptions
+
+    rng = np.random.default_rng(7)
+    H, W, d = 30, 90, 1.5
+    tex = rng.random((H, W + 40)).astype(np.float32)
+    xs = np.arange(W + 40, dtype=np.float64)
+    imgs = [
+        np.stack([np.interp(np.arange(W) + 20 - j * d, xs, row) for row in tex]).astype(np.float32) for j in range(4)
+    ]
+    # view j sees the point of view 0's pixel x at x + j d: camera moving right means x - d b, so flip the sign
+    imgs = imgs[::-1]
+    ref_d = {}
+    for cost in ("ssd", "sad", "zncc", "census"):
+        disp, conf = multi_baseline(imgs, 3, 4, cost=cost, return_confidence=True)
+        inner = disp[5:-5, 25:-10]
+        assert np.median(np.abs(inner - d)) < 0.1, cost
+        assert 0 <= conf.min() and conf.max() <= 1
+        ref_d[cost] = disp
+    assert np.array_equal(multi_baseline(imgs, 3, 4, cost="sd"), ref_d["ssd"])
+    assert np.array_equal(multi_baseline(imgs, 3, options=MultiBaselineOptions(max_disp=4, cost="ad")), ref_d["sad"])
+    with pytest.raises(mv.InputError, match="unknown cost"):
+        multi_baseline(imgs, 0, 4, cost="variance")

@@ -473,3 +473,45 @@ def test_tiny_disparity_ranges_and_options(method):
     assert np.all(np.abs(match(a, a, 5, method, paths=16, window=1, fill_holes=True)) <= 0.5)
     with pytest.raises(mv.InputError, match="aggregation"):
         match(a, a, 4, method, aggregation="cross")
+
+
+def test_match_options_validate_once_and_old_cost_names_are_aliases(dots):
+    from dataclasses import fields
+
+    from mvrecon.stereo import MatchOptions
+    from mvrecon.stereo.cost import COSTS, STEREO_COSTS
+
+    left, right, _ = dots
+    # the sweep family's vocabulary: ad / sd are the old names of sad / ssd, with identical results
+    for old, new in (("ad", "sad"), ("sd", "ssd")):
+        assert old in COSTS and new in STEREO_COSTS
+        for method in ("bm", "sgm"):
+            assert np.array_equal(match(left, right, 20, method, cost=old), match(left, right, 20, method, cost=new))
+    assert MatchOptions(cost="ad").cost == "sad"
+    # one options object serves match and StereoMatcher; keywords replace its fields
+    o = MatchOptions(max_disp=20, method="bm", cost="zncc", uniqueness=0.9)
+    ref = match(left, right, 20, "bm", cost="zncc", uniqueness=0.9)
+    assert np.array_equal(match(left, right, options=o), ref)
+    assert np.array_equal(mv.stereo.StereoMatcher(options=o).compute(left, right), ref)
+    assert np.array_equal(
+        match(left, right, options=o, uniqueness=1.0), match(left, right, 20, "bm", cost="zncc", uniqueness=1.0)
+    )
+    assert np.array_equal(
+        match(left, right, 20, "bm", options=MatchOptions(method="sgm", cost="zncc", uniqueness=0.9)), ref
+    )
+    for bad, message in (
+        (dict(cost="mi"), "unknown cost 'mi'"),
+        (dict(window=4), "odd"),
+        (dict(window=17), "at most 15"),
+        (dict(paths=4), "paths"),
+        (dict(uniqueness=0), "uniqueness"),
+        (dict(speckle_size=-1), "speckle_size"),
+        (dict(max_disp=40000), "16-bit"),
+        (dict(method="gc"), "unknown stereo method"),
+    ):
+        with pytest.raises(mv.InputError, match=message):
+            MatchOptions(**bad)
+    with pytest.raises(mv.InputError, match="window"):
+        mv.stereo.StereoMatcher(20, "bm", window=2)  # refused when the matcher is made
+    # every field documents itself for the command line
+    assert all(f.metadata.get("help") for f in fields(MatchOptions))

@@ -1,4 +1,4 @@
-"""Checks of option values shared by the sweep family's options dataclasses.
+"""Option fields and checks of their values, shared by the sweep family's options dataclasses.
 
 Each raises :class:`mvrecon.errors.InputError` naming the option and the accepted values, so that
 the Python API, the command line and ``--config`` files report a bad value the same way.
@@ -7,10 +7,16 @@ the Python API, the command line and ``--config`` files report a bad value the s
 from __future__ import annotations
 
 import numbers
+from dataclasses import field
 
 from ..errors import InputError
 
-__all__ = ["check_choice", "check_odd_window", "check_positive_int", "check_range"]
+__all__ = ["check_choice", "check_odd_window", "check_positive_int", "check_range", "option"]
+
+
+def option(default, help: str, **meta):
+    """A dataclass field whose ``metadata`` holds its help text (and ``choices``), for the command line."""
+    return field(default=default, metadata={"help": help, **meta})
 
 
 def check_choice(name: str, value, choices) -> None:

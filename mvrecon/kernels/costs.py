@@ -32,8 +32,11 @@ __all__ = [
     "COST_NAMES",
     "INVALID",
     "CostParams",
+    "accepted_names",
     "best_k_mean",
     "canonical_cost",
+    "cost_params",
+    "reference_census",
     "census_cost_row",
     "census_transform",
     "cost_scratch",
@@ -55,6 +58,11 @@ INVALID = np.float32(1e30)
 CENSUS_R = 3
 
 
+def accepted_names(canonical: tuple[str, ...]) -> tuple[str, ...]:
+    """The names a method's ``cost=`` accepts: its canonical names, then their aliases."""
+    return canonical + tuple(a for a, t in COST_ALIASES.items() if t in canonical)
+
+
 def canonical_cost(name: str, allowed: tuple[str, ...], what: str) -> str:
     """The canonical name of cost ``name`` (aliases resolved), refused unless ``what`` supports it.
 
@@ -70,6 +78,20 @@ def canonical_cost(name: str, allowed: tuple[str, ...], what: str) -> str:
 #: options of :func:`view_cost`: kernel cost code, window radius, truncation of per-pixel
 #: differences (``inf``: none), and the fewest valid pixels a window needs
 CostParams = namedtuple("CostParams", ["cost", "radius", "trunc", "min_valid"])
+
+
+def cost_params(cost: str, window: int, trunc: float, min_valid: float) -> CostParams:
+    """:class:`CostParams` of a canonical multi-view cost name and a window side (odd, pixels)."""
+    return CostParams(COST_CODES[cost], window // 2, float(trunc), float(min_valid))
+
+
+def reference_census(image: np.ndarray, cost: str) -> np.ndarray:
+    """Census signatures (H, W) uint64 of the grey (channel mean) of ``image`` (H, W, C) for ``census``;
+    a dummy (1, 1) array for the other costs (the kernels take it unused)."""
+    if cost != "census":
+        return np.zeros((1, 1), np.uint64)
+    grey = np.ascontiguousarray(image.mean(axis=2, dtype=np.float64), np.float32)
+    return census_transform(grey, CENSUS_R, CENSUS_R)
 
 
 @njit(cache=True, inline="always")

@@ -27,37 +27,32 @@ __all__ = [
 ]
 
 
+@njit(cache=True, inline="always")
+def _running_sum(src, r, dst):
+    """``dst[i]`` = sum of ``src`` over ``i - r .. i + r`` (clipped), by one running sum along the line."""
+    n = src.shape[0]
+    s = 0.0
+    for i in range(min(r, n - 1) + 1):
+        s += src[i]
+    for i in range(n):
+        dst[i] = s
+        if i + r + 1 < n:
+            s += src[i + r + 1]
+        if i - r >= 0:
+            s -= src[i - r]
+
+
 @njit(cache=True)
 def box_sum(a, r, out, tmp):
-    """Sum of ``a`` (H, W) over (2r+1)^2 windows, clipped at the borders, into ``out``.
+    """Sum of ``a`` (H, W) over (2r+1)^2 windows, clipped at the borders, into ``out`` (may be ``a``).
 
-    Two passes of running sums (rows then columns): O(H W) whatever ``r``.
+    Two passes of running sums (rows into ``tmp``, then its columns): O(H W) whatever ``r``.
     """
     h, w = a.shape
     for y in range(h):
-        s = 0.0
-        for x in range(min(r, w - 1) + 1):
-            s += a[y, x]
-        for x in range(w):
-            tmp[y, x] = s
-            xa = x + r + 1
-            xr = x - r
-            if xa < w:
-                s += a[y, xa]
-            if xr >= 0:
-                s -= a[y, xr]
+        _running_sum(a[y], r, tmp[y])
     for x in range(w):
-        s = 0.0
-        for y in range(min(r, h - 1) + 1):
-            s += tmp[y, x]
-        for y in range(h):
-            out[y, x] = s
-            ya = y + r + 1
-            yr = y - r
-            if ya < h:
-                s += tmp[ya, x]
-            if yr >= 0:
-                s -= tmp[yr, x]
+        _running_sum(tmp[:, x], r, out[:, x])
 
 
 def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
@@ -68,24 +63,26 @@ def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
-def add_row(col, costs):
-    """``col += costs`` for (W, D) arrays (a row entering the window), in ``col``'s type."""
+@njit(cache=True, inline="always")
+def _update_row(col, costs, sub):
+    # inlined with a constant ``sub``: LLVM folds the branch, so each caller keeps a plain SIMD loop
     T = col.dtype.type
     W, D = col.shape
     for x in range(W):
         for d in range(D):
-            col[x, d] = T(col[x, d] + costs[x, d])
+            col[x, d] = T(col[x, d] - costs[x, d]) if sub else T(col[x, d] + costs[x, d])
+
+
+@njit(cache=True)
+def add_row(col, costs):
+    """``col += costs`` for (W, D) arrays (a row entering the window), in ``col``'s type."""
+    _update_row(col, costs, False)
 
 
 @njit(cache=True)
 def sub_row(col, costs):
     """``col -= costs`` for (W, D) arrays (a row leaving the window), in ``col``'s type."""
-    T = col.dtype.type
-    W, D = col.shape
-    for x in range(W):
-        for d in range(D):
-            col[x, d] = T(col[x, d] - costs[x, d])
+    _update_row(col, costs, True)
 
 
 @njit(cache=True)

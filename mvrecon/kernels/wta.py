@@ -25,7 +25,7 @@ from numba.extending import overload
 
 from .costs import INVALID
 
-__all__ = ["confidence", "parabola", "runner_up", "subpixel_at", "winner", "wta_volume"]
+__all__ = ["confidence", "parabola", "runner_up", "subpixel_at", "winner", "winners", "wta_volume"]
 
 
 @njit(cache=True, inline="always")
@@ -133,3 +133,13 @@ def wta_volume(vol, best, offset, conf):
                 conf[y, x] = 1.0 if 0 < b < D - 1 else 0.0
             else:
                 conf[y, x] = confidence(cb, c2)
+
+
+def winners(vol: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`wta_volume` of a (D, H, W) float32 cost volume: new ``best``, ``offset`` and ``conf`` arrays."""
+    H, W = vol.shape[1:]
+    best = np.empty((H, W), np.int32)
+    offset = np.empty((H, W), np.float64)
+    conf = np.empty((H, W), np.float32)
+    wta_volume(vol, best, offset, conf)
+    return best, offset, conf

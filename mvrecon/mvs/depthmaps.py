@@ -77,8 +77,14 @@ def compute_depths(
     return DepthResult(depths, confs, nbrs, opts, time.perf_counter() - t)
 
 
-def write_depths(ds: Dataset, res: DepthResult, out: str | Path, overwrite: bool = False) -> Path:
-    """Write a depth folder (``<stem>.pfm``, ``<stem>.conf.pfm``, ``depth.json``), atomically."""
+def write_depths(
+    ds: Dataset, res: DepthResult, out: str | Path, overwrite: bool = False, extra: dict[str, str] | None = None
+) -> Path:
+    """Write a depth folder (``<stem>.pfm``, ``<stem>.conf.pfm``, ``depth.json``), atomically.
+
+    ``extra`` maps further file names to their text (``run.json``): written inside the folder
+    before it is swapped in, so the folder appears complete or not at all.
+    """
     out = Path(out)
     with atomic_dir(out, overwrite) as tmp:
         entries = []
@@ -103,6 +109,8 @@ def write_depths(ds: Dataset, res: DepthResult, out: str | Path, overwrite: bool
             "versions": versions(),
         }
         (tmp / "depth.json").write_text(json.dumps(meta, indent=1))
+        for name, text in (extra or {}).items():
+            (tmp / name).write_text(text)
     return out
 
 

@@ -22,28 +22,27 @@ composite / variance error image; no best-k).
 from __future__ import annotations
 
 from collections import namedtuple
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit, prange
 
 from ..dataset import Dataset
 from ..errors import InputError
-from ..kernels.checks import check_odd_window, check_positive_int, check_range
+from ..kernels.checks import check_odd_window, check_positive_int, check_range, option
 from ..kernels.costs import (
-    COST_ALIASES,
-    COST_CODES,
     VARIANCE,
-    CostParams,
+    accepted_names,
     best_k_mean,
     canonical_cost,
-    census_transform,
+    cost_params,
     cost_scratch,
+    reference_census,
     view_cost,
 )
 from ..kernels.sampling import warp_homography
 from ..kernels.windows import box_sum
-from ..kernels.wta import wta_volume
+from ..kernels.wta import winners
 from ..memory import array_bytes, check_memory
 from .neighbors import depth_bounds, select_neighbors
 
@@ -60,11 +59,7 @@ __all__ = [
 #: the plane sweep's costs (canonical names)
 SWEEP_COSTS = ("sad", "ssd", "zncc", "census", "variance")
 #: every name ``cost=`` accepts: the canonical ones and the aliases ``ad`` / ``sd``
-COSTS = SWEEP_COSTS + tuple(a for a, t in COST_ALIASES.items() if t in SWEEP_COSTS)
-
-
-def _opt(default, help: str, **meta):
-    return field(default=default, metadata={"help": help, **meta})
+COSTS = accepted_names(SWEEP_COSTS)
 
 
 @dataclass(kw_only=True)
@@ -74,14 +69,14 @@ class SweepOptions:
     Each field's ``metadata`` holds its help text (and ``choices``) for the command line.
     """
 
-    planes: int = _opt(128, "fronto-parallel planes, uniform in inverse depth (at least 2)")
-    neighbors: int | list[int] = _opt(4, "neighbour views per reference (chosen by angle), or their indices")
-    cost: str = _opt("sad", "matching cost; ad/sd are aliases of sad/ssd", choices=COSTS)
-    window: int = _opt(5, "aggregation window side, odd pixels")
-    k_best: int | None = _opt(None, "combine the best k neighbour costs per pixel (default half the neighbours)")
-    depth_range: tuple[float, float] | None = _opt(None, "near and far depth, scene units (default from the box)")
-    use_mask: bool = _opt(True, "no depth outside the reference view's mask, where it has one")
-    truncation: float = _opt(0.25, "truncation of per-pixel colour differences (sad; ssd: its square)")
+    planes: int = option(128, "fronto-parallel planes, uniform in inverse depth (at least 2)")
+    neighbors: int | list[int] = option(4, "neighbour views per reference (chosen by angle), or their indices")
+    cost: str = option("sad", "matching cost; ad/sd are aliases of sad/ssd", choices=COSTS)
+    window: int = option(5, "aggregation window side, odd pixels")
+    k_best: int | None = option(None, "combine the best k neighbour costs per pixel (default half the neighbours)")
+    depth_range: tuple[float, float] | None = option(None, "near and far depth, scene units (default from the box)")
+    use_mask: bool = option(True, "no depth outside the reference view's mask, where it has one")
+    truncation: float = option(0.25, "truncation of per-pixel colour differences (sad; ssd: its square)")
 
     def __post_init__(self) -> None:
         check_positive_int("planes", self.planes, 2)
@@ -210,11 +205,7 @@ def _sweep_inputs(ds: Dataset, r: int, nbr: list[int], inv: np.ndarray, cost: st
         imgs[j, : v.camera.height, : v.camera.width] = v.image
         wh[j] = (v.camera.width, v.camera.height)
     ref = np.ascontiguousarray(rv.image, np.float32)
-    if cost == "census":
-        ref_census = census_transform(ref.mean(axis=2, dtype=np.float64).astype(np.float32), 3, 3)
-    else:
-        ref_census = np.zeros((1, 1), np.uint64)
-    return SweepInputs(ref, ref_census, imgs, wh, Hs)
+    return SweepInputs(ref, reference_census(ref, cost), imgs, wh, Hs)
 
 
 def plane_sweep(
@@ -277,14 +268,11 @@ def plane_sweep(
     )
     inv = np.linspace(1.0 / near, 1.0 / far, o.planes)
     k = max(1, len(nbr) // 2) if o.k_best is None else int(o.k_best)
-    radius = o.window // 2
-    p = CostParams(COST_CODES[o.cost], radius, float(o.truncation), 0.5 * (2 * radius + 1) ** 2)
+    # a window counts where at least half its pixels see the neighbour
+    p = cost_params(o.cost, o.window, o.truncation, 0.5 * (o.window // 2 * 2 + 1) ** 2)
     vol = np.empty((o.planes, H, W), np.float32)
     sweep_cost_volume(_sweep_inputs(ds, r, nbr, inv, o.cost), p, k, vol)
-    best = np.empty((H, W), np.int32)
-    off = np.empty((H, W), np.float64)
-    conf = np.empty((H, W), np.float32)
-    wta_volume(vol, best, off, conf)
+    best, off, conf = winners(vol)
     step = (inv[-1] - inv[0]) / (o.planes - 1)
     inv_d = inv[0] + (best + off) * step
     depth = np.where((best >= 0) & (inv_d > 0), 1.0 / np.where(inv_d > 0, inv_d, 1.0), 0.0).astype(np.float32)

@@ -2,7 +2,7 @@
 
 The box windows themselves (running sums, the cost per pixel does not grow with the window) live in
 :mod:`mvrecon.kernels.windows`, shared with the plane sweep and multi-baseline; they are re-exported
-here under their old names.
+here.
 """
 
 from __future__ import annotations
@@ -10,32 +10,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..kernels.windows import (
-    add_row,
-    box_filter,
-    box_sum,
-    box_volume_into,
-    check_window16,
-    row_window_sums,
-    strips_for,
-    sub_row,
-    window_row,
-    window_rows_init,
-)
+from ..kernels.windows import box_filter, box_sum, box_volume_into, check_window16, strips_for
 
-__all__ = [
-    "add_row",
-    "box_filter",
-    "box_sum",
-    "box_volume_into",
-    "guided_windows",
-    "row_window_sums",
-    "shiftable_windows",
-    "strips_for",
-    "sub_row",
-    "window_row",
-    "window_rows_init",
-]
+# box_filter, box_sum, box_volume_into and strips_for are re-exported from mvrecon.kernels.windows
+__all__ = ["box_filter", "box_sum", "box_volume_into", "guided_windows", "shiftable_windows", "strips_for"]
 
 
 @njit(cache=True, parallel=True)

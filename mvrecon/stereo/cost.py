@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
-from ..kernels.costs import COST_ALIASES, canonical_cost, census_cost_row, census_transform, popcount, zncc_cost
+from ..kernels.costs import accepted_names, canonical_cost, census_cost_row, census_transform, popcount, zncc_cost
 from ..kernels.windows import box_sum
 
 __all__ = [
@@ -48,7 +48,7 @@ __all__ = [
 #: the costs of two-view matching (canonical names)
 STEREO_COSTS = ("sad", "ssd", "bt", "census", "rank", "zncc", "ad-census")
 #: every name ``cost=`` accepts: the canonical ones and the old aliases (``ad``, ``sd``)
-COSTS = STEREO_COSTS + tuple(a for a, t in COST_ALIASES.items() if t in STEREO_COSTS)
+COSTS = accepted_names(STEREO_COSTS)
 
 
 def resolve_cost(cost: str) -> str:

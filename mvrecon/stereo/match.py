@@ -10,12 +10,12 @@ refinement (left-right check, uniqueness, speckle removal, optional background f
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..errors import InputError
-from ..kernels.checks import check_choice, check_odd_window, check_positive_int, check_range
+from ..kernels.checks import check_choice, check_odd_window, check_positive_int, check_range, option
 from ..memory import array_bytes, check_memory
 from .aggregate import box_volume_into, guided_windows, shiftable_windows
 from .block import block_match, block_match_census
@@ -42,11 +42,6 @@ COST_SCALE = {"ad-census": 1.0, "census": 24.0, "sad": 0.1, "bt": 0.1, "ssd": 0.
 _BYTES_PER_VOXEL = {"bm": 2, "dp": 4, "sgm": 8}
 
 
-def _opt(default, help: str, **meta):
-    """A dataclass field with its help text (and choices) in the metadata, for the command line."""
-    return field(default=default, metadata={"help": help, **meta})
-
-
 @dataclass(kw_only=True)
 class MatchOptions:
     """Options of :func:`match` and :class:`StereoMatcher`, validated on creation (and by ``replace``).
@@ -55,23 +50,23 @@ class MatchOptions:
     its help text and, where it has them, its ``choices``.
     """
 
-    max_disp: int = _opt(64, "disparities searched: 0 .. max_disp - 1 (pixels, < image width, <= 32767)")
-    method: str = _opt("sgm", "bm (box windows), dp (scanline DP) or sgm (semi-global)", choices=METHODS)
-    cost: str | None = _opt(
+    max_disp: int = option(64, "disparities searched: 0 .. max_disp - 1 (pixels, < image width, <= 32767)")
+    method: str = option("sgm", "bm (box windows), dp (scanline DP) or sgm (semi-global)", choices=METHODS)
+    cost: str | None = option(
         None, "matching cost (default census for bm, ad-census for dp and sgm); ad/sd are aliases of sad/ssd"
     )
-    window: int | None = _opt(None, "aggregation window side, odd, at most 15 pixels (default bm 9, dp and sgm 3)")
-    aggregation: str = _opt("box", "box, shiftable (best box containing the pixel) or guided", choices=AGGREGATIONS)
-    P1: float | None = _opt(None, "SGM penalty of a disparity change of one (cost units; default 0.6 x cost scale)")
-    P2: float | None = _opt(None, "SGM penalty of a larger change (default 3.0 x cost scale; lower across edges)")
-    paths: int = _opt(8, "SGM paths (8 or 16)", choices=PATHS)
-    lr_tol: float = _opt(1.0, "left-right consistency tolerance in pixels (0 disables)")
-    uniqueness: float = _opt(0.97, "reject pixels whose best cost exceeds this share of the runner-up (1 disables)")
-    speckle_size: int = _opt(100, "remove disparity regions smaller than this many pixels (0 disables)")
-    occlusion: float = _opt(0.5, "DP cost of one pixel of occlusion, as a share of the cost scale")
-    prefilter: bool = _opt(False, "difference-of-boxes band-pass of both images first (for sad/ssd/bt)")
-    curvature: float = _opt(0.0, "reject flat cost minima: curvature below this share of the cost scale (0 disables)")
-    fill_holes: bool = _opt(False, "return a dense map: background-favouring fill and a 3x3 median")
+    window: int | None = option(None, "aggregation window side, odd, at most 15 pixels (default bm 9, dp and sgm 3)")
+    aggregation: str = option("box", "box, shiftable (best box containing the pixel) or guided", choices=AGGREGATIONS)
+    P1: float | None = option(None, "SGM penalty of a disparity change of one (cost units; default 0.6 x cost scale)")
+    P2: float | None = option(None, "SGM penalty of a larger change (default 3.0 x cost scale; lower across edges)")
+    paths: int = option(8, "SGM paths (8 or 16)", choices=PATHS)
+    lr_tol: float = option(1.0, "left-right consistency tolerance in pixels (0 disables)")
+    uniqueness: float = option(0.97, "reject pixels whose best cost exceeds this share of the runner-up (1 disables)")
+    speckle_size: int = option(100, "remove disparity regions smaller than this many pixels (0 disables)")
+    occlusion: float = option(0.5, "DP cost of one pixel of occlusion, as a share of the cost scale")
+    prefilter: bool = option(False, "difference-of-boxes band-pass of both images first (for sad/ssd/bt)")
+    curvature: float = option(0.0, "reject flat cost minima: curvature below this share of the cost scale (0 disables)")
+    fill_holes: bool = option(False, "return a dense map: background-favouring fill and a 3x3 median")
 
     def __post_init__(self) -> None:
         check_choice("stereo method", self.method, METHODS)

@@ -18,25 +18,17 @@ too), the best-k combination, and the winner-take-all + parabola + confidence.
 from __future__ import annotations
 
 from collections import namedtuple
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
-from ..kernels.checks import check_odd_window, check_positive_int, check_range
-from ..kernels.costs import (
-    COST_ALIASES,
-    COST_CODES,
-    CostParams,
-    best_k_mean,
-    canonical_cost,
-    census_transform,
-    cost_scratch,
-    view_cost,
-)
+from ..kernels import costs as _costs
+from ..kernels.checks import check_odd_window, check_positive_int, check_range, option
+from ..kernels.costs import accepted_names, canonical_cost, cost_params, reference_census
 from ..kernels.sampling import warp_shift
-from ..kernels.wta import wta_volume
+from ..kernels.wta import winners
 from ..memory import array_bytes, check_memory
 
 __all__ = ["BASELINE_COSTS", "COSTS", "BaselineInputs", "MultiBaselineOptions", "multi_baseline", "sssd_volume"]
@@ -44,24 +36,20 @@ __all__ = ["BASELINE_COSTS", "COSTS", "BaselineInputs", "MultiBaselineOptions", 
 #: multi-baseline costs (canonical names)
 BASELINE_COSTS = ("ssd", "sad", "zncc", "census")
 #: every name ``cost=`` accepts: the canonical ones and the aliases ``ad`` / ``sd``
-COSTS = BASELINE_COSTS + tuple(a for a, t in COST_ALIASES.items() if t in BASELINE_COSTS)
-
-
-def _opt(default, help: str, **meta):
-    return field(default=default, metadata={"help": help, **meta})
+COSTS = accepted_names(BASELINE_COSTS)
 
 
 @dataclass(kw_only=True)
 class MultiBaselineOptions:
     """Options of :func:`multi_baseline`, validated on creation (``metadata``: help text and choices)."""
 
-    max_disp: float = _opt(16.0, "largest disparity per ONE baseline step (pixels)")
-    min_disp: float = _opt(0.0, "smallest disparity per baseline step (pixels)")
-    step: float = _opt(0.25, "disparity sampling per baseline step, in (0, 1] pixels")
-    window: int = _opt(5, "cost window side, odd pixels")
-    cost: str = _opt("ssd", "matching cost (ssd: Okutomi and Kanade's SSSD); ad/sd are aliases", choices=COSTS)
-    k_best: int | None = _opt(None, "mean of the best k views per pixel (default 3/4 of the others)")
-    positions: tuple[float, ...] | None = _opt(None, "baseline position of each view in steps (default 0, 1, 2, ...)")
+    max_disp: float = option(16.0, "largest disparity per ONE baseline step (pixels)")
+    min_disp: float = option(0.0, "smallest disparity per baseline step (pixels)")
+    step: float = option(0.25, "disparity sampling per baseline step, in (0, 1] pixels")
+    window: int = option(5, "cost window side, odd pixels")
+    cost: str = option("ssd", "matching cost (ssd: Okutomi and Kanade's SSSD); ad/sd are aliases", choices=COSTS)
+    k_best: int | None = option(None, "mean of the best k views per pixel (default 3/4 of the others)")
+    positions: tuple[float, ...] | None = option(None, "baseline position of each view in steps (default 0, 1, 2, ...)")
 
     def __post_init__(self) -> None:
         check_range("max_disp", self.max_disp)
@@ -96,13 +84,13 @@ def sssd_volume(inp, disps, p, k_best, out):
     V, H, W, C = images.shape
     N = others.shape[0]
     for di in prange(disps.shape[0]):
-        scratch = cost_scratch(H, W, C)
+        scratch = _costs.cost_scratch(H, W, C)
         per = np.empty((N, H, W), np.float32)
         best = np.empty(max(k_best, 1), np.float32)
         for j in range(N):
             warp_shift(images[others[j]], disps[di] * baselines[j], scratch[0], scratch[1])
-            view_cost(images[ref], ref_census, scratch, p, per[j])
-        best_k_mean(per, k_best, best, out[di])
+            _costs.view_cost(images[ref], ref_census, scratch, p, per[j])
+        _costs.best_k_mean(per, k_best, best, out[di])
 
 
 def _stack(images) -> np.ndarray:
@@ -179,19 +167,12 @@ def multi_baseline(
     b = pos - pos[ref]
     others = np.flatnonzero(b != 0).astype(np.int64)
     k = max(1, int(np.ceil(0.75 * (V - 1)))) if o.k_best is None else int(o.k_best)
-    if o.cost == "census":
-        ref_census = census_transform(np.ascontiguousarray(stack[ref].mean(axis=2, dtype=np.float64), np.float32), 3, 3)
-    else:
-        ref_census = np.zeros((1, 1), np.uint64)
-    radius = o.window // 2
     # sad / ssd untruncated; a window counts where one of its pixels overlaps
-    p = CostParams(COST_CODES[o.cost], radius, np.inf, 0.5)
+    p = cost_params(o.cost, o.window, np.inf, 0.5)
     vol = np.empty((len(disps), H, W), np.float32)
-    sssd_volume(BaselineInputs(stack, int(ref), ref_census, others, b[others]), disps, p, k, vol)
-    best = np.empty((H, W), np.int32)
-    off = np.empty((H, W), np.float64)
-    conf = np.empty((H, W), np.float32)
-    wta_volume(vol, best, off, conf)
+    inp = BaselineInputs(stack, int(ref), reference_census(stack[ref], o.cost), others, b[others])
+    sssd_volume(inp, disps, p, k, vol)
+    best, off, conf = winners(vol)
     step = disps[1] - disps[0] if len(disps) > 1 else 1.0
     disp = np.where(best >= 0, disps[np.maximum(best, 0)] + off * step, np.inf).astype(np.float32)
     return (disp, conf) if return_confidence else disp
