@@ -193,3 +193,25 @@ def test_viewer_page_of_a_synthetic_sphere_matches_its_colour(tmp_path):
 def test_viewer_reports_a_bad_file_on_the_page(tmp_path):
     (view,) = render(viewer_page(b"not a GLB", height=200), tmp_path, status="error")
     assert view["error"]
+
+
+def main(folder: str) -> None:
+    """Print, for every GLB under a demo folder, the mean rendered colour against the mean vertex colour."""
+    import tempfile
+
+    for f in sorted(Path(folder).rglob("*.glb")):
+        if load_mesh(f).visual.kind != "vertex":
+            print(f"{f}: no vertex colours")
+            continue
+        want, glb = expected_rgb(f), f.read_bytes()
+        page = "<html><body>" + viewer_html(glb, ground=(1, 1, 1)) + viewer_html(glb, include_library=False)
+        with tempfile.TemporaryDirectory() as tmp:
+            white, default = (mean_rgb(v) for v in render(page + "</body></html>", Path(tmp)))
+        print(
+            f"{f}: vertex mean {want.round(1)}, white light {white.round(1)} ({(white / want).round(3)}), "
+            f"default light {default.round(1)} ({(default / want).round(3)})"
+        )
+
+
+if __name__ == "__main__":  # .venv/bin/python tests/test_glb_browser.py demo_out
+    main(sys.argv[1])
