@@ -1,43 +1,73 @@
-"""mvrecon: multi-view volumetric 3D reconstruction from calibrated images."""
+"""mvrecon: multi-view volumetric 3D reconstruction from calibrated images.
 
+The public API is imported on first use (PEP 562), so that ``import mvrecon`` and the
+``mvrecon`` command start without loading numba, Open3D and every kernel up front.
+"""
+
+import importlib as _importlib
 import warnings as _warnings
+
+from .errors import ConfigurationError, DatasetError, InputError, MemoryLimitError, MvreconError
+from .versions import __version__ as __version__
 
 # numba probes TBB first and warns when the installed one is too old; it then uses its own
 # thread pool, which is what mvrecon wants anyway.
 _warnings.filterwarnings("ignore", message="The TBB threading layer requires TBB")
 
-from . import stereo
-from .bounds import ensure_bbox
-from .camera import Camera
-from .carving import space_carving, visual_hull, voxel_coloring
-from .dataset import Dataset, View
-from .errors import ConfigurationError, DatasetError, InputError, MemoryLimitError, MvreconError
-from .fusion.tsdf import TSDFVolume
-from .io import load, save_dataset
-from .io.mesh import load_mesh, save_mesh
-from .mvs import plane_sweep
-from .versions import __version__ as __version__
-from .volume import VoxelGrid
+#: Public name -> module that defines it (imported on first access).
+_API = {
+    "Camera": "camera",
+    "Dataset": "dataset",
+    "View": "dataset",
+    "VoxelGrid": "volume",
+    "ensure_bbox": "bounds",
+    "load": "io",
+    "save_dataset": "io",
+    "load_mesh": "io.mesh",
+    "save_mesh": "io.mesh",
+    "visual_hull": "carving",
+    "voxel_coloring": "carving",
+    "space_carving": "carving",
+    "plane_sweep": "mvs",
+    "TSDFVolume": "fusion.tsdf",
+}
+_SUBPACKAGES = ("stereo", "mvs", "carving", "fusion", "evaluate", "scenes", "io", "methods")
+
+
+def __getattr__(name: str):
+    if name in _API:
+        value = getattr(_importlib.import_module(f".{_API[name]}", __name__), name)
+    elif name in _SUBPACKAGES:
+        value = _importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module 'mvrecon' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_API, *_SUBPACKAGES})
+
 
 __all__ = [
     "Camera",
-    "TSDFVolume",
     "ConfigurationError",
     "Dataset",
     "DatasetError",
     "InputError",
     "MemoryLimitError",
     "MvreconError",
+    "TSDFVolume",
     "View",
-    "ensure_bbox",
     "VoxelGrid",
+    "ensure_bbox",
     "load",
-    "plane_sweep",
-    "stereo",
     "load_mesh",
+    "plane_sweep",
     "save_dataset",
     "save_mesh",
     "space_carving",
+    "stereo",
     "visual_hull",
     "voxel_coloring",
 ]

@@ -10,6 +10,7 @@ from .carving import CarveOptions
 from .io import load
 from .io.atomic import atomic_dir
 from .methods import DepthFusionOptions, Method, Result, run
+from .mvs.plane_sweep import SweepOptions
 from .pipeline import write_result_meshes
 from .provenance import run_record, write_run
 from .report import write_report
@@ -45,7 +46,7 @@ def run_demo(
     options = {
         Method.SILHOUETTE: CarveOptions(resolution=resolution),
         Method.VOXEL_COLORING: CarveOptions(resolution=resolution),
-        Method.TSDF: DepthFusionOptions(planes=planes),
+        Method.TSDF: DepthFusionOptions(sweep=SweepOptions(planes=planes)),
     }
     with atomic_dir(out, overwrite=True) as tmp:
         t0 = time.perf_counter()

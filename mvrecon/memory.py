@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .errors import InputError, MemoryLimitError
+from .settings import env_number
 
 #: Share of the currently available memory one request may take, unless
 #: ``MVRECON_MEMORY_FRACTION`` says otherwise.
@@ -26,16 +27,17 @@ def available_memory() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
 
 
-def memory_limit() -> int:
-    """Bytes one request may allocate: a share of the available memory.
+def memory_limit() -> tuple[int, str]:
+    """Bytes one request may allocate, and where that limit comes from (for messages).
 
-    The share is ``MVRECON_MEMORY_FRACTION`` (default 0.6); ``MVRECON_MEMORY_LIMIT``
-    (bytes) overrides the whole computation.
+    A share of the available memory, ``MVRECON_MEMORY_FRACTION`` (default 0.6, in (0, 1]);
+    ``MVRECON_MEMORY_LIMIT`` (bytes) overrides the whole computation.
     """
-    if "MVRECON_MEMORY_LIMIT" in os.environ:
-        return int(float(os.environ["MVRECON_MEMORY_LIMIT"]))
-    frac = float(os.environ.get("MVRECON_MEMORY_FRACTION", DEFAULT_FRACTION))
-    return int(available_memory() * frac)
+    limit = env_number("MVRECON_MEMORY_LIMIT", 0, integer=True)
+    if limit:
+        return limit, "MVRECON_MEMORY_LIMIT"
+    frac = env_number("MVRECON_MEMORY_FRACTION", DEFAULT_FRACTION, high=1.0)
+    return int(available_memory() * frac), f"{frac:g} of the available memory"
 
 
 def format_bytes(n: float) -> str:
@@ -69,9 +71,9 @@ def check_memory(nbytes: int, what: str, hint: str = "use a coarser resolution")
     hint : str
         What the user can do instead.
     """
-    limit = memory_limit()
+    limit, source = memory_limit()
     if nbytes > limit:
         raise MemoryLimitError(
             f"{what} needs an estimated {format_bytes(nbytes)}, more than the limit of "
-            f"{format_bytes(limit)} (share of available memory); {hint}"
+            f"{format_bytes(limit)} ({source}); {hint}"
         )

@@ -28,6 +28,7 @@ from .errors import InputError
 from .evaluate.reconstruction import mesh_metrics
 from .fusion.depth_fusion import FuseOptions, fuse_depths
 from .mvs.depthmaps import DepthResult, compute_depths
+from .mvs.plane_sweep import SweepOptions
 from .volume import VoxelGrid
 
 
@@ -161,9 +162,9 @@ class DepthFusionOptions:
 
     Attributes
     ----------
-    planes, neighbors, cost, window
-        Plane sweep (:func:`mvrecon.mvs.compute_depths`): planes uniform in inverse depth (128),
-        neighbour views per reference (4), matching cost (``"sad"``), aggregation window (5 px).
+    sweep : SweepOptions
+        Plane sweep of each view (:class:`mvrecon.mvs.plane_sweep.SweepOptions`; each view picks
+        ``sweep.neighbors`` neighbours of its own).
     fuse : FuseOptions
         Filtering and TSDF fusion (:class:`mvrecon.fusion.depth_fusion.FuseOptions`).
     sensor : bool, optional
@@ -171,22 +172,15 @@ class DepthFusionOptions:
         RGB-D dataset carries depth.
     """
 
-    planes: int = 128
-    neighbors: int = 4
-    cost: str = "sad"
-    window: int = 5
+    sweep: SweepOptions = field(default_factory=SweepOptions)
     fuse: FuseOptions = field(default_factory=FuseOptions)
     sensor: bool | None = None
 
     def __post_init__(self) -> None:
-        for name in ("planes", "neighbors", "window"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise InputError(f"{name} must be a positive integer (got {v!r})")
-        if self.planes < 2:
-            raise InputError(f"planes must be an integer >= 2 (got {self.planes!r})")
-        if self.window % 2 == 0:
-            raise InputError(f"window must be an odd number of pixels (got {self.window})")
+        if not isinstance(self.sweep, SweepOptions) or not isinstance(self.fuse, FuseOptions):
+            raise InputError("DepthFusionOptions takes sweep=SweepOptions(...) and fuse=FuseOptions(...)")
+        if not isinstance(self.sweep.neighbors, int):
+            raise InputError("DepthFusionOptions: sweep.neighbors must be a number of views (each view picks its own)")
 
 
 @register(Method.TSDF, "plane sweep + TSDF", DepthFusionOptions, "texture and calibration, or sensor depth")
@@ -196,14 +190,7 @@ def _depth_fusion(ds: Dataset, options: DepthFusionOptions, progress: bool) -> R
         sensor = ds.format == "rgbd" and all(v.has_depth for v in ds.views)
     timings, params, depths = {}, {"sensor depth": bool(sensor)}, None
     if not sensor:
-        depths = compute_depths(
-            ds,
-            planes=options.planes,
-            neighbors=options.neighbors,
-            cost=options.cost,
-            window=options.window,
-            progress=progress,
-        )
+        depths = compute_depths(ds, options=options.sweep, progress=progress)
         timings["plane sweep"] = depths.seconds
         params.update(depths.options)
     mesh, info = fuse_depths(ds, depths, options.fuse, progress=progress)

@@ -12,6 +12,7 @@ import mvrecon as mv
 from mvrecon.carving import CarveOptions
 from mvrecon.io import FORMATS
 from mvrecon.methods import REGISTRY, DepthFusionOptions, Method, Result, get, run
+from mvrecon.mvs.plane_sweep import SweepOptions
 
 CLI = [sys.executable, "-m", "mvrecon.cli"]
 
@@ -53,8 +54,10 @@ def test_registry_refuses_unknown_methods_and_wrong_options(tiny):
         get("marching")
     with pytest.raises(mv.InputError, match="takes CarveOptions, not DepthFusionOptions"):
         run(Method.SILHOUETTE, ds, DepthFusionOptions())
-    with pytest.raises(mv.InputError, match="window must be an odd"):
-        DepthFusionOptions(window=4)
+    with pytest.raises(mv.InputError, match="window"):
+        SweepOptions(window=4)
+    with pytest.raises(mv.InputError, match="sweep=SweepOptions"):
+        DepthFusionOptions(sweep={"planes": 64})
     with pytest.raises(mv.InputError, match="resolution"):
         CarveOptions(resolution=0)
 

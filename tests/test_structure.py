@@ -17,6 +17,7 @@ ROOT = Path(__file__).resolve().parents[1] / "mvrecon"
 #: (A module's layer is that of the longest prefix listed.)
 LAYERS = [
     ("mvrecon.errors", "mvrecon.versions"),
+    ("mvrecon.settings",),
     ("mvrecon.memory",),
     ("mvrecon.io.atomic", "mvrecon.io.paths", "mvrecon.io.images", "mvrecon.io.masks", "mvrecon.io.mesh"),
     ("mvrecon.camera",),

@@ -8,13 +8,25 @@ one line on stderr naming the input and what to do, exit status 2, no traceback 
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import warnings
 
-from ..errors import InputError, MvreconError
-from ..versions import __version__
-from . import datasets, reconstruction, stereo
-from .parser import Parser, apply_config, explicit_options
+
+def _interrupted_at_start(signum, frame):
+    # Nothing is written before the imports finish: leave at once, with the contract's one line.
+    os.write(2, b"mvrecon: interrupted; no partial output was left\n")
+    os._exit(130)
+
+
+# Ctrl-C while numba, Open3D and the kernels load (a few seconds) exits 130 without a traceback;
+# main() restores Python's KeyboardInterrupt so that interrupted writes clean up after themselves.
+signal.signal(signal.SIGINT, _interrupted_at_start)
+
+from ..errors import InputError, MvreconError  # noqa: E402
+from ..versions import __version__  # noqa: E402
+from . import datasets, reconstruction, stereo  # noqa: E402
+from .parser import Parser, apply_config, explicit_options  # noqa: E402
 
 
 def build_parser() -> Parser:
@@ -46,6 +58,7 @@ def _quiet_warnings() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one ``mvrecon`` command; returns the exit status (0, 2 for bad input, 130 when interrupted)."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -72,10 +85,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"mvrecon {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as e:
+    except OSError as e:  # unreadable inputs, unwritable outputs, a full disk
         if debug:
             raise
-        print(f"mvrecon {args.command}: error: {e.filename}: {e.strerror}", file=sys.stderr)
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"mvrecon {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
 
 

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
 from ..carving import CARVE_METHODS, CarveOptions, carve
 from ..errors import InputError
 from ..fusion.depth_fusion import FuseOptions
-from ..io.atomic import check_writable, refuse_existing
+from ..io.atomic import atomic_paths, check_writable, refuse_existing
 from ..io.mesh import MESH_FORMATS, decimate, save_mesh
 from ..methods import REGISTRY, DepthFusionOptions, Method
-from ..mvs.plane_sweep import COSTS
+from ..mvs.plane_sweep import COSTS, SweepOptions
 from ..provenance import command_line, run_record, sidecar, write_run
 from .parser import (
     command,
@@ -55,35 +56,38 @@ def _mesh_output(path: Path) -> Path:
 
 
 def export_mesh(mesh, path: Path, args, ds) -> Path:
-    """Write a mesh with the CLI's --up / --recenter / --decimate options."""
+    """Write a mesh with the CLI's --up / --recenter / --decimate options (``path``: a checked or temporary name)."""
     if args.decimate:
         mesh = decimate(mesh, args.decimate)
     up = ds.up if args.up == "auto" else args.up
-    return save_mesh(mesh, path, overwrite=args.overwrite, up=up, recenter=args.recenter)
+    return save_mesh(mesh, path, overwrite=True, up=up, recenter=args.recenter)
 
 
 def cmd_carve(args) -> int:
     out = _mesh_output(check_writable(args.output, args.overwrite))
+    outputs = [out]
     if args.voxels:
-        check_writable(args.voxels, args.overwrite)
+        outputs.append(check_writable(args.voxels, args.overwrite))
         if args.voxels.suffix.lower() not in (".npz", ".ply"):
             raise InputError(f"{args.voxels}: voxel grids are saved as .npz or .ply")
     options = CarveOptions(resolution=args.resolution, measure=args.measure, threshold=args.threshold)
+    options.kwargs_for(args.method)  # refuses options the method does not use, before any work
     ds = load_dataset(args)
     t = time.perf_counter()
     grid = carve(ds, args.method, options, progress=not args.quiet)
     mesh = grid.to_mesh()
-    export_mesh(mesh, out, args, ds)
+    record = run_record(None, options, info=grid.info, faces=len(mesh.faces))
+    with atomic_paths([*outputs, sidecar(out)]) as tmps:
+        export_mesh(mesh, tmps[0], args, ds)
+        if args.voxels:
+            grid.save(tmps[1], overwrite=True)
+        write_run(tmps[-1], record)
     print(
         f"{args.method}: {grid.shape[0]}x{grid.shape[1]}x{grid.shape[2]} voxels of {grid.size:.4g}, "
         f"{grid.occupancy.sum()} occupied, {time.perf_counter() - t:.1f} s"
     )
-    print(f"wrote {out} ({len(mesh.faces)} faces)")
-    if args.voxels:
-        grid.save(args.voxels, overwrite=args.overwrite)
-        print(f"wrote {args.voxels}")
-    run = write_run(sidecar(out), run_record(None, options, info=grid.info, faces=len(mesh.faces)))
-    print(f"wrote {run}")
+    print(f"wrote {out} ({len(mesh.faces)} faces)" + (f" and {args.voxels}" if args.voxels else ""))
+    print(f"wrote {sidecar(out)}")
     return 0
 
 
@@ -91,12 +95,12 @@ def cmd_depth(args) -> int:
     from ..mvs.depthmaps import compute_depths, write_depths
 
     refuse_existing(args.output, args.overwrite)
+    options = SweepOptions(planes=args.planes, neighbors=args.neighbors, cost=args.cost, window=args.window)
     ds = load_dataset(args)
-    res = compute_depths(
-        ds, planes=args.planes, neighbors=args.neighbors, cost=args.cost, window=args.window, progress=not args.quiet
-    )
-    out = write_depths(ds, res, args.output, overwrite=args.overwrite)
-    write_run(out / "run.json", run_record(None, res.options, timings_s={"plane sweep": res.seconds}))
+    res = compute_depths(ds, options=options, progress=not args.quiet)
+    record = run_record(None, options, timings_s={"plane sweep": res.seconds})
+    run_json = json.dumps(record, indent=1, default=float)
+    out = write_depths(ds, res, args.output, overwrite=args.overwrite, extra={"run.json": run_json})
     print(f"plane sweep: {len(ds)} views, {args.planes} planes, {res.seconds:.1f} s")
     print(f"wrote {out}/ ({len(ds)} depth maps, confidences, depth.json, run.json)")
     return 0
@@ -120,18 +124,18 @@ def cmd_fuse(args) -> int:
     ds = load_dataset(args)
     depths = read_depths(ds, args.depth_dir)
     mesh, info = fuse_depths(ds, depths, options, progress=not args.quiet)
-    export_mesh(mesh, out, args, ds)
+    with atomic_paths([out, sidecar(out)]) as (tmp_mesh, tmp_run):
+        export_mesh(mesh, tmp_mesh, args, ds)
+        write_run(tmp_run, run_record(None, options, info=info, faces=len(mesh.faces)))
     print(f"TSDF: voxel {info['voxel_size']:.4g}, {info['blocks']} blocks, {info['time_integrate_s']:.1f} s")
-    print(f"wrote {out} ({len(mesh.faces)} faces)")
-    run = write_run(sidecar(out), run_record(None, options, info=info, faces=len(mesh.faces)))
-    print(f"wrote {run}")
+    print(f"wrote {out} ({len(mesh.faces)} faces) and {sidecar(out)}")
     return 0
 
 
 def method_options(method: Method, args):
     """The options object of ``method`` from the ``reconstruct`` flags."""
     if method == Method.TSDF:
-        return DepthFusionOptions(planes=args.planes, fuse=_fuse_options(args))
+        return DepthFusionOptions(sweep=SweepOptions(planes=args.planes), fuse=_fuse_options(args))
     return CarveOptions(resolution=args.resolution)
 
 

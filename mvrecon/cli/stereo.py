@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..io.atomic import atomic_path, check_writable, write_text
+from ..io.atomic import atomic_paths, check_writable, write_text
 from ..io.images import read_image, write_image, write_pfm
 from ..provenance import run_record, sidecar, write_run
 from .parser import command, output_args, positive_float, positive_int, refuse_unused
@@ -49,19 +49,35 @@ def _outputs(args) -> tuple[Path, Path]:
     return out, png
 
 
-def _write_disparity(out: Path, png: Path, disp: np.ndarray, max_disp: int, overwrite: bool) -> None:
+def _colour_map(disp: np.ndarray, max_disp: int) -> np.ndarray:
     from ..report import colormap
 
-    write_pfm(out, disp, overwrite=overwrite)
-    write_image(png, colormap(np.where(np.isfinite(disp), disp, np.nan), 0, max_disp)[0], overwrite=overwrite)
+    return colormap(np.where(np.isfinite(disp), disp, np.nan), 0, max_disp)[0]
 
 
-def _write_points(path: Path, pts: np.ndarray, cols: np.ndarray, overwrite: bool) -> None:
+def _write_points(path: Path, pts: np.ndarray, cols: np.ndarray) -> None:
     import trimesh
 
-    with atomic_path(path, overwrite) as tmp:
-        trimesh.PointCloud(pts, colors=cols).export(tmp, file_type="ply")
-    print(f"wrote {path} ({len(pts)} points)")
+    trimesh.PointCloud(pts, colors=cols).export(path, file_type="ply")
+
+
+def _publish(args, out: Path, png: Path, disp: np.ndarray, depth, points, record: dict) -> None:
+    """Write the disparity, its colour map, the optional depth and points, and run.json: all or nothing."""
+    extras = [(args.depth, depth), (args.points, points)]
+    extras = [(path, data) for path, data in extras if path is not None]
+    with atomic_paths([out, png, *(p for p, _ in extras), sidecar(out)]) as tmps:
+        write_pfm(tmps[0], disp)
+        write_image(tmps[1], _colour_map(disp, args.max_disp))
+        for tmp, (path, data) in zip(tmps[2:-1], extras, strict=True):
+            if path == args.depth:
+                write_pfm(tmp, data)
+            else:
+                _write_points(tmp, *data)
+        write_run(tmps[-1], record)
+    print(f"wrote {out} (disparity, inf = invalid) and {png} (colour map 0..{args.max_disp})")
+    for path, data in extras:
+        what = "depth, 0 = none" if path == args.depth else f"{len(data[0])} points"
+        print(f"wrote {path} ({what})")
 
 
 def cmd_stereo(args) -> int:
@@ -87,17 +103,16 @@ def cmd_stereo(args) -> int:
     t = time.perf_counter()
     disp = match(left, right, args.max_disp, args.method, **_match_options(args))
     dt = time.perf_counter() - t
-    _write_disparity(out, png, disp, args.max_disp, args.overwrite)
-    valid = np.isfinite(disp).mean()
-    print(f"{args.method}: {left.shape[1]}x{left.shape[0]}, {args.max_disp} disparities, {dt:.2f} s, {valid:.1%} valid")
-    print(f"wrote {out} (disparity, inf = invalid) and {png} (colour map 0..{args.max_disp})")
+    depth = points = None
     if cal is not None and args.depth:
-        write_pfm(args.depth, depth_from_disparity(disp, cal["K"][0, 0], cal["baseline"], cal["doffs"]), args.overwrite)
-        print(f"wrote {args.depth} (depth in the calibration's units, 0 = none)")
+        depth = depth_from_disparity(disp, cal["K"][0, 0], cal["baseline"], cal["doffs"])
     if cal is not None and args.points:
         cam = Camera(cal["K"], np.eye(3), np.zeros(3), left.shape[1], left.shape[0])
-        _write_points(args.points, *disparity_points(disp, cam, cal["baseline"], left, cal["doffs"]), args.overwrite)
-    write_run(sidecar(out), run_record(None, _match_options(args), timings_s={"match": dt}, valid=float(valid)))
+        points = disparity_points(disp, cam, cal["baseline"], left, cal["doffs"])
+    valid = float(np.isfinite(disp).mean())
+    print(f"{args.method}: {left.shape[1]}x{left.shape[0]}, {args.max_disp} disparities, {dt:.2f} s, {valid:.1%} valid")
+    record = run_record(None, _match_options(args), timings_s={"match": dt}, valid=valid)
+    _publish(args, out, png, disp, depth, points, record)
     return 0
 
 
@@ -118,15 +133,10 @@ def _stereo_pair(args, out: Path, png: Path) -> int:
     disp = match(L, R, args.max_disp, args.method, **_match_options(args))
     dt = time.perf_counter() - t
     pts, cols = disparity_points(disp, rect.left, rect.baseline, L)
-    _write_disparity(out, png, disp, args.max_disp, args.overwrite)
     print(f"{args.method}: rectified {va.name} / {vb.name} (baseline {rect.baseline:.4g}), {dt:.2f} s")
-    print(f"wrote {out} (disparity in the rectified left view) and {png}")
-    if args.depth:
-        write_pfm(args.depth, depth_in_view(pts, va.camera), overwrite=args.overwrite)
-        print(f"wrote {args.depth} (depth of {va.name} in scene units, 0 = none)")
-    if args.points:
-        _write_points(args.points, pts, cols, args.overwrite)
-    write_run(sidecar(out), run_record(None, _match_options(args), timings_s={"match": dt}, baseline=rect.baseline))
+    record = run_record(None, _match_options(args), timings_s={"match": dt}, baseline=rect.baseline)
+    depth = depth_in_view(pts, va.camera) if args.depth else None
+    _publish(args, out, png, disp, depth, (pts, cols) if args.points else None, record)
     return 0
 
 

@@ -213,7 +213,7 @@ class TSDFVolume:
         if max_blocks is None:
             from ..memory import memory_limit
 
-            max_blocks = int(min(np.prod(self.nb), memory_limit() // per_block))
+            max_blocks = int(min(np.prod(self.nb), memory_limit()[0] // per_block))
         self.max_blocks = int(max_blocks)
         self.max_weight = float(max_weight)
         self.n_blocks = 0

@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from ..errors import InputError
@@ -61,6 +61,37 @@ def atomic_path(path: str | os.PathLike, overwrite: bool = True) -> Iterator[Pat
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        raise
+
+
+@contextlib.contextmanager
+def atomic_paths(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
+    """Temporary names for several outputs, all renamed into place when the block succeeds.
+
+    For commands that write several files (a disparity, its colour map, depth, points, run.json):
+    nothing appears until everything is written, and a failure or Ctrl-C removes every temporary
+    file. The renames run in reverse order, so the first path (the main output) appears last: when
+    it exists, its companions do too. Check the paths (:func:`check_writable`) before computing;
+    this context replaces what is there.
+    """
+    finals = [Path(p) for p in paths]
+    if len({f.resolve() for f in finals}) < len(finals):
+        raise InputError(f"two outputs of this command have the same name ({', '.join(map(str, finals))})")
+    tmps: list[Path] = []
+    try:
+        for f in finals:
+            f.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{f.stem}.", suffix=f".part{f.suffix}", dir=f.parent)
+            os.close(fd)
+            tmps.append(Path(tmp))
+        yield list(tmps)
+        for tmp, f in reversed(list(zip(tmps, finals, strict=True))):
+            public_mode(tmp)
+            os.replace(tmp, f)
+    except BaseException:
+        for tmp in tmps:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
         raise
 
 

@@ -18,11 +18,17 @@ import numpy as np
 from PIL import Image
 
 from ..errors import DatasetError
+from ..settings import env_number
 from .atomic import atomic_path
 
-#: Largest image (pixels) any reader decodes. ``MVRECON_MAX_PIXELS`` overrides it.
 IMAGE_EXTENSIONS_READ = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff")
-MAX_PIXELS = int(os.environ.get("MVRECON_MAX_PIXELS", 200_000_000))
+#: Largest image (pixels) any reader decodes; None: ``MVRECON_MAX_PIXELS`` (default 200 M).
+MAX_PIXELS: int | None = None
+
+
+def max_pixels() -> int:
+    """:data:`MAX_PIXELS` when set, else ``MVRECON_MAX_PIXELS`` (default 200 M)."""
+    return MAX_PIXELS if MAX_PIXELS is not None else env_number("MVRECON_MAX_PIXELS", 200_000_000, integer=True)
 
 # mvrecon checks sizes itself (below); Pillow's own bomb check would only warn or
 # raise with a message that does not name the file.
@@ -38,10 +44,11 @@ def _open(path: str | os.PathLike) -> Image.Image:
     except (OSError, ValueError, SyntaxError) as e:
         raise DatasetError(f"{path}: not a readable image ({e})") from None
     w, h = im.size
-    if w <= 0 or h <= 0 or w * h > MAX_PIXELS:
+    limit = max_pixels()
+    if w <= 0 or h <= 0 or w * h > limit:
         im.close()
         raise DatasetError(
-            f"{path}: image declares {w}x{h} pixels, over the limit of {MAX_PIXELS} "
+            f"{path}: image declares {w}x{h} pixels, over the limit of {limit} "
             "(set MVRECON_MAX_PIXELS to allow larger images)"
         )
     return im
@@ -173,7 +180,7 @@ def read_pfm(path: str | os.PathLike) -> np.ndarray:
             scale = float(m.group(4))
         except ValueError:
             raise DatasetError(f"{path}: PFM scale {m.group(4)!r} is not a number") from None
-        if w <= 0 or h <= 0 or w * h > MAX_PIXELS or scale == 0 or not np.isfinite(scale):
+        if w <= 0 or h <= 0 or w * h > max_pixels() or scale == 0 or not np.isfinite(scale):
             raise DatasetError(f"{path}: PFM header declares an invalid size {w}x{h} or scale {scale}")
         need = w * h * channels * 4
         size = path.stat().st_size
