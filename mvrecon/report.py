@@ -20,7 +20,9 @@ from .camera import Camera
 from .dataset import Dataset
 from .evaluate.raycast import MeshCaster
 from .io.atomic import write_text
+from .io.mesh import decimate, mesh_files
 from .methods import Result
+from .viewer import viewer_html
 
 # Viridis anchors (matplotlib's colormap sampled at 9 points), interpolated linearly.
 _VIRIDIS = (
@@ -168,9 +170,20 @@ def _depth_section(ds: Dataset, res: Result, sel: list[int]) -> list[str]:
     return parts
 
 
-def _mesh_section(ds: Dataset, res: Result) -> list[str]:
-    """Renders of the mesh from four viewpoints and the method's parameters."""
-    parts = [f"<h2>{html.escape(res.title)}: mesh</h2><div class='grid'>"]
+#: Faces of the mesh in the report's interactive viewer (decimated for the page's size).
+VIEWER_FACES = 60_000
+
+
+def _viewer(ds: Dataset, res: Result, first: bool) -> str:
+    """The mesh in the vendored three.js viewer, Y-up and centred, decimated to :data:`VIEWER_FACES`."""
+    mesh = decimate(res.mesh, VIEWER_FACES)
+    glb = mesh_files(mesh, Path("mesh.glb"), up=ds.up, recenter=True)[Path("mesh.glb")]
+    return "<p>3D view: drag to orbit, wheel to zoom</p>" + viewer_html(glb, height=420, include_library=first)
+
+
+def _mesh_section(ds: Dataset, res: Result, first: bool = True) -> list[str]:
+    """The interactive 3D view, renders from four viewpoints and the method's parameters."""
+    parts = [f"<h2>{html.escape(res.title)}: mesh</h2>", _viewer(ds, res, first), "<div class='grid'>"]
     box = ds.bbox if ds.bbox is not None else res.mesh.bounds
     for k, cam in enumerate(mesh_views(box)):
         parts.append(_figure(png_uri(render_mesh(res.mesh, cam)), f"{res.title} view {k + 1}"))
@@ -240,10 +253,10 @@ def write_report(
     step = max(1, len(ds) // max_views)
     sel = list(range(0, len(ds), step))[:max_views]
     parts += _inputs_section(ds, sel)
-    for r in tqdm(results, desc="report", unit="method", disable=not progress, leave=False):
+    for k, r in enumerate(tqdm(results, desc="report", unit="method", disable=not progress, leave=False)):
         if r.depths is not None:
             parts += _depth_section(ds, r, sel)
-        parts += _mesh_section(ds, r)
+        parts += _mesh_section(ds, r, first=k == 0)
     parts.append("<h2>Versions</h2>" + _table(sorted(run.get("versions", {}).items()), ("package", "version")))
     if run.get("command"):
         parts.append(f"<h2>Command</h2><pre>{html.escape(' '.join(run['command']))}</pre>")

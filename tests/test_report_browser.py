@@ -98,3 +98,14 @@ def test_report_states_metrics(recon):
         assert word in html
     run = json.loads((recon / "run.json").read_text())
     assert {"command", "params", "timings_s", "metrics", "versions"} <= set(run)
+
+
+def test_report_3d_viewer_renders_in_chromium(recon, tmp_path):
+    """The report's interactive viewer (vendored three.js, no network) draws the mesh: canvas and object pixels."""
+    from test_glb_browser import render
+
+    html = (recon / "report.html").read_text()
+    assert "<canvas" in html or "mvrecon-viewer" in html
+    views = render(html, tmp_path)  # asserts each viewer reached data-status="rendered" (no error)
+    assert len(views) == 1 and int(views[0]["object-pixels"]) > 1000
+    assert len(html) < 20e6

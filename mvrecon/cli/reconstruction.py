@@ -11,7 +11,7 @@ from ..carving import CARVE_METHODS, CarveOptions, carve
 from ..errors import InputError
 from ..fusion.depth_fusion import FuseOptions
 from ..io.atomic import atomic_paths, check_writable, refuse_existing
-from ..io.mesh import MESH_FORMATS, decimate, save_mesh
+from ..io.mesh import MESH_FORMATS, decimate, mesh_files
 from ..methods import REGISTRY, DepthFusionOptions, Method
 from ..mvs.plane_sweep import COSTS, SweepOptions
 from ..provenance import command_line, run_record, sidecar, write_run
@@ -55,19 +55,32 @@ def _mesh_output(path: Path) -> Path:
     return path
 
 
-def export_mesh(mesh, path: Path, args, ds) -> Path:
-    """Write a mesh with the CLI's --up / --recenter / --decimate options (``path``: a checked or temporary name)."""
+def mesh_outputs(mesh, path: Path, args, ds) -> dict[Path, bytes]:
+    """The files of a mesh output with the CLI's --up / --recenter / --decimate options, main file first."""
     if args.decimate:
         mesh = decimate(mesh, args.decimate)
     up = ds.up if args.up == "auto" else args.up
-    return save_mesh(mesh, path, overwrite=True, up=up, recenter=args.recenter)
+    files = mesh_files(mesh, path, up=up, recenter=args.recenter)
+    for p in files:  # an OBJ's MTL and texture too
+        check_writable(p, args.overwrite)
+    return dict(reversed(files.items()))
+
+
+def write_outputs(files: dict[Path, bytes], record: dict, main: Path, extra=None) -> None:
+    """Publish ``files`` (encoded), ``extra`` (path -> writer of a temporary path) and ``<main>.run.json`` together."""
+    extra = extra or {}
+    with atomic_paths([*files, *extra, sidecar(main)]) as tmps:
+        for tmp, data in zip(tmps, files.values(), strict=False):
+            tmp.write_bytes(data)
+        for tmp, write in zip(tmps[len(files) :], extra.values(), strict=False):
+            write(tmp)
+        write_run(tmps[-1], record)
 
 
 def cmd_carve(args) -> int:
     out = _mesh_output(check_writable(args.output, args.overwrite))
-    outputs = [out]
     if args.voxels:
-        outputs.append(check_writable(args.voxels, args.overwrite))
+        check_writable(args.voxels, args.overwrite)
         if args.voxels.suffix.lower() not in (".npz", ".ply"):
             raise InputError(f"{args.voxels}: voxel grids are saved as .npz or .ply")
     options = CarveOptions(resolution=args.resolution, measure=args.measure, threshold=args.threshold)
@@ -77,11 +90,8 @@ def cmd_carve(args) -> int:
     grid = carve(ds, args.method, options, progress=not args.quiet)
     mesh = grid.to_mesh()
     record = run_record(None, options, info=grid.info, faces=len(mesh.faces))
-    with atomic_paths([*outputs, sidecar(out)]) as tmps:
-        export_mesh(mesh, tmps[0], args, ds)
-        if args.voxels:
-            grid.save(tmps[1], overwrite=True)
-        write_run(tmps[-1], record)
+    voxels = {args.voxels: lambda tmp: grid.save(tmp, overwrite=True)} if args.voxels else {}
+    write_outputs(mesh_outputs(mesh, out, args, ds), record, out, voxels)
     print(
         f"{args.method}: {grid.shape[0]}x{grid.shape[1]}x{grid.shape[2]} voxels of {grid.size:.4g}, "
         f"{grid.occupancy.sum()} occupied, {time.perf_counter() - t:.1f} s"
@@ -124,9 +134,7 @@ def cmd_fuse(args) -> int:
     ds = load_dataset(args)
     depths = read_depths(ds, args.depth_dir)
     mesh, info = fuse_depths(ds, depths, options, progress=not args.quiet)
-    with atomic_paths([out, sidecar(out)]) as (tmp_mesh, tmp_run):
-        export_mesh(mesh, tmp_mesh, args, ds)
-        write_run(tmp_run, run_record(None, options, info=info, faces=len(mesh.faces)))
+    write_outputs(mesh_outputs(mesh, out, args, ds), run_record(None, options, info=info, faces=len(mesh.faces)), out)
     print(f"TSDF: voxel {info['voxel_size']:.4g}, {info['blocks']} blocks, {info['time_integrate_s']:.1f} s")
     print(f"wrote {out} ({len(mesh.faces)} faces) and {sidecar(out)}")
     return 0
@@ -200,7 +208,7 @@ def _fuse_parser(sub) -> None:
     help = "TSDF fusion of a depth folder into a mesh"
     with command(sub, "fuse", help, cmd_fuse, epilog=EPILOG_DEPTH, dataset=True, mesh=True) as s:
         s.add_argument("depth_dir", type=Path, help="folder written by `mvrecon depth`")
-        output_args(s, "mesh file (.ply, .obj, .glb, .stl)")
+        output_args(s, "mesh file (.ply, .obj, .glb, .gltf, .stl)")
         s.add_argument("--voxel-size", type=positive_float, help="voxel edge in scene units (default box / 256)")
         s.add_argument("--truncation", type=positive_float, help="truncation in scene units (default 4 voxels)")
         s.add_argument("--min-conf", type=float, default=0.1, help="drop depths with lower confidence (0.1)")
@@ -222,7 +230,7 @@ def _carve_parser(sub) -> None:
     with command(sub, "carve", help, cmd_carve, epilog=EPILOG_CARVE, dataset=True, mesh=True) as s:
         s.add_argument("--method", default="silhouette", choices=CARVE_METHODS, help="default silhouette")
         s.add_argument("--resolution", type=positive_int, default=128, help="voxels along the longest box side")
-        output_args(s, "mesh file (.ply, .obj, .glb, .stl)")
+        output_args(s, "mesh file (.ply, .obj, .glb, .gltf, .stl)")
         s.add_argument("--voxels", type=Path, help="also write the voxel grid (.npz, or .ply point cloud)")
         s.add_argument("--measure", choices=("robust", "between", "std"), help="photo-consistency measure")
         s.add_argument("--threshold", type=positive_float, help="photo-consistency threshold (colour std, 0..1)")

@@ -315,6 +315,42 @@ def obj_files(mesh: trimesh.Trimesh, stem: str) -> dict[str, bytes]:
     return files
 
 
+def mesh_files(mesh: trimesh.Trimesh, path: str | Path, *, up="z", recenter: bool = False) -> dict[Path, bytes]:
+    """Every file a mesh output consists of, encoded: ``{path: bytes}`` (OBJ adds its MTL and texture).
+
+    Companions come first and ``path`` last, the order to publish them in. Arguments as :func:`save_mesh`.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in MESH_FORMATS:
+        raise InputError(f"{path}: unknown mesh format {ext!r}; use one of {', '.join(MESH_FORMATS)}")
+    if isinstance(up, str) and up not in ("z", "y", "keep"):
+        raise InputError(f"up must be 'z', 'y', 'keep' or a vector (got {up!r})")
+    if len(mesh.faces) == 0:
+        raise InputError(f"{path}: the mesh is empty; nothing to write")
+    out = mesh.copy()
+    if recenter:
+        out.apply_translation(-out.bounds.mean(axis=0))
+    if ext in (".glb", ".gltf") and not (isinstance(up, str) and up in ("y", "keep")):
+        out.apply_transform(Z_UP_TO_Y_UP if isinstance(up, str) else rotation_to_y(up))
+    if ext == ".obj":
+        files = obj_files(out, path.stem)
+        main = files.pop(f"{path.stem}.obj")
+        # companions first: a complete OBJ always finds its MTL and texture
+        return {**{path.with_name(name): data for name, data in files.items()}, path: main}
+    if ext == ".ply":
+        surf = prepare(out)
+        out.faces, out.vertex_normals = surf.faces, surf.normals
+        data = trimesh.exchange.ply.export_ply(out, encoding="binary", vertex_normal=True)
+    elif ext == ".glb":
+        data = glb_bytes(out, path.stem)
+    elif ext == ".gltf":
+        data = gltf_text(out, path.stem)
+    else:
+        data = out.export(file_type=ext[1:])
+    return {path: data if isinstance(data, bytes) else data.encode()}
+
+
 def save_mesh(
     mesh: trimesh.Trimesh,
     path: str | Path,
@@ -349,42 +385,13 @@ def save_mesh(
     """
     from .atomic import refuse_existing
 
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in MESH_FORMATS:
-        raise InputError(f"{path}: unknown mesh format {ext!r}; use one of {', '.join(MESH_FORMATS)}")
-    if isinstance(up, str) and up not in ("z", "y", "keep"):
-        raise InputError(f"up must be 'z', 'y', 'keep' or a vector (got {up!r})")
-    if len(mesh.faces) == 0:
-        raise InputError(f"{path}: the mesh is empty; nothing to write")
-    out = mesh.copy()
-    if recenter:
-        out.apply_translation(-out.bounds.mean(axis=0))
-    if ext in (".glb", ".gltf") and not (isinstance(up, str) and up in ("y", "keep")):
-        out.apply_transform(Z_UP_TO_Y_UP if isinstance(up, str) else rotation_to_y(up))
-    if ext == ".obj":
-        files = obj_files(out, path.stem)
-        main = files.pop(f"{path.stem}.obj")
-        for name in files:
-            refuse_existing(path.with_name(name), overwrite)
-        # companions first: a complete OBJ always finds its MTL and texture
-        for name, data in {**files, path.name: main}.items():
-            with atomic_path(path.with_name(name), overwrite) as tmp:
-                tmp.write_bytes(data)
-        return path
-    with atomic_path(path, overwrite) as tmp:
-        if ext == ".ply":
-            surf = prepare(out)
-            out.faces, out.vertex_normals = surf.faces, surf.normals
-            data = trimesh.exchange.ply.export_ply(out, encoding="binary", vertex_normal=True)
-        elif ext == ".glb":
-            data = glb_bytes(out, path.stem)
-        elif ext == ".gltf":
-            data = gltf_text(out, path.stem)
-        else:
-            data = out.export(file_type=ext[1:])
-        tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
-    return path
+    files = mesh_files(mesh, path, up=up, recenter=recenter)
+    for p in files:
+        refuse_existing(p, overwrite)
+    for p, data in files.items():
+        with atomic_path(p, overwrite) as tmp:
+            tmp.write_bytes(data)
+    return Path(path)
 
 
 def read_gltf(path: str | Path) -> tuple[dict, bytes | None]:
