@@ -46,6 +46,8 @@ def env(tmp_path_factory):
     (d / "bad.pfm").write_bytes(b"Pf\n-4 99999999\n-1\n")
     (d / "depth_empty").mkdir()
     (d / "bad.toml").write_text("this is = = not toml")
+    (d / "unknown.toml").write_text("colour = 'red'\n")
+    (d / "badvalue.toml").write_text("resolution = 'many'\n")
     return d
 
 
@@ -113,12 +115,75 @@ CASES = [
         ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "--method", "bm", "--paths", "16", "-o", "{out}/d.pfm"],
         "--paths does not apply to method bm",
     ),
+    ("config_toml", ["carve", "{scene}", "--config", "{d}/bad.toml", "-o", "{out}/m.ply"], "invalid TOML"),
+    ("config_unknown", ["carve", "{scene}", "--config", "{d}/unknown.toml", "-o", "{out}/m.ply"], "unknown option"),
+    ("config_value", ["carve", "{scene}", "--config", "{d}/badvalue.toml", "-o", "{out}/m.ply"], "resolution"),
+    ("output_under_file", ["carve", "{scene}", "--resolution", "8", "-o", "{d}/a.png/m.ply"], "is a file"),
+    ("fuse_min_agree", ["fuse", "{scene}", "{d}/depth_empty", "--min-agree", "-1", "-o", "{out}/f.ply"], "min_agree"),
+    ("fuse_min_conf", ["fuse", "{scene}", "{d}/depth_empty", "--min-conf", "2", "-o", "{out}/f.ply"], "min_conf"),
+    (
+        "reconstruct_voxel_size_carving",
+        ["reconstruct", "{scene}", "--method", "voxel-coloring", "--voxel-size", "0.01", "-o", "{out}/r"],
+        "--voxel-size does not apply",
+    ),
+    (
+        "carve_measure_silhouette",
+        ["carve", "{scene}", "--measure", "std", "-o", "{out}/m.ply"],
+        "measure does not apply to silhouette",
+    ),
+    ("depth_window_even", ["depth", "{scene}", "--window", "4", "-o", "{out}/dd"], "window"),
+    (
+        "stereo_calib_missing",
+        ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "--calib", "{d}/nope.txt", "-o", "{out}/d.pfm"],
+        "cannot read calibration",
+    ),
+    (
+        "stereo_pair_with_calib",
+        ["stereo", "--pair", "{scene}", "0", "1", "--max-disp", "8", "--calib", "{d}/a.png", "-o", "{out}/d.pfm"],
+        "--pair takes the cameras",
+    ),
+    (
+        "stereo_same_outputs",
+        ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "-o", "{out}/d.pfm", "--points", "{out}/d.png"],
+        "same file as another output",
+    ),
     (
         "stereo_png_output",
         ["stereo", "{d}/a.png", "{d}/a.png", "--max-disp", "8", "-o", "{out}/d.png"],
         "name the disparity *.pfm",
     ),
 ]
+
+
+ENV_CASES = [
+    ("MVRECON_MEMORY_FRACTION", "abc", "MVRECON_MEMORY_FRACTION='abc': expected a number in (0, 1]"),
+    ("MVRECON_MEMORY_FRACTION", "1.5", "expected a number in (0, 1]"),
+    ("MVRECON_MEMORY_LIMIT", "lots", "MVRECON_MEMORY_LIMIT='lots': expected an integer"),
+    ("MVRECON_MAX_PIXELS", "-5", "MVRECON_MAX_PIXELS='-5'"),
+]
+
+
+@pytest.mark.parametrize("var,value,message", ENV_CASES, ids=[f"{c[0]}={c[1]}" for c in ENV_CASES])
+def test_malformed_environment_is_one_line(env, tmp_path, var, value, message):
+    r = subprocess.run(
+        [*CLI, "carve", str(env / "scene"), "--resolution", "8", "-o", str(tmp_path / "m.ply")],
+        capture_output=True,
+        text=True,
+        env={**os.environ, var: value},
+    )
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_memory_message_names_the_limit_it_applied(env, tmp_path):
+    r = subprocess.run(
+        [*CLI, "carve", str(env / "scene"), "--resolution", "2000", "-o", str(tmp_path / "m.ply")],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "MVRECON_MEMORY_LIMIT": str(1 << 20)},
+    )
+    assert r.returncode == 2 and "(MVRECON_MEMORY_LIMIT)" in r.stderr and "share" not in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("name,args,message", CASES, ids=[c[0] for c in CASES])

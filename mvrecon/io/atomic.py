@@ -16,8 +16,16 @@ from ..errors import InputError
 
 
 def refuse_existing(path: str | os.PathLike, overwrite: bool) -> Path:
-    """The one overwrite refusal: an existing ``path`` is replaced only with ``overwrite``."""
+    """The one overwrite refusal: an existing ``path`` is replaced only with ``overwrite``.
+
+    Also refuses a path below a regular file (``out.png/mesh.ply``), which no folder can be made for.
+    """
     path = Path(path)
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{path}: {parent} is a file, not a folder; choose another output path")
+            break
     if path.exists() and not overwrite:
         raise InputError(f"{path} exists; pass --overwrite (overwrite=True) to replace it")
     return path

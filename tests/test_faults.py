@@ -1,0 +1,189 @@
+"""Faults during a run: a disk that fills up at the N-th write, Ctrl-C and SIGKILL at several points.
+
+After each fault no final output exists half-written, no temporary file is left (except after
+SIGKILL, which no process can clean up after: those ``.part`` names are then ignored), and the
+same command succeeds afterwards without ``--overwrite``. Also: the same command at one and at
+two threads writes byte-identical meshes, depth maps and disparities.
+"""
+
+from __future__ import annotations
+
+import builtins
+import errno
+import io
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import scene_set_args
+from PIL import Image
+
+from mvrecon.cli import main
+
+CLI = [sys.executable, "-m", "mvrecon.cli"]
+SCENE = {"rig.views": 6, "rig.second_ring_views": 2, "rig.width": 64, "rig.height": 48, "object.mesh_spacing": 0.03}
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("faults")
+    r = subprocess.run([*CLI, "scene", "dimple-box", "-o", str(d / "scene"), "--quiet", *scene_set_args(SCENE)])
+    assert r.returncode == 0
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 256, (40, 64, 3), dtype=np.uint8)
+    Image.fromarray(left).save(d / "l.png")
+    Image.fromarray(np.roll(left, -4, axis=1)).save(d / "r.png")
+    (d / "calib.txt").write_text("cam0=[100 0 32; 0 100 20; 0 0 1]\ndoffs=0\nbaseline=50\n")
+    return d
+
+
+class _FullDisk:
+    """Makes the ``n``-th open for writing below ``under`` fail with ENOSPC (or another errno).
+
+    Only opens below ``under`` count: the outputs, not numba's cache or other libraries' files.
+    """
+
+    def __init__(self, n: int, under: Path, code: int = errno.ENOSPC) -> None:
+        self.n, self.under, self.code, self.count = n, str(under), code, 0
+        self.real_open, self.real_os_open = builtins.open, os.open
+
+    def _hit(self, name) -> None:
+        if not isinstance(name, str | os.PathLike) or not os.fspath(name).startswith(self.under):
+            return
+        self.count += 1
+        if self.count == self.n:
+            raise OSError(self.code, os.strerror(self.code), str(name))
+
+    def open(self, file, mode="r", *args, **kwargs):
+        if any(c in mode for c in "wax+"):
+            self._hit(file)
+        return self.real_open(file, mode, *args, **kwargs)
+
+    def os_open(self, path, flags, *args, **kwargs):
+        if flags & (os.O_WRONLY | os.O_RDWR | os.O_CREAT):
+            self._hit(path)
+        return self.real_os_open(path, flags, *args, **kwargs)
+
+
+def _commands(d: Path, out: Path) -> dict[str, list[str]]:
+    scene = str(d / "scene")
+    return {
+        "carve": ["carve", scene, "--resolution", "12", "-o", str(out / "m.obj"), "--voxels", str(out / "v.npz")],
+        "stereo": [
+            "stereo",
+            str(d / "l.png"),
+            str(d / "r.png"),
+            "--max-disp",
+            "8",
+            "--calib",
+            str(d / "calib.txt"),
+            "-o",
+            str(out / "d.pfm"),
+            "--depth",
+            str(out / "z.pfm"),
+            "--points",
+            str(out / "p.ply"),
+        ],
+        "depth": ["depth", scene, "--planes", "8", "-o", str(out / "depth")],
+        "reconstruct": ["reconstruct", scene, "--method", "silhouette", "--resolution", "12", "-o", str(out / "r")],
+    }
+
+
+@pytest.mark.parametrize("name", ["carve", "stereo", "depth", "reconstruct"])
+def test_full_disk_at_every_write_leaves_nothing_and_the_rerun_succeeds(data, tmp_path, monkeypatch, capsys, name):
+    out = tmp_path / "out"
+    argv = [*_commands(data, out)[name], "--quiet"]
+    for n in range(1, 60):
+        fault = _FullDisk(n, out)
+        with monkeypatch.context() as m:
+            m.setattr(builtins, "open", fault.open)
+            m.setattr(io, "open", fault.open)
+            m.setattr(os, "open", fault.os_open)
+            rc = main(argv)
+        err = capsys.readouterr().err
+        if fault.count < n:  # the command made fewer writes than n: it ran to the end unhurt
+            assert rc == 0, err
+            break
+        assert rc == 2, (n, err)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "No space left on device" in lines[0], (n, err)
+        left = sorted(p.name for p in out.rglob("*")) if out.exists() else []
+        assert left == [], f"write {n} failed, yet these remain: {left}"
+    else:
+        pytest.fail("the command never finished")
+    assert n > 2, "the command should write several files"
+    assert main(argv) == 2  # outputs now exist: refused without --overwrite
+    capsys.readouterr()
+
+
+def test_unwritable_output_folder_is_one_line(data, tmp_path, monkeypatch, capsys):
+    # root ignores permission bits, so the refusal is injected as the OS would raise it
+    fault = _FullDisk(1, tmp_path, errno.EACCES)
+    monkeypatch.setattr(os, "open", fault.os_open)
+    rc = main(["carve", str(data / "scene"), "--resolution", "12", "-o", str(tmp_path / "ro" / "m.ply"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "Permission denied" in err[0]
+
+
+def _signal_at(argv: list[str], sig: int, delay: float) -> tuple[int, str]:
+    p = subprocess.Popen([*CLI, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=300)
+    return p.returncode, err
+
+
+@pytest.mark.parametrize("delay", [0.2, 3.0, 6.0])
+def test_ctrl_c_at_any_time_exits_130_and_leaves_nothing(data, tmp_path, delay):
+    out = tmp_path / "rec"
+    argv = ["reconstruct", str(data / "scene"), "--planes", "32", "-o", str(out), "--quiet"]
+    rc, err = _signal_at(argv, signal.SIGINT, delay)
+    if rc == 0:  # finished before the signal: complete output
+        assert (out / "report.html").is_file()
+        return
+    assert rc == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_after_sigkill_the_same_command_succeeds_without_overwrite(data, tmp_path):
+    out = tmp_path / "rec"
+    argv = ["reconstruct", str(data / "scene"), "--planes", "32", "-o", str(out), "--quiet"]
+    rc, _ = _signal_at(argv, signal.SIGKILL, 5.0)
+    if rc == 0:
+        pytest.skip("the run finished within 5 s: nothing was killed")
+    assert rc == -signal.SIGKILL
+    assert not out.exists()  # no half-written output under the final name; stale .part names may remain
+    r = subprocess.run([*CLI, *argv], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (out / "mesh.ply").is_file() and (out / "run.json").is_file()
+
+
+def test_results_are_identical_at_one_and_two_threads(data, tmp_path):
+    """Meshes, depth maps and disparities do not depend on the thread count (report.html and run.json
+    differ: they hold timings and the thread count)."""
+    files = {}
+    for threads in ("1", "2"):
+        out = tmp_path / threads
+        for argv in _commands(data, out).values():
+            r = subprocess.run([*CLI, *argv, "--threads", threads, "--quiet"], capture_output=True, text=True)
+            assert r.returncode == 0, (argv, r.stderr)
+        r = subprocess.run(
+            [*CLI, "reconstruct", str(data / "scene"), "--planes", "16", "-o", str(out / "tsdf"), "--threads", threads],
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 0, r.stderr
+        files[threads] = {
+            p.relative_to(out): p.read_bytes()
+            for p in out.rglob("*")
+            if p.is_file() and p.suffix in (".ply", ".glb", ".obj", ".pfm", ".npz")
+        }
+    assert len(files["1"]) >= 10 and files["1"].keys() == files["2"].keys()
+    differ = [str(k) for k in files["1"] if files["1"][k] != files["2"][k]]
+    assert not differ, f"outputs differ between 1 and 2 threads: {differ}"
