@@ -170,6 +170,10 @@ class TSDFVolume:
         Cap on a voxel's accumulated weight (lets later frames still move the surface).
     max_blocks : int, optional
         Cap on allocated blocks (default: what the memory guard allows).
+    pad : float, optional
+        Margin added around ``bbox`` on every side (scene units); default the truncation plus one
+        voxel, so that a surface lying on the box's faces still has voxels on both sides of it and
+        is extracted (tight boxes from README files put object faces exactly there).
 
     Examples
     --------
@@ -190,6 +194,7 @@ class TSDFVolume:
         *,
         max_weight: float = 1e4,
         max_blocks: int | None = None,
+        pad: float | None = None,
     ) -> None:
         from ..dataset import as_bbox
 
@@ -200,9 +205,13 @@ class TSDFVolume:
         self.truncation = 4 * self.voxel_size if truncation is None else float(truncation)
         if not self.truncation > 0:
             raise InputError(f"truncation must be positive (got {truncation})")
-        self.origin = lo
+        self.pad = self.truncation + self.voxel_size if pad is None else float(pad)
+        if not self.pad >= 0:
+            raise InputError(f"pad must be a non-negative number of scene units (got {pad!r})")
+        self.bbox = (lo, hi)
+        self.origin = lo - self.pad
         self.block_len = BLOCK * self.voxel_size
-        self.nb = np.maximum(np.ceil((hi - lo) / self.block_len).astype(np.int64), 1)
+        self.nb = np.maximum(np.ceil((hi - lo + 2 * self.pad) / self.block_len).astype(np.int64), 1)
         check_memory(
             array_bytes(tuple(self.nb), np.int32),
             f"TSDF block index {tuple(self.nb)}",
@@ -317,36 +326,38 @@ class TSDFVolume:
         )
         self.frames += 1
 
-    def extract_mesh(self, *, min_weight: float = 0.0, min_component: float = 0.0) -> trimesh.Trimesh:
+    def extract_mesh(
+        self, *, min_weight: float = 0.0, min_component: float = 0.0, keep_share: float = 0.0
+    ) -> trimesh.Trimesh:
         """The zero level set by marching cubes over the allocated blocks, with vertex colours.
+
+        The blocks are scattered into one dense grid over their bounding range (numba), meshed by one
+        scikit-image marching cubes call; triangles of cubes with an unobserved corner are dropped,
+        and components are labelled on the vertex graph (scipy), not by splitting meshes.
 
         Parameters
         ----------
         min_weight : float
             Voxels with less accumulated weight are treated as unobserved.
         min_component : float
-            Drop connected components with fewer than this share of the faces (clean-up of floaters).
+            Drop connected components with fewer than this share of all faces (clean-up of floaters).
+        keep_share : float
+            Also drop components with fewer than this share of the largest component's faces.
         """
         from skimage.measure import marching_cubes
+
+        from .meshing import keep_components
 
         if self.n_blocks == 0:
             raise InputError("TSDF volume is empty: no depth was integrated inside the box")
         order = self.order[: self.n_blocks]
         lo_b = order.min(axis=0)
         hi_b = order.max(axis=0) + 1
-        shape = tuple((hi_b - lo_b) * BLOCK)
+        shape = tuple(int(s) for s in (hi_b - lo_b) * BLOCK)
         check_memory(array_bytes(shape, np.float32) * 3, f"TSDF extraction grid {shape}", "use a larger voxel size")
         D = np.ones(shape, np.float32)
-        Wt = np.zeros(shape, np.float32)
-        for b, (i, j, k) in enumerate(order - lo_b):
-            sl = (
-                slice(i * BLOCK, (i + 1) * BLOCK),
-                slice(j * BLOCK, (j + 1) * BLOCK),
-                slice(k * BLOCK, (k + 1) * BLOCK),
-            )
-            D[sl] = self.tsdf[b]
-            Wt[sl] = self.weight[b]
-        observed = Wt > min_weight
+        observed = np.zeros(shape, np.bool_)
+        _scatter(self.tsdf, self.weight, order - lo_b, float(min_weight), D, observed)
         if not (observed & (D < 0)).any() or not (observed & (D > 0)).any():
             raise InputError("TSDF volume holds no surface (no zero crossing among observed voxels)")
         # Exact zeros make degenerate triangles: nudge them to the front side.
@@ -354,32 +365,74 @@ class TSDFVolume:
         verts, faces, _, _ = marching_cubes(D, 0.0, gradient_direction="descent", allow_degenerate=False)
         # Keep triangles of cubes whose eight corners were all observed: unobserved voxels
         # (behind the truncation band, or never seen) would make false crossings.
-        o = observed
-        cube_ok = (
-            o[:-1, :-1, :-1]
-            & o[1:, :-1, :-1]
-            & o[:-1, 1:, :-1]
-            & o[:-1, :-1, 1:]
-            & o[1:, 1:, :-1]
-            & o[1:, :-1, 1:]
-            & o[:-1, 1:, 1:]
-            & o[1:, 1:, 1:]
-        )
-        cube = np.floor(verts[faces].mean(axis=1)).astype(np.int64)
-        cube = np.minimum(np.maximum(cube, 0), np.array(cube_ok.shape) - 1)
-        faces = faces[cube_ok[cube[:, 0], cube[:, 1], cube[:, 2]]]
+        faces = faces[_faces_observed(verts, faces, observed)]
+        keep = np.unique(faces)
+        remap = np.full(len(verts), -1, np.int64)
+        remap[keep] = np.arange(len(keep))
+        verts, faces = verts[keep], remap[faces]
         origin = self.origin + (lo_b * BLOCK + 0.5) * self.voxel_size
         mesh = trimesh.Trimesh(verts * self.voxel_size + origin, faces, process=False)
-        keep = np.unique(faces)
-        verts = verts[keep] if len(keep) else verts[:0]
-        mesh.remove_unreferenced_vertices()
-        # Colours: trilinear-free nearest voxel lookup.
         if self.frames and self.color.any():
-            C = np.zeros((*shape, 3), np.float32)
-            for b, (i, j, k) in enumerate(order - lo_b):
-                C[i * BLOCK : (i + 1) * BLOCK, j * BLOCK : (j + 1) * BLOCK, k * BLOCK : (k + 1) * BLOCK] = self.color[b]
-            idx = np.clip(np.round(verts).astype(np.int64), 0, np.array(shape) - 1)
-            rgb = np.clip(C[idx[:, 0], idx[:, 1], idx[:, 2]] * 255, 0, 255).astype(np.uint8)
+            rgb = np.zeros((len(verts), 3), np.float32)
+            _vertex_colors(verts, lo_b, self.block_ids, self.color, rgb)
+            rgb = np.clip(rgb * 255, 0, 255).astype(np.uint8)
             mesh.visual.vertex_colors = np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
-        min_faces = int(min_component * len(mesh.faces))
-        return clean_mesh(mesh, min_faces)
+        mesh = clean_mesh(mesh, 0)
+        return keep_components(mesh, min_share=min_component, share_of_largest=keep_share)
+
+
+@njit(cache=True, parallel=True)
+def _scatter(tsdf, weight, order, min_weight, D, observed):
+    """Copy the blocks' distances and observed flags into the dense grid (block ``b`` at ``order[b] * 8``)."""
+    for b in prange(order.shape[0]):
+        i0, j0, k0 = order[b, 0] * BLOCK, order[b, 1] * BLOCK, order[b, 2] * BLOCK
+        for i in range(BLOCK):
+            for j in range(BLOCK):
+                for k in range(BLOCK):
+                    D[i0 + i, j0 + j, k0 + k] = tsdf[b, i, j, k]
+                    observed[i0 + i, j0 + j, k0 + k] = weight[b, i, j, k] > min_weight
+
+
+@njit(cache=True, parallel=True)
+def _faces_mask(verts, faces, observed, out):
+    nx, ny, nz = observed.shape
+    for f in prange(faces.shape[0]):
+        c = np.zeros(3, np.int64)
+        for a in range(3):
+            m = (verts[faces[f, 0], a] + verts[faces[f, 1], a] + verts[faces[f, 2], a]) / 3.0
+            c[a] = int(np.floor(m))
+        i = min(max(c[0], 0), nx - 2)
+        j = min(max(c[1], 0), ny - 2)
+        k = min(max(c[2], 0), nz - 2)
+        ok = True
+        for di in range(2):
+            for dj in range(2):
+                for dk in range(2):
+                    ok = ok and observed[i + di, j + dj, k + dk]
+        out[f] = ok
+
+
+def _faces_observed(verts: np.ndarray, faces: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """bool per face: the marching cube holding the face's centroid has eight observed corners."""
+    out = np.zeros(len(faces), np.bool_)
+    if len(faces):
+        _faces_mask(verts.astype(np.float64), faces.astype(np.int64), observed, out)
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _vertex_colors(verts, lo_b, block_ids, color, out):
+    """Colour of the voxel nearest each vertex (grid-index coordinates relative to block ``lo_b``)."""
+    nx, ny, nz = block_ids.shape
+    for v in prange(verts.shape[0]):
+        gi = int(np.floor(verts[v, 0] + 0.5)) + lo_b[0] * BLOCK
+        gj = int(np.floor(verts[v, 1] + 0.5)) + lo_b[1] * BLOCK
+        gk = int(np.floor(verts[v, 2] + 0.5)) + lo_b[2] * BLOCK
+        bi, bj, bk = gi // BLOCK, gj // BLOCK, gk // BLOCK
+        if bi < 0 or bj < 0 or bk < 0 or bi >= nx or bj >= ny or bk >= nz:
+            continue
+        b = block_ids[bi, bj, bk]
+        if b < 0:
+            continue
+        for c in range(3):
+            out[v, c] = color[b, gi - bi * BLOCK, gj - bj * BLOCK, gk - bk * BLOCK, c]

@@ -1,0 +1,329 @@
+"""Fusion of computed depth that survives real data: multi-view agreement, weighted TSDF or
+screened Poisson, component selection and the visual-hull limit.
+
+The rules (defaults in :class:`ConsistentFuseOptions`):
+
+- **agreement**: a depth survives when at least ``min_agree`` other views see the same surface: the
+  point, projected into the other view, lands on a pixel whose own point projects back within
+  ``max_reproj`` pixels of where it started (forward-backward reprojection error) and at a depth
+  within ``rel_depth`` of it (defaults 2 views, 1 pixel, 1 %);
+- **weights**: a surviving depth enters the TSDF with weight ``confidence * cos(angle)`` between its
+  normal and the viewing ray (at least ``min_weight_cos``), so grazing and doubtful samples count less;
+- **masks**: with reliable masks, depths outside the view's mask are dropped, and mesh faces that project
+  outside any reliable mask (more than ``hull_tolerance`` pixels from it) are removed: nothing survives
+  outside the visual hull;
+- **components**: components with fewer than ``keep_share`` of the largest component's faces (or
+  ``min_component`` of all faces) are dropped (:func:`mvrecon.fusion.meshing.keep_components`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from numba import njit, prange
+from scipy.ndimage import binary_dilation
+from tqdm import tqdm
+
+from ..bounds import ensure_bbox
+from ..camera import Camera
+from ..dataset import Dataset
+from ..errors import InputError
+from ..kernels.checks import check_choice, check_positive_int, check_range
+from ..mvs.depthmaps import DepthResult
+from .meshing import keep_components, poisson_mesh
+from .tsdf import TSDFVolume
+
+__all__ = ["MESHERS", "ConsistentFuseOptions", "agreement_count", "fuse_consistent", "hull_trim"]
+
+MESHERS = ("tsdf", "poisson")
+
+
+@dataclass(kw_only=True)
+class ConsistentFuseOptions:
+    """Options of :func:`fuse_consistent` (see the module docstring for the rules).
+
+    Attributes
+    ----------
+    mesher : {"tsdf", "poisson"}
+        TSDF fusion + marching cubes, or screened Poisson on the surviving oriented points ("tsdf").
+    voxel_size : float, optional
+        TSDF voxel / Poisson point spacing in scene units (default 1/256 of the box's longest side).
+    truncation : float, optional
+        TSDF truncation (default 4 voxels).
+    min_conf : float
+        Depths with lower confidence are dropped first (0.2).
+    min_agree : int
+        Other views that must agree (2).
+    max_reproj : float
+        Forward-backward reprojection error allowed, in pixels (1.0).
+    rel_depth : float
+        Relative depth difference allowed (0.01).
+    min_weight_cos : float
+        Floor of the cosine term of the TSDF weight (0.1).
+    hull_tolerance : float
+        Pixels a face may project outside a reliable mask before it is removed (2; negative: no trim).
+    keep_share : float
+        Components with fewer than this share of the largest one's faces are dropped (0.1).
+    min_component : float
+        Components with fewer than this share of all faces are dropped (0.0).
+    poisson_depth : int
+        Octree depth of the Poisson solver (9).
+    density_quantile : float
+        Poisson low-density trimming quantile (0.05).
+    """
+
+    mesher: str = "tsdf"
+    voxel_size: float | None = None
+    truncation: float | None = None
+    min_conf: float = 0.2
+    min_agree: int = 2
+    max_reproj: float = 1.0
+    rel_depth: float = 0.01
+    min_weight_cos: float = 0.1
+    hull_tolerance: float = 2.0
+    keep_share: float = 0.1
+    min_component: float = 0.0
+    poisson_depth: int = 9
+    density_quantile: float = 0.05
+
+    def __post_init__(self) -> None:
+        check_choice("mesher", self.mesher, MESHERS)
+        for name in ("voxel_size", "truncation"):
+            v = getattr(self, name)
+            if v is not None:
+                check_range(name, v, 0, None, open_lo=True)
+        check_range("min_conf", self.min_conf, 0, 1)
+        check_positive_int("min_agree", self.min_agree, 0)
+        check_range("max_reproj", self.max_reproj, 0, None, open_lo=True)
+        check_range("rel_depth", self.rel_depth, 0, None, open_lo=True)
+        check_range("min_weight_cos", self.min_weight_cos, 0, 1)
+        check_range("hull_tolerance", self.hull_tolerance, None, None)
+        check_range("keep_share", self.keep_share, 0, 1)
+        check_range("min_component", self.min_component, 0, 1)
+        check_positive_int("poisson_depth", self.poisson_depth, 4)
+        check_range("density_quantile", self.density_quantile, 0, 0.99)
+
+
+@njit(cache=True, parallel=True)
+def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_reproj, rel_depth, out):
+    """Per pixel, the neighbours whose depth maps agree (forward-backward reprojection and relative depth)."""
+    H, W = depth.shape
+    N = Kn.shape[0]
+    for y in prange(H):
+        for x in range(W):
+            d = depth[y, x]
+            out[y, x] = 0
+            if not (d > 0):
+                continue
+            # world point of this pixel
+            c0 = (Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]) * d - t[0]
+            c1 = (Kinv[1, 1] * y + Kinv[1, 2]) * d - t[1]
+            c2 = d - t[2]
+            X = np.empty(3)
+            for i in range(3):
+                X[i] = R[0, i] * c0 + R[1, i] * c1 + R[2, i] * c2
+            n_ok = 0
+            for n in range(N):
+                q = np.empty(3)
+                for i in range(3):
+                    q[i] = Rn[n, i, 0] * X[0] + Rn[n, i, 1] * X[1] + Rn[n, i, 2] * X[2] + tn[n, i]
+                if q[2] <= 0:
+                    continue
+                u = (Kn[n, 0, 0] * q[0] + Kn[n, 0, 1] * q[1]) / q[2] + Kn[n, 0, 2]
+                v = Kn[n, 1, 1] * q[1] / q[2] + Kn[n, 1, 2]
+                ui = int(np.floor(u + 0.5))
+                vi = int(np.floor(v + 0.5))
+                if ui < 0 or vi < 0 or ui >= nbr_wh[n, 0] or vi >= nbr_wh[n, 1]:
+                    continue
+                dn = nbr_depths[n, vi, ui]
+                if not (dn > 0):
+                    continue
+                # the neighbour's own point at that pixel, back into this view
+                e0 = (Knv[n, 0, 0] * ui + Knv[n, 0, 1] * vi + Knv[n, 0, 2]) * dn - tn[n, 0]
+                e1 = (Knv[n, 1, 1] * vi + Knv[n, 1, 2]) * dn - tn[n, 1]
+                e2 = dn - tn[n, 2]
+                Y = np.empty(3)
+                for i in range(3):
+                    Y[i] = Rn[n, 0, i] * e0 + Rn[n, 1, i] * e1 + Rn[n, 2, i] * e2
+                z = R[2, 0] * Y[0] + R[2, 1] * Y[1] + R[2, 2] * Y[2] + t[2]
+                if z <= 0:
+                    continue
+                a0 = R[0, 0] * Y[0] + R[0, 1] * Y[1] + R[0, 2] * Y[2] + t[0]
+                a1 = R[1, 0] * Y[0] + R[1, 1] * Y[1] + R[1, 2] * Y[2] + t[1]
+                bu = (K[0, 0] * a0 + K[0, 1] * a1) / z + K[0, 2]
+                bv = K[1, 1] * a1 / z + K[1, 2]
+                if (bu - x) ** 2 + (bv - y) ** 2 <= max_reproj**2 and abs(z - d) <= rel_depth * d:
+                    n_ok += 1
+            out[y, x] = n_ok
+
+
+def agreement_count(
+    depth: np.ndarray,
+    camera: Camera,
+    neighbors: list[tuple[np.ndarray, Camera]],
+    max_reproj: float = 1.0,
+    rel_depth: float = 0.01,
+) -> np.ndarray:
+    """Per pixel, how many neighbour depth maps agree with this one (int32 (H, W)).
+
+    A neighbour agrees when the pixel's point, projected into it, lands on a pixel whose point comes
+    back within ``max_reproj`` pixels and ``rel_depth`` (relative) of the original depth.
+    """
+    out = np.zeros(depth.shape, np.int32)
+    if not neighbors:
+        return out
+    H = max(c.height for _, c in neighbors)
+    W = max(c.width for _, c in neighbors)
+    nd = np.zeros((len(neighbors), H, W), np.float32)
+    wh = np.zeros((len(neighbors), 2), np.int64)
+    for i, (d, c) in enumerate(neighbors):
+        nd[i, : c.height, : c.width] = d
+        wh[i] = (c.width, c.height)
+    cams = [c for _, c in neighbors]
+    _agreement(
+        np.ascontiguousarray(depth, np.float32),
+        np.linalg.inv(camera.K),
+        camera.R,
+        camera.t,
+        camera.K,
+        np.stack([c.K for c in cams]),
+        np.stack([c.R for c in cams]),
+        np.stack([c.t for c in cams]),
+        np.stack([np.linalg.inv(c.K) for c in cams]),
+        nd,
+        wh,
+        float(max_reproj),
+        float(rel_depth),
+        out,
+    )
+    return out
+
+
+def consistent_depths(ds: Dataset, res: DepthResult, o: ConsistentFuseOptions) -> list[np.ndarray]:
+    """The depth maps after the confidence, mask and agreement rules (0 where dropped)."""
+    first = []
+    for i, v in enumerate(ds.views):
+        d = np.where(res.confs[i] >= o.min_conf, res.depths[i], 0).astype(np.float32)
+        if v.mask is not None and v.mask_reliable:
+            d[~v.mask] = 0
+        first.append(d)
+    out = []
+    for i, v in enumerate(ds.views):
+        nb = [(res.depths[j], ds.views[j].camera) for j in res.neighbors[i] if j != i]
+        d = first[i].copy()
+        if nb and o.min_agree > 0:
+            cnt = agreement_count(d, v.camera, nb, o.max_reproj, o.rel_depth)
+            d[cnt < min(o.min_agree, len(nb))] = 0
+        out.append(d)
+    return out
+
+
+def hull_trim(mesh: trimesh.Trimesh, ds: Dataset, tolerance: float = 2.0) -> trimesh.Trimesh:
+    """Remove faces whose centroid projects outside a reliable mask (dilated by ``tolerance`` pixels)
+    in any view that sees it inside the image: the mesh is kept within the visual hull."""
+    views = [v for v in ds.views if v.mask is not None and v.mask_reliable]
+    if tolerance < 0 or not views or len(mesh.faces) == 0:
+        return mesh
+    cent = mesh.triangles_center
+    keep = np.ones(len(cent), bool)
+    r = int(np.ceil(tolerance))
+    for v in views:
+        m = binary_dilation(v.mask, iterations=r) if r > 0 else v.mask
+        uv, z = v.camera.project(cent)
+        ok = np.isfinite(uv).all(axis=1) & (z > 0)
+        ui = np.floor(np.nan_to_num(uv[:, 0], nan=-1) + 0.5).astype(np.int64)
+        vi = np.floor(np.nan_to_num(uv[:, 1], nan=-1) + 0.5).astype(np.int64)
+        ok &= (ui >= 0) & (vi >= 0) & (ui < v.camera.width) & (vi < v.camera.height)
+        out = np.zeros(len(cent), bool)
+        out[ok] = ~m[vi[ok], ui[ok]]
+        keep &= ~out
+    if not keep.all():
+        mesh.update_faces(keep)
+        mesh.remove_unreferenced_vertices()
+    return mesh
+
+
+def _weights(ds: Dataset, res: DepthResult, o: ConsistentFuseOptions) -> list[np.ndarray]:
+    """TSDF weight per pixel: confidence times the cosine between the normal and the viewing ray."""
+    normals = getattr(res, "normals", None) or [None] * len(ds)
+    out = []
+    for v, c, n in zip(ds.views, res.confs, normals, strict=True):
+        w = np.asarray(c, np.float32).copy()
+        if n is not None:
+            ray = v.camera.rays(normalize=True)[1].reshape(v.camera.height, v.camera.width, 3) @ v.camera.R.T
+            cos = -(n * ray).sum(axis=2)
+            w *= np.clip(cos, o.min_weight_cos, 1.0)
+        out.append(np.maximum(w, 1e-3).astype(np.float32))
+    return out
+
+
+def oriented_points(ds: Dataset, depths: list[np.ndarray], normals: list[np.ndarray], stride: int = 1):
+    """World points, world normals (outward, from the camera-frame normal maps) and colours of the
+    surviving depths, every ``stride`` pixels."""
+    P, N, C = [], [], []
+    for v, d, n in zip(ds.views, depths, normals, strict=True):
+        sub = np.zeros_like(d, bool)
+        sub[::stride, ::stride] = True
+        yy, xx = np.nonzero((d > 0) & sub)
+        if len(yy) == 0:
+            continue
+        P.append(v.camera.unproject(np.column_stack([xx, yy]), d[yy, xx]))
+        N.append(n[yy, xx].astype(np.float64) @ v.camera.R)
+        C.append(v.image[yy, xx, :3])
+    if not P:
+        raise InputError("no depth survived the consistency rules: nothing to mesh")
+    return np.concatenate(P), np.concatenate(N), np.concatenate(C)
+
+
+def fuse_consistent(
+    ds: Dataset, res: DepthResult, options: ConsistentFuseOptions | None = None, *, progress: bool = True
+) -> tuple[trimesh.Trimesh, dict]:
+    """Mesh from computed depth maps (PatchMatch's, or any :class:`~mvrecon.mvs.depthmaps.DepthResult`)
+    under the rules of the module docstring.
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh
+    info : dict
+        Mesher, voxel size, surviving share of the depths, and the seconds of each stage
+        (``time_filter_s``, ``time_integrate_s``, ``time_extract_s``).
+    """
+    o = options or ConsistentFuseOptions()
+    box = ensure_bbox(ds)
+    if box is None:
+        raise InputError("no bounding box for fusion: give --bbox")
+    vs = o.voxel_size or float(np.max(box[1] - box[0])) / 256
+    t = time.perf_counter()
+    depths = consistent_depths(ds, res, o)
+    total = sum(int((d > 0).sum()) for d in res.depths)
+    kept = sum(int((d > 0).sum()) for d in depths)
+    info = dict(mesher=o.mesher, voxel_size=vs, kept_share=kept / max(total, 1), time_filter_s=time.perf_counter() - t)
+    t = time.perf_counter()
+    if o.mesher == "poisson":
+        normals = getattr(res, "normals", None)
+        if not normals:
+            raise InputError("--mesher poisson needs normal maps (use --method patchmatch)")
+        pts, nrm, col = oriented_points(ds, depths, normals)
+        info["points"] = len(pts)
+        info["time_integrate_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        mesh = poisson_mesh(
+            pts, nrm, depth=o.poisson_depth, density_quantile=o.density_quantile, colors=col, bbox=box, spacing=vs
+        )
+    else:
+        vol = TSDFVolume(box, vs, o.truncation)
+        weights = _weights(ds, res, o)
+        for v, d, w in tqdm(
+            list(zip(ds.views, depths, weights, strict=True)), desc="TSDF", unit="view", disable=not progress
+        ):
+            vol.integrate(d, v.camera, v.image, weight=w)
+        info.update(truncation=vol.truncation, blocks=vol.n_blocks, time_integrate_s=time.perf_counter() - t)
+        t = time.perf_counter()
+        mesh = vol.extract_mesh()
+    mesh = hull_trim(mesh, ds, o.hull_tolerance)
+    mesh = keep_components(mesh, min_share=o.min_component, share_of_largest=o.keep_share)
+    info["time_extract_s"] = time.perf_counter() - t
+    return mesh, info

@@ -1,0 +1,450 @@
+"""PatchMatch multi-view stereo on the CPU: per-pixel slanted planes, checkerboard propagation,
+random refinement, per-pixel view selection and a geometric-consistency pass.
+
+:func:`patchmatch` computes the depth, normal and confidence of one view against its source
+views (photometric pass); :func:`patchmatch_all` runs it for every view, then repeats the
+propagation and refinement with COLMAP's geometric term (the forward-backward reprojection error
+through each source's depth map, capped and weighted, added to that source's cost), which pulls
+the views' depths onto one surface and pushes lone outliers away. The kernels are in
+:mod:`mvrecon.mvs.pm_kernels`.
+
+References
+----------
+M. Bleyer, C. Rhemann, C. Rother, "PatchMatch Stereo - Stereo Matching with Slanted Support Windows",
+BMVC 2011. S. Galliani, K. Lasinger, K. Schindler, "Massively Parallel Multiview Stereopsis by Surface
+Normal Diffusion" (Gipuma), ICCV 2015. J. L. Schönberger, E. Zheng, M. Pollefeys, J.-M. Frahm,
+"Pixelwise View Selection for Unstructured Multi-View Stereo", ECCV 2016.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import NamedTuple
+
+import numpy as np
+from tqdm import tqdm
+
+from ..camera import Camera
+from ..dataset import Dataset
+from ..errors import InputError
+from ..kernels.checks import check_odd_window, check_positive_int, check_range
+from ..memory import check_memory
+from . import pm_kernels as K
+from .depthmaps import DepthResult
+from .neighbors import depth_bounds, select_neighbors
+
+__all__ = ["PatchMatchOptions", "PatchMatchResult", "patchmatch", "patchmatch_all"]
+
+
+@dataclass(kw_only=True)
+class PatchMatchOptions:
+    """Options of :func:`patchmatch` and :func:`patchmatch_all` (validated on construction).
+
+    Attributes
+    ----------
+    neighbors : int
+        Source views per reference view, chosen by :func:`~mvrecon.mvs.neighbors.select_neighbors` (4).
+    max_angle : float
+        Widest angle (degrees, towards the box centre) between a reference and a source view (50: the
+        slanted windows match wider baselines than the sweep's 45, and a 16-view ring then has 4 sources).
+    k_best : int
+        Per-pixel view selection: the cost is the mean of the ``k_best`` lowest source costs (2).
+    window : int
+        Matching window side in pixels, odd (11, Gipuma's), at the working resolution.
+    window_step : int
+        Window sampled every ``window_step`` pixels (2: 36 of the 121 samples, as Gipuma).
+    sigma_color : float
+        Bilateral weight's intensity scale (0.1, images in [0, 1]).
+    sigma_space : float, optional
+        Bilateral weight's spatial scale in pixels (default half the window).
+    iterations : int
+        Red-black propagation + refinement iterations of the photometric pass (3).
+    geom_iterations : int
+        Iterations of the geometric-consistency pass in :func:`patchmatch_all` (2; 0 = none).
+    geom_weight : float
+        Weight of the reprojection error in a source's cost (0.3, COLMAP's).
+    max_reproj_error : float
+        Cap on the reprojection error term, in working-resolution pixels (3, COLMAP's).
+    scale : float
+        Working resolution relative to the images (0.5); depth is brought back to full size by
+        intersecting each pixel's ray with the plane of the nearest working pixel.
+    use_mask : bool
+        Skip pixels outside reliable masks (True).
+    hull_range : bool
+        Search each pixel only between the near and far depth of the visual hull of the reliable
+        masks (True when such masks exist); else the box's range.
+    fronto_parallel : bool
+        Keep every normal facing the camera straight on (a fronto-parallel baseline; False).
+    seed : int
+        Seed of every random draw (results are identical for a seed, whatever the thread count).
+    """
+
+    neighbors: int = 4
+    max_angle: float = 50.0
+    k_best: int = 2
+    window: int = 11
+    window_step: int = 2
+    sigma_color: float = 0.1
+    sigma_space: float | None = None
+    iterations: int = 3
+    geom_iterations: int = 2
+    geom_weight: float = 0.3
+    max_reproj_error: float = 3.0
+    scale: float = 0.5
+    use_mask: bool = True
+    hull_range: bool = True
+    fronto_parallel: bool = False
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_positive_int("neighbors", self.neighbors)
+        check_range("max_angle", self.max_angle, 0, 90, open_lo=True)
+        check_positive_int("k_best", self.k_best)
+        check_odd_window("window", self.window, 31)
+        check_positive_int("window_step", self.window_step)
+        if self.window_step > self.window // 2 + 1 and self.window > 1:
+            raise InputError(f"window_step must be at most half the window + 1 (got {self.window_step!r})")
+        check_range("sigma_color", self.sigma_color, 0, None, open_lo=True)
+        if self.sigma_space is not None:
+            check_range("sigma_space", self.sigma_space, 0, None, open_lo=True)
+        check_positive_int("iterations", self.iterations)
+        check_positive_int("geom_iterations", self.geom_iterations, 0)
+        check_range("geom_weight", self.geom_weight, 0, None)
+        check_range("max_reproj_error", self.max_reproj_error, 0, None, open_lo=True)
+        check_range("scale", self.scale, 0, 1, open_lo=True)
+        check_positive_int("seed", self.seed, 0)
+        for name in ("use_mask", "hull_range", "fronto_parallel"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"{name} must be true or false (got {getattr(self, name)!r})")
+
+
+def _options(options: PatchMatchOptions | None, kw: dict) -> PatchMatchOptions:
+    names = {f.name for f in fields(PatchMatchOptions)}
+    bad = sorted(set(kw) - names)
+    if bad:
+        raise InputError(f"unknown PatchMatch option {bad[0]!r}; choose among {', '.join(sorted(names))}")
+    return replace(options, **kw) if options is not None else PatchMatchOptions(**kw)
+
+
+@dataclass
+class PatchMatchResult(DepthResult):
+    """:class:`~mvrecon.mvs.depthmaps.DepthResult` with each view's normal map ((H, W, 3), reference
+    camera coordinates) and the mean cost after each iteration (for diagnostics)."""
+
+    normals: list[np.ndarray] = field(default_factory=list)
+    cost_history: list[list[float]] = field(default_factory=list)
+
+
+class _View(NamedTuple):
+    """A view at the working resolution: grey image, camera, pixels to solve, depth range per pixel."""
+
+    gray: np.ndarray
+    camera: Camera
+    active: np.ndarray
+    near: np.ndarray
+    far: np.ndarray
+
+
+class _State(NamedTuple):
+    depth: np.ndarray
+    normal: np.ndarray
+    cost: np.ndarray
+
+
+def _gray(img: np.ndarray) -> np.ndarray:
+    img = np.asarray(img, np.float32)
+    return img if img.ndim == 2 else (img[..., :3] @ np.array([0.299, 0.587, 0.114], np.float32))
+
+
+def _resize(a: np.ndarray, shape: tuple[int, int], order: int) -> np.ndarray:
+    from skimage.transform import resize
+
+    if a.shape[:2] == shape:
+        return a
+    return resize(a, shape, order=order, anti_aliasing=order > 0, preserve_range=True)
+
+
+def hull_mesh(ds: Dataset, resolution: int = 96):
+    """Visual hull mesh of the reliable masks (None when fewer than three views have them)."""
+    from ..carving import visual_hull
+
+    if len(ds.silhouette_views()) < 3 or ds.bbox is None:
+        return None
+    return visual_hull(ds, resolution=resolution).to_mesh()
+
+
+def hull_range(mesh, cam: Camera, far_box: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Near and far depth (H, W) of a closed mesh along each pixel's ray (0 where the ray misses it),
+    widened by ``margin`` scene units: the first hit from the camera, and the first hit of the ray cast
+    back from beyond the box."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
+    )
+    o, d = cam.rays()
+    t_near = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32)))["t_hit"].numpy()
+    back = o + d * far_box
+    t_back = scene.cast_rays(o3d.core.Tensor(np.concatenate([back, -d], 1).astype(np.float32)))["t_hit"].numpy()
+    hit = np.isfinite(t_near) & np.isfinite(t_back)
+    near = np.where(hit, np.maximum(t_near - margin, 1e-6), 0).reshape(cam.height, cam.width)
+    far = np.where(hit, far_box - t_back + margin, 0).reshape(cam.height, cam.width)
+    return near.astype(np.float32), far.astype(np.float32)
+
+
+def _prepare(ds: Dataset, ref: int, o: PatchMatchOptions, hull=None) -> _View:
+    v = ds.views[ref]
+    cam = v.camera.scaled(o.scale) if o.scale != 1 else v.camera
+    shape = (cam.height, cam.width)
+    gray = np.ascontiguousarray(_resize(_gray(v.image), shape, 1), np.float32)
+    active = np.ones(shape, bool)
+    if o.use_mask and v.mask is not None and v.mask_reliable:
+        active = _resize(v.mask.astype(np.float32), shape, 0) > 0.5
+    near, far = depth_bounds(ds, ref)
+    near_map, far_map = np.full(shape, near, np.float32), np.full(shape, far, np.float32)
+    if hull is not None:
+        # two hull voxels of slack: the hull's surface is sampled at its voxel size
+        margin = 2 * float(np.max(ds.bbox[1] - ds.bbox[0])) / 96
+        hn, hf = hull_range(hull, cam, far, margin)
+        active &= hf > 0
+        near_map = np.where(hf > 0, np.maximum(hn, near), near).astype(np.float32)
+        far_map = np.where(hf > 0, np.minimum(hf, far), far).astype(np.float32)
+    return _View(gray, cam, active, near_map, far_map)
+
+
+def _offsets(o: PatchMatchOptions) -> np.ndarray:
+    r = o.window // 2
+    steps = np.arange(-r, r + 1, o.window_step)
+    return np.array([(dx, dy) for dy in steps for dx in steps], np.int64)
+
+
+def _relative(ref: Camera, src: Camera) -> tuple[np.ndarray, np.ndarray]:
+    R = src.R @ ref.R.T
+    return R, src.t - R @ ref.t
+
+
+def _memory(ref: _View, srcs: list[_View], m: int) -> int:
+    h, w = ref.gray.shape
+    return h * w * (4 * m + 4 * 3 + 4 * 3 + 4 * 6) + sum(s.gray.nbytes * 2 for s in srcs)
+
+
+class _Problem(NamedTuple):
+    """Kernel arguments of one reference view (everything but the planes)."""
+
+    ref: np.ndarray
+    stats: np.ndarray
+    weights: np.ndarray
+    offsets: np.ndarray
+    srcs: np.ndarray
+    swh: np.ndarray
+    Ks: np.ndarray
+    Rs: np.ndarray
+    ts: np.ndarray
+    As: np.ndarray
+    bs: np.ndarray
+    Kinv: np.ndarray
+
+
+def _problem(ref: _View, srcs: list[_View], o: PatchMatchOptions) -> _Problem:
+    offsets = _offsets(o)
+    check_memory(_memory(ref, srcs, len(offsets)), "PatchMatch work arrays", "use a smaller scale or window")
+    h, w = ref.gray.shape
+    weights = np.zeros((h, w, len(offsets)), np.float32)
+    stats = np.zeros((h, w, 3), np.float64)
+    sigma_space = o.sigma_space if o.sigma_space is not None else max(o.window / 2, 1.0)
+    K.bilateral_window(ref.gray, offsets, o.sigma_color, sigma_space, weights, stats)
+    hs = max(s.gray.shape[0] for s in srcs)
+    ws = max(s.gray.shape[1] for s in srcs)
+    stack = np.zeros((len(srcs), hs, ws, 1), np.float32)
+    swh = np.zeros((len(srcs), 2), np.int64)
+    Rs = np.zeros((len(srcs), 3, 3))
+    ts = np.zeros((len(srcs), 3))
+    for i, s in enumerate(srcs):
+        stack[i, : s.gray.shape[0], : s.gray.shape[1], 0] = s.gray
+        swh[i] = (s.gray.shape[1], s.gray.shape[0])
+        Rs[i], ts[i] = _relative(ref.camera, s.camera)
+    Ks = np.stack([s.camera.K for s in srcs])
+    Kinv = np.linalg.inv(ref.camera.K)
+    As = np.einsum("sij,sjk,kl->sil", Ks, Rs, Kinv)
+    bs = np.einsum("sij,sj->si", Ks, ts)
+    return _Problem(ref.gray, stats, weights, offsets, stack, swh, Ks, Rs, ts, As, bs, Kinv)
+
+
+_NO_GEO = np.zeros((1, 1, 1), np.float32)
+
+
+def _geo_stack(srcs_depth: list[np.ndarray] | None, shape: tuple[int, int]) -> tuple[np.ndarray, bool]:
+    if srcs_depth is None:
+        return _NO_GEO, False
+    g = np.zeros((len(srcs_depth), *shape), np.float32)
+    for i, d in enumerate(srcs_depth):
+        g[i, : d.shape[0], : d.shape[1]] = d
+    return g, True
+
+
+def _solve(
+    pb: _Problem,
+    view: _View,
+    o: PatchMatchOptions,
+    *,
+    init: _State | None = None,
+    geo: list[np.ndarray] | None = None,
+    iterations: int | None = None,
+) -> tuple[_State, list[float]]:
+    """Propagation + refinement from random planes (or ``init``); with ``geo`` (the sources' depth maps at
+    the working resolution) the geometric term joins the cost. Returns the planes and the mean cost of the
+    active pixels before the first and after every iteration."""
+    h, w = view.active.shape
+    iters = o.iterations if iterations is None else iterations
+    shape = (max(pb.swh[:, 1]), max(pb.swh[:, 0]))
+    geo_depths, use_geo = _geo_stack(geo, shape)
+    if init is None:
+        depth = np.zeros((h, w), np.float32)
+        normal = np.zeros((h, w, 3), np.float32)
+        K.initialize(view.active, view.near, view.far, pb.Kinv, o.seed, o.fronto_parallel, depth, normal)
+    else:
+        depth, normal = init.depth.copy(), init.normal.copy()
+    cost = np.zeros((h, w), np.float32)
+    k_best = min(o.k_best, len(pb.srcs))
+    geo_args = (geo_depths, float(o.geom_weight), float(o.max_reproj_error), use_geo)
+    K.evaluate(view.active, depth, normal, pb, geo_args, k_best, cost)
+    n_act = max(int(view.active.sum()), 1)
+    history = [float(cost[view.active].sum() / n_act)]
+    # Geometric iterations continue the photometric pass's schedule of perturbation sizes.
+    first = o.iterations if use_geo else 0
+    for it in range(iters):
+        step = 0.5 ** (first + it + 1)
+        for parity in (0, 1):
+            K.half_sweep(
+                parity,
+                2 * (first + it) + parity + 1,
+                o.seed,
+                view.active,
+                view.near,
+                view.far,
+                depth,
+                normal,
+                cost,
+                pb,
+                geo_args,
+                k_best,
+                o.fronto_parallel,
+                (step, 2.0 * step),
+                K.PROPAGATION,
+            )
+        history.append(float(cost[view.active].sum() / n_act))
+    return _State(depth, normal, cost), history
+
+
+def _full_size(state: _State, view: _View, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth, normal and confidence at the view's own size (confidence = 1 - cost, clipped to [0, 1])."""
+    if (view.camera.height, view.camera.width) == (cam.height, cam.width):
+        d, n, c = state.depth, state.normal, state.cost
+    else:
+        d = np.zeros((cam.height, cam.width), np.float32)
+        n = np.zeros((cam.height, cam.width, 3), np.float32)
+        c = np.zeros((cam.height, cam.width), np.float32)
+        K.upsample_planes(
+            state.depth, state.normal, state.cost, np.linalg.inv(view.camera.K), np.linalg.inv(cam.K), d, n, c
+        )
+    conf = np.clip(1.0 - c, 0.0, 1.0).astype(np.float32)
+    d = np.where(d > 0, d, 0).astype(np.float32)
+    conf[d <= 0] = 0
+    return d, n.astype(np.float32), conf
+
+
+def _sources(ds: Dataset, ref: int, sources, o: PatchMatchOptions) -> list[int]:
+    if sources is None:
+        src = select_neighbors(ds, ref, o.neighbors, max_angle=o.max_angle)
+    else:
+        src = [int(s) for s in sources]
+    if not src:
+        raise InputError(f"view {ds.views[ref].name}: no source views to match against (neighbors={o.neighbors})")
+    if any(s == ref or not 0 <= s < len(ds) for s in src):
+        raise InputError(f"sources must be indices of other views in 0..{len(ds) - 1} (got {list(src)})")
+    return src
+
+
+def patchmatch(
+    ds: Dataset, ref: int, sources=None, *, options: PatchMatchOptions | None = None, **kw
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PatchMatch MVS depth, normal and confidence of one view (photometric pass).
+
+    Parameters
+    ----------
+    ds : Dataset
+        Calibrated views with a box (depth range and initialisation) and, optionally, reliable masks
+        (pixels outside are skipped; with ``hull_range`` the search runs between the visual hull's surfaces).
+    ref : int
+        Reference view.
+    sources : sequence of int, optional
+        Source views; default :func:`~mvrecon.mvs.neighbors.select_neighbors` (``options.neighbors``).
+    options : PatchMatchOptions, optional
+    **kw
+        Fields of :class:`PatchMatchOptions` replacing those of ``options``.
+
+    Returns
+    -------
+    depth : (H, W) float32
+        Camera-z depth in scene units, 0 where none.
+    normal : (H, W, 3) float32
+        Unit normals in the reference camera's coordinates (facing the camera).
+    confidence : (H, W) float32
+        ``1 - cost`` clipped to [0, 1] (the mean ZNCC of the selected views).
+    """
+    o = _options(options, kw)
+    src = _sources(ds, ref, sources, o)
+    hull = hull_mesh(ds) if o.hull_range and o.use_mask else None
+    view = _prepare(ds, ref, o, hull)
+    pb = _problem(view, [_prepare(ds, s, replace(o, use_mask=False)) for s in src], o)
+    state, _ = _solve(pb, view, o)
+    return _full_size(state, view, ds.views[ref].camera)
+
+
+def patchmatch_all(ds: Dataset, options: PatchMatchOptions | None = None, progress: bool = True) -> PatchMatchResult:
+    """PatchMatch MVS of every view, then the geometric-consistency pass (COLMAP's).
+
+    The photometric pass solves each view against its sources; the geometric pass then continues
+    propagation and refinement of every view with the reprojection error through the sources'
+    photometric depth maps in the cost (``geom_iterations``). Returns a
+    :class:`PatchMatchResult` (a :class:`~mvrecon.mvs.depthmaps.DepthResult`: depths and confidences at
+    the views' sizes, the neighbours to check consistency against, the options, the seconds; plus normals).
+    """
+    o = options or PatchMatchOptions()
+    t0 = time.perf_counter()
+    hull = hull_mesh(ds) if o.hull_range and o.use_mask else None
+    views = [_prepare(ds, i, o, hull) for i in range(len(ds))]
+    plain = [v if not o.use_mask else _prepare(ds, i, replace(o, use_mask=False)) for i, v in enumerate(views)]
+    srcs = [_sources(ds, i, None, o) for i in range(len(ds))]
+    states, history = [], []
+    for i in tqdm(range(len(ds)), desc="PatchMatch", unit="view", disable=not progress):
+        pb = _problem(views[i], [plain[s] for s in srcs[i]], o)
+        st, hist = _solve(pb, views[i], o)
+        states.append(st)
+        history.append(hist)
+        ds.views[i].release()
+    if o.geom_iterations > 0:
+        photometric = [s.depth for s in states]
+        for i in tqdm(range(len(ds)), desc="geometric pass", unit="view", disable=not progress):
+            pb = _problem(views[i], [plain[s] for s in srcs[i]], o)
+            geo = [photometric[s] for s in srcs[i]]
+            states[i], hist = _solve(pb, views[i], o, init=states[i], geo=geo, iterations=o.geom_iterations)
+            history[i] += hist
+    depths, normals, confs = [], [], []
+    for i, st in enumerate(states):
+        d, n, c = _full_size(st, views[i], ds.views[i].camera)
+        depths.append(d)
+        normals.append(n)
+        confs.append(c)
+    nbrs = [select_neighbors(ds, i, max(6, o.neighbors), max_angle=o.max_angle) for i in range(len(ds))]
+    return PatchMatchResult(
+        depths,
+        confs,
+        nbrs,
+        dict(method="patchmatch", **asdict(o)),
+        time.perf_counter() - t0,
+        normals=normals,
+        cost_history=history,
+    )

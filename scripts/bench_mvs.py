@@ -1,0 +1,131 @@
+#!/usr/bin/env python
+"""Multi-view depth + fusion: PatchMatch MVS + consistent fusion against plane sweep + TSDF, side by side.
+
+Synthetic scenes (exact ground truth): accuracy (90 %), completeness, seconds per view of the depth
+stage, and the whole run. The real Middlebury dinoSparseRing (16 views 640x480, README box, recipe masks):
+mean silhouette IoU against the masks, the largest component's share of the faces, and times (depth,
+fusion, extraction). Every method runs on the same dataset in the same process, after a warm-up call
+that compiles the numba kernels.
+
+    .venv/bin/python scripts/bench_mvs.py [--scenes wedding-cake dimple-box] [--no-real] [--json out.json]
+                                          [--set rig.width=640 ...] [--mesher tsdf|poisson]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import mvrecon as mv  # noqa: E402
+from mvrecon.evaluate.reconstruction import mesh_metrics  # noqa: E402
+from mvrecon.fusion.consistent import ConsistentFuseOptions, fuse_consistent  # noqa: E402
+from mvrecon.fusion.depth_fusion import FuseOptions, fuse_depths  # noqa: E402
+from mvrecon.fusion.meshing import largest_share  # noqa: E402
+from mvrecon.mvs import compute_depths  # noqa: E402
+from mvrecon.mvs.patchmatch import PatchMatchOptions, patchmatch_all  # noqa: E402
+
+
+def run_sweep(ds):
+    t = time.perf_counter()
+    res = compute_depths(ds, progress=False)
+    t_depth = time.perf_counter() - t
+    t = time.perf_counter()
+    mesh, info = fuse_depths(ds, res, FuseOptions(), progress=False)
+    return mesh, dict(depth_s=t_depth, fuse_s=time.perf_counter() - t, extract_s=info["time_extract_s"])
+
+
+def run_patchmatch(ds, mesher="tsdf"):
+    t = time.perf_counter()
+    res = patchmatch_all(ds, PatchMatchOptions(), progress=False)
+    t_depth = time.perf_counter() - t
+    t = time.perf_counter()
+    mesh, info = fuse_consistent(ds, res, ConsistentFuseOptions(mesher=mesher), progress=False)
+    return mesh, dict(
+        depth_s=t_depth, fuse_s=time.perf_counter() - t, extract_s=info["time_extract_s"], kept_share=info["kept_share"]
+    )
+
+
+def score(ds, mesh, times):
+    m = mesh_metrics(ds, mesh)
+    out = {k: float(m[k]) for k in ("accuracy", "completeness", "silhouette_iou") if k in m}
+    out.update(times)
+    out["faces"] = len(mesh.faces)
+    out["largest_component"] = largest_share(mesh)
+    out["seconds_per_view"] = times["depth_s"] / len(ds)
+    out["total_s"] = times["depth_s"] + times["fuse_s"]
+    return out
+
+
+def warm_up():
+    """Compile every kernel on a tiny scene so that the timings below measure work, not numba."""
+    ds, _ = mv.scenes.build_scene(
+        "sphere", {"rig.views": 6, "rig.second_ring_views": 0, "rig.width": 48, "rig.height": 36}
+    )
+    run_sweep(ds)
+    run_patchmatch(ds)
+
+
+def parse_set(items):
+    out = {}
+    for it in items or []:
+        k, v = it.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", nargs="*", default=["wedding-cake", "dimple-box"])
+    ap.add_argument("--set", action="append", help="scene spec override key=value (all scenes)")
+    ap.add_argument("--no-real", action="store_true", help="skip dinoSparseRing")
+    ap.add_argument("--mesher", default="tsdf", choices=["tsdf", "poisson"], help="PatchMatch route's mesher")
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args(argv)
+    os.environ.setdefault("NUMBA_NUM_THREADS", "2")
+    warm_up()
+    rows = []
+    for name in a.scenes:
+        ds, _ = mv.scenes.build_scene(name, parse_set(a.set))
+        for method, fn in (("plane sweep + TSDF", run_sweep), ("PatchMatch + fusion", run_patchmatch)):
+            mesh, times = fn(ds) if fn is run_sweep else fn(ds, a.mesher)
+            rows.append(dict(input=name, method=method, views=len(ds), **score(ds, mesh, times)))
+            print(json.dumps(rows[-1]), flush=True)
+    dino = ROOT.parent / "shared" / "datasets" / "middlebury-mvs" / "dinoSparseRing"
+    if not a.no_real and dino.is_dir():
+        ds = mv.load(dino)
+        for method, fn in (("plane sweep + TSDF", run_sweep), ("PatchMatch + fusion", run_patchmatch)):
+            mesh, times = fn(ds) if fn is run_sweep else fn(ds, a.mesher)
+            rows.append(dict(input="dinoSparseRing", method=method, views=len(ds), **score(ds, mesh, times)))
+            print(json.dumps(rows[-1]), flush=True)
+    print()
+    print(
+        "| input | method | accuracy (90 %) | completeness | silhouette IoU | largest comp. | s/view "
+        "| extract s | total s |"
+    )
+    print("|" + "---|" * 9)
+    for r in rows:
+
+        def f(k, fmt, r=r):
+            return format(r[k], fmt) if k in r else "—"
+
+        print(
+            f"| {r['input']} | {r['method']} | {f('accuracy', '.4f')} | {f('completeness', '.3f')} | "
+            f"{f('silhouette_iou', '.3f')} | {f('largest_component', '.3f')} | {f('seconds_per_view', '.2f')} | "
+            f"{f('extract_s', '.2f')} | {f('total_s', '.1f')} |"
+        )
+    if a.json:
+        a.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,315 @@
+"""PatchMatch MVS (mvrecon.mvs.patchmatch), its kernels against numpy references, and the fusion that
+uses it (agreement filter, box margin of the TSDF, components, visual-hull trim, Poisson)."""
+
+import numba
+import numpy as np
+import pytest
+import trimesh
+
+import mvrecon as mv
+from mvrecon.errors import InputError
+from mvrecon.evaluate.surface import surface_metrics
+from mvrecon.fusion.consistent import ConsistentFuseOptions, agreement_count, consistent_depths, hull_trim
+from mvrecon.fusion.meshing import face_components, keep_components, largest_share, poisson_mesh
+from mvrecon.fusion.tsdf import TSDFVolume
+from mvrecon.mvs import patchmatch as P
+from mvrecon.mvs import pm_kernels as K
+from mvrecon.scenes import Renderer, Surface, build_scene, line
+from mvrecon.scenes.shapes import plane_mesh
+
+FAST = dict(scale=1.0, iterations=4, window=11, window_step=2, hull_range=False)
+
+
+def _plane_dataset(normal, views=5, w=96, h=72, seed=7):
+    mesh = plane_mesh((0, 0, 0), normal, 6.0)
+    r = Renderer([Surface(mesh, {"kind": "noise", "scale": 0.03, "seed": seed}, True)], supersample=2)
+    cams = line(views, 0.15, 2.5, direction=(0, 1, 0), width=w, height=h, fov=40)
+    vs = []
+    for i, c in enumerate(cams):
+        img, _, d = r.render(c)
+        vs.append(mv.View(f"{i}.png", c, image=img, depth=d))
+    return mv.Dataset(vs, bbox=([-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]))
+
+
+def _camera_normal(ds, i, normal):
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    nc = ds.views[i].camera.R @ n
+    return -nc if nc[2] > 0 else nc
+
+
+@pytest.fixture(scope="module")
+def slanted():
+    normal = (1.2, -1.0, 0.4)  # about 55 degrees from the reference's viewing direction
+    return _plane_dataset(normal), normal
+
+
+def _inner(a, m=8):
+    return a[m:-m, m:-m]
+
+
+def test_slanted_plane_depth_and_normal_where_fronto_parallel_cannot(slanted):
+    ds, normal = slanted
+    gt = ds.views[2].depth
+    d, n, c = P.patchmatch(ds, 2, [0, 1, 3, 4], **FAST)
+    rel = _inner(np.abs(d - gt) / np.maximum(gt, 1e-6))
+    ang = np.degrees(np.arccos(np.clip(n @ _camera_normal(ds, 2, normal), -1, 1)))
+    # stated tolerances (a 55-degree slant, 96x72 pixels): median depth error 0.35 %, 88 % of the pixels
+    # within 1 %; median normal error 8 degrees
+    assert np.median(rel) < 0.0035, np.median(rel)
+    assert (rel < 0.01).mean() > 0.88
+    assert np.median(_inner(ang)) < 8.0, np.median(_inner(ang))
+    assert d.dtype == np.float32 and n.shape == (*gt.shape, 3) and c.min() >= 0 and c.max() <= 1
+    assert np.allclose(np.linalg.norm(n, axis=2), 1, atol=1e-4)
+    df, nf, _ = P.patchmatch(ds, 2, [0, 1, 3, 4], fronto_parallel=True, **FAST)
+    rel_f = _inner(np.abs(df - gt) / np.maximum(gt, 1e-6))
+    # fronto-parallel windows on the same slant: about twice the depth error, and no normal
+    assert np.median(rel_f) > 1.8 * np.median(rel), (np.median(rel_f), np.median(rel))
+    assert (rel_f < 0.01).mean() < 0.8
+    assert np.allclose(nf[..., 2], -1)
+
+
+def test_propagation_and_refinement_reduce_the_cost_monotonically(slanted):
+    ds, _ = slanted
+    o = P.PatchMatchOptions(**{**FAST, "iterations": 4})
+    view = P._prepare(ds, 2, o)
+    pb = P._problem(view, [P._prepare(ds, s, o) for s in (1, 3)], o)
+    state, history = P._solve(pb, view, o)
+    assert all(b <= a + 1e-9 for a, b in zip(history, history[1:], strict=False)), history
+    assert history[-1] < 0.5 * history[0]
+    # every pixel's cost is that of its final plane
+    again = np.zeros_like(state.cost)
+    K.evaluate(view.active, state.depth, state.normal, pb, (P._NO_GEO, 0.3, 3.0, False), 2, again)
+    assert np.allclose(again, state.cost, atol=1e-5)
+
+
+def test_geometric_pass_removes_an_injected_outlier(slanted):
+    ds, _ = slanted
+    o = P.PatchMatchOptions(**FAST)
+    views = [P._prepare(ds, i, o) for i in range(len(ds))]
+    srcs = {i: [j for j in range(len(ds)) if j != i] for i in range(len(ds))}
+    states = [P._solve(P._problem(views[i], [views[j] for j in srcs[i]], o), views[i], o)[0] for i in range(len(ds))]
+    gt = ds.views[2].depth
+    # inject an outlier: a block of view 2 moved 8 % away, fronto-parallel; a patch of repeated texture
+    # or a specular highlight does this to a photometric match
+    bad = states[2]
+    blk = (slice(25, 45), slice(35, 60))
+    bad.depth[blk] = gt[blk] * 1.08
+    bad.normal[blk] = (0, 0, -1)
+    pb = P._problem(views[2], [views[j] for j in srcs[2]], o)
+    geo = [states[j].depth for j in srcs[2]]
+    fixed, _ = P._solve(pb, views[2], o, init=bad, geo=geo, iterations=2)
+    rel = np.abs(fixed.depth[blk] - gt[blk]) / gt[blk]
+    assert (rel < 0.01).mean() > 0.9, (rel < 0.01).mean()
+    # and the geometric term is what refutes it: the outlier's own reprojection error is large
+    X = views[2]
+    err = K.geometric_error(pb.Kinv, pb.Ks[0], pb.Rs[0], pb.ts[0], geo[0], 96, 72, 47, 35, gt[35, 47] * 1.08, 3.0)
+    assert err > 1.0 and X.active[35, 47]
+
+
+def test_outlier_view_fails_the_agreement_filter(slanted):
+    ds, _ = slanted
+    res = P.patchmatch_all(ds, P.PatchMatchOptions(**FAST, geom_iterations=1), progress=False)
+    gt = [v.depth for v in ds.views]
+    res.depths[0] = (gt[0] * 1.05).astype(np.float32)  # a view whose depth is off everywhere
+    res.neighbors = [[j for j in range(len(ds)) if j != i] for i in range(len(ds))]
+    kept = consistent_depths(ds, res, ConsistentFuseOptions(min_conf=0.0))
+    assert (kept[0] > 0).mean() < 0.02
+    good = [(_inner(kept[i]) > 0).mean() for i in range(1, len(ds))]
+    assert min(good) > 0.8, good
+    for i in range(1, len(ds)):
+        ok = _inner(kept[i]) > 0
+        assert np.median(np.abs(_inner(kept[i])[ok] - _inner(gt[i])[ok]) / _inner(gt[i])[ok]) < 0.003
+
+
+def test_determinism_seed_and_threads(slanted):
+    ds, _ = slanted
+    kw = dict(FAST, iterations=1)
+    a = P.patchmatch(ds, 2, [1, 3], seed=3, **kw)
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        b = P.patchmatch(ds, 2, [1, 3], seed=3, **kw)
+    finally:
+        numba.set_num_threads(threads)
+    c = P.patchmatch(ds, 2, [1, 3], seed=4, **kw)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x, y)
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_options_are_validated():
+    with pytest.raises(InputError, match="window"):
+        P.PatchMatchOptions(window=4)
+    with pytest.raises(InputError, match="scale"):
+        P.PatchMatchOptions(scale=0)
+    with pytest.raises(InputError, match="k_best"):
+        P.PatchMatchOptions(k_best=0)
+    with pytest.raises(InputError, match="unknown PatchMatch option 'planes'"):
+        P._options(None, {"planes": 3})
+    with pytest.raises(InputError, match="mesher"):
+        ConsistentFuseOptions(mesher="marching")
+
+
+# -- kernels against numpy references ------------------------------------------------------------
+
+
+def _numpy_cost(ref, src, H, x, y, offsets, sc, ss):
+    r0 = ref[y, x]
+    wts, rv, sv = [], [], []
+    for dx, dy in offsets:
+        qx, qy = x + dx, y + dy
+        if not (0 <= qx < ref.shape[1] and 0 <= qy < ref.shape[0]):
+            continue
+        h = H @ [qx, qy, 1.0]
+        u, v = h[0] / h[2], h[1] / h[2]
+        x0, y0 = int(np.floor(u)), int(np.floor(v))
+        fx, fy = u - x0, v - y0
+        q = src[y0 : y0 + 2, x0 : x0 + 2]
+        s = (q[0, 0] * (1 - fx) + q[0, 1] * fx) * (1 - fy) + (q[1, 0] * (1 - fx) + q[1, 1] * fx) * fy
+        wts.append(np.exp(-((ref[qy, qx] - r0) ** 2) / (2 * sc**2) - (dx * dx + dy * dy) / (2 * ss**2)))
+        rv.append(ref[qy, qx])
+        sv.append(s)
+    w, r, s = (np.array(a, float) for a in (wts, rv, sv))
+    w /= w.sum()
+    mr, ms = (w * r).sum(), (w * s).sum()
+    cov = (w * (r - mr) * (s - ms)).sum()
+    return 1 - cov / np.sqrt((w * (r - mr) ** 2).sum() * (w * (s - ms) ** 2).sum())
+
+
+def test_cost_kernels_match_numpy(slanted):
+    ds, normal = slanted
+    o = P.PatchMatchOptions(**FAST)
+    ref, src = P._prepare(ds, 2, o), P._prepare(ds, 3, o)
+    pb = P._problem(ref, [src], o)
+    rng = np.random.default_rng(1)
+    n = _camera_normal(ds, 2, normal)
+    for _ in range(10):
+        x, y = int(rng.integers(30, 66)), int(rng.integers(25, 47))
+        d = float(ds.views[2].depth[y, x]) * rng.uniform(0.99, 1.01)
+        Hm = np.zeros((3, 3))
+        ray = np.linalg.inv(ref.camera.K) @ [x, y, 1.0]
+        assert K._homography(pb.As[0], pb.bs[0], pb.Kinv, d, *n, *ray, Hm)
+        # the homography maps the plane's points where the camera projects them
+        X = ray * d
+        q = src.camera.K @ (pb.Rs[0] @ X + pb.ts[0])
+        assert np.allclose(Hm @ [x, y, 1.0] / (Hm @ [x, y, 1.0])[2], q / q[2], atol=1e-6)
+        got = K.source_cost(pb.ref, pb.stats, pb.weights, pb.offsets, y, x, pb.srcs[0], 96, 72, Hm)
+        want = _numpy_cost(ref.gray.astype(float), src.gray.astype(float), Hm, x, y, pb.offsets, 0.1, 5.5)
+        assert abs(got - want) < 1e-4, (got, want)
+
+
+def test_geometric_error_and_agreement_match_numpy(slanted):
+    ds, _ = slanted
+    c0, c1 = ds.views[2].camera, ds.views[3].camera
+    d1 = ds.views[3].depth
+    R = c1.R @ c0.R.T
+    t = c1.t - R @ c0.t
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        x, y = int(rng.integers(10, 86)), int(rng.integers(10, 62))
+        d = float(ds.views[2].depth[y, x]) * rng.uniform(0.98, 1.02)
+        got = K.geometric_error(np.linalg.inv(c0.K), c1.K, R, t, d1, 96, 72, x, y, d, 3.0)
+        X = c0.unproject([[x, y]], [d])
+        uv, _ = c1.project(X)
+        ui, vi = np.floor(uv[0] + 0.5).astype(int)
+        Y = c1.unproject([[ui, vi]], [d1[vi, ui]])
+        back, _ = c0.project(Y)
+        assert abs(got - min(np.linalg.norm(back[0] - [x, y]), 3.0)) < 1e-6
+    # agreement of exact depth maps: every inner pixel agrees with both neighbours; off by 5 %: none
+    nb = [(ds.views[j].depth, ds.views[j].camera) for j in (1, 3)]
+    cnt = agreement_count(ds.views[2].depth, c0, nb, 1.0, 0.01)
+    assert (_inner(cnt, 12) == 2).mean() > 0.98
+    assert (agreement_count(ds.views[2].depth * 1.05, c0, nb) == 0).all()
+
+
+def test_bilateral_window_rand_and_upsampling_match_numpy():
+    rng = np.random.default_rng(0)
+    img = rng.random((12, 14)).astype(np.float32)
+    offs = np.array([(dx, dy) for dy in (-2, 0, 2) for dx in (-2, 0, 2)], np.int64)
+    w = np.zeros((12, 14, 9), np.float32)
+    st = np.zeros((12, 14, 3))
+    K.bilateral_window(img, offs, 0.1, 2.0, w, st)
+    y, x = 5, 6
+    ws = np.array(
+        [np.exp(-((img[y + dy, x + dx] - img[y, x]) ** 2) / 0.02 - (dx * dx + dy * dy) / 8) for dx, dy in offs]
+    )
+    assert np.allclose(w[y, x], ws, atol=1e-6)
+    vals = np.array([img[y + dy, x + dx] for dx, dy in offs])
+    mean = (ws * vals).sum() / ws.sum()
+    assert np.allclose(st[y, x], [ws.sum(), mean, (ws * (vals - mean) ** 2).sum() / ws.sum()], atol=1e-6)
+    assert w[0, 0, 0] == 0  # outside the image
+    u = np.array([K.rand01(5, 1, p, 0) for p in range(4000)])
+    assert 0 <= u.min() and u.max() < 1 and abs(u.mean() - 0.5) < 0.02
+    assert K.rand01(5, 1, 7, 0) == K.rand01(5, 1, 7, 0) != K.rand01(5, 2, 7, 0)
+    # a plane at low resolution gives the exact depth of that plane at full resolution
+    cam = mv.Camera.look_at((0, -2.5, 0), (0, 0, 0), width=40, height=30, fov_deg=40)
+    low = cam.scaled(0.5)
+    n = np.array([0.3, -0.2, -0.93])
+    n /= np.linalg.norm(n)
+    Kl = np.linalg.inv(low.K)
+    d0 = 2.0
+    dl = np.array([[K.depth_on_plane(Kl, 10, 7, d0, *n, Kl, xx, yy) for xx in range(20)] for yy in range(15)])
+    out = np.zeros((30, 40), np.float32), np.zeros((30, 40, 3), np.float32), np.zeros((30, 40), np.float32)
+    K.upsample_planes(
+        dl.astype(np.float32),
+        np.broadcast_to(n, (15, 20, 3)).astype(np.float32),
+        np.zeros((15, 20), np.float32),
+        Kl,
+        np.linalg.inv(cam.K),
+        *out,
+    )
+    Kf = np.linalg.inv(cam.K)
+    want = np.array([[K.depth_on_plane(Kl, 10, 7, d0, *n, Kf, xx, yy) for xx in range(40)] for yy in range(30)])
+    assert np.allclose(out[0], want, rtol=1e-5)
+
+
+# -- fusion ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tight_box():
+    ds, mesh = build_scene(
+        "dimple-box",
+        {"rig.views": 10, "rig.second_ring_views": 5, "rig.width": 128, "rig.height": 96, "object.mesh_spacing": 0.01},
+    )
+    obj = mesh
+    ds.set_bbox(obj.bounds, "the object's exact bounds")  # faces lie on the box
+    return ds, obj
+
+
+def test_box_faces_on_the_bbox_are_extracted(tight_box):
+    ds, mesh = tight_box
+    comp = {}
+    for pad in (None, 0.0):
+        vol = TSDFVolume(ds.bbox, 0.005, pad=pad)
+        for v in ds.views:
+            vol.integrate(v.depth, v.camera)
+        m = vol.extract_mesh()
+        comp[pad] = surface_metrics(m, mesh, ds.views, threshold=0.0125, n_points=50_000)["completeness"]
+    assert comp[None] >= 0.95, comp
+    assert comp[0.0] < comp[None] - 0.05, comp  # without the margin the faces on the box are lost
+
+
+def test_components_hull_trim_and_poisson(tight_box):
+    ds, mesh = tight_box
+    a = trimesh.creation.icosphere(3, 0.3)
+    b = trimesh.creation.icosphere(1, 0.02)
+    b.apply_translation([2, 0, 0])
+    two = trimesh.util.concatenate([a, b])
+    labels = face_components(two.faces, len(two.vertices))
+    assert len(np.unique(labels)) == 2
+    assert abs(largest_share(two) - len(a.faces) / len(two.faces)) < 1e-9
+    kept = keep_components(two.copy(), share_of_largest=0.1)
+    assert len(kept.faces) == len(a.faces)
+    # a floater outside the object is outside the visual hull: trimmed
+    floater = trimesh.creation.icosphere(1, 0.03)
+    floater.apply_translation(ds.bbox[1] + [0.0, 0.0, 0.2])
+    both = trimesh.util.concatenate([mesh.copy(), floater])
+    trimmed = hull_trim(both, ds, 2.0)
+    assert len(trimmed.faces) >= 0.97 * len(mesh.faces) and trimmed.bounds[1][2] < ds.bbox[1][2] + 0.01
+    # Poisson on exact oriented points of a sphere
+    pts, fid = trimesh.sample.sample_surface(trimesh.creation.icosphere(4, 0.5), 20000, seed=0)
+    m = poisson_mesh(pts, pts / 0.5, depth=7, density_quantile=0.0)
+    assert abs(np.median(np.linalg.norm(m.vertices, axis=1)) - 0.5) < 0.005
+    with pytest.raises(InputError):
+        poisson_mesh(pts[:5], pts[:5])
