@@ -1,0 +1,104 @@
+"""The memory guard's estimates against measured peak resident memory, for carving, SGM and TSDF.
+
+Each case runs in a fresh process: it warms up (numba compiles, libraries load) on a small input,
+records its peak resident set size, runs the large input, and reports the growth of the peak next
+to the largest estimate the guard was asked to check (``mvrecon.memory.check_memory``).
+``tracemalloc`` would not see numba's allocations; ``ru_maxrss`` does.
+
+    .venv/bin/python scripts/check_memory.py            # all cases, a table
+    .venv/bin/python scripts/check_memory.py sgm --json # one case, JSON (the tests use this)
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+
+CASES = ("carving", "sgm", "tsdf")
+
+
+def _peak() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _record_estimates() -> list[tuple[str, int]]:
+    import mvrecon.memory as memory
+
+    seen: list[tuple[str, int]] = []
+    check = memory.check_memory
+
+    def recording(nbytes: int, what: str, hint: str = "use a coarser resolution") -> None:
+        seen.append((what, int(nbytes)))
+        check(nbytes, what, hint)
+
+    memory.check_memory = recording  # modules bind it when they are first imported, below
+    return seen
+
+
+def _carving(big: bool) -> None:
+    import mvrecon as mv
+    from mvrecon.scenes import build_scene
+
+    ds, _ = build_scene("sphere", {"rig.views": 12, "rig.second_ring_views": 0, "rig.width": 160, "rig.height": 120})
+    mv.visual_hull(ds, resolution=400 if big else 32)
+
+
+def _sgm(big: bool) -> None:
+    import numpy as np
+
+    import mvrecon as mv
+
+    rng = np.random.default_rng(0)
+    h, w, d = (900, 1200, 160) if big else (60, 80, 16)
+    left = rng.integers(0, 256, (h, w), dtype=np.uint8)
+    mv.stereo.match(left, np.roll(left, -5, axis=1), d, "sgm")
+
+
+def _tsdf(big: bool) -> None:
+    import mvrecon as mv
+    from mvrecon.scenes import build_scene
+
+    ds, _ = build_scene("sphere", {"rig.views": 8, "rig.second_ring_views": 0, "rig.width": 320, "rig.height": 240})
+    vol = mv.TSDFVolume(ds.bbox, voxel_size=0.002 if big else 0.02)
+    for v in ds.views:
+        vol.integrate(v.depth, v.camera, v.image)
+    vol.extract_mesh()
+
+
+def run_case(name: str) -> dict:
+    """Measure one case in this process: estimate and peak growth in bytes."""
+    seen = _record_estimates()
+    fn = {"carving": _carving, "sgm": _sgm, "tsdf": _tsdf}[name]
+    fn(False)
+    base = _peak()
+    seen.clear()
+    fn(True)
+    grown = _peak() - base
+    what, est = max(seen, key=lambda s: s[1]) if seen else ("(none)", 0)
+    return {"case": name, "estimate": est, "estimate_of": what, "measured": grown, "ratio": grown / max(est, 1)}
+
+
+def measure(name: str) -> dict:
+    """Run :func:`run_case` in a fresh process (so earlier cases do not raise the peak)."""
+    r = subprocess.run([sys.executable, __file__, name, "--json"], capture_output=True, text=True, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    if len(sys.argv) > 2 and sys.argv[2] == "--json":
+        print(json.dumps(run_case(sys.argv[1])))
+        return
+    names = sys.argv[1:] or CASES
+    print(f"{'case':8s} {'estimate':>10s} {'measured':>10s} {'measured/est':>12s}  estimate of")
+    for name in names:
+        m = measure(name)
+        print(
+            f"{name:8s} {m['estimate'] / 2**20:8.0f} MB {m['measured'] / 2**20:8.0f} MB {m['ratio']:12.2f}  "
+            f"{m['estimate_of']}"
+        )
+
+
+if __name__ == "__main__":
+    main()
