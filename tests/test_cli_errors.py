@@ -256,3 +256,21 @@ def test_outputs_are_deterministic(env, tmp_path):
         assert r.returncode == 0, r.stderr
     for f in d[0].glob("*.pfm"):
         assert f.read_bytes() == (d[1] / f.name).read_bytes()
+
+
+def test_info_check_decodes_every_file(env, tmp_path):
+    import shutil
+
+    scene = tmp_path / "scene"
+    shutil.copytree(env / "scene", scene)
+    r = subprocess.run([*CLI, "info", str(scene), "--check"], capture_output=True, text=True)
+    assert r.returncode == 0 and "every image, mask and depth map" in r.stdout, r.stderr
+    first = sorted((scene / "images").iterdir())[0]
+    first.write_bytes(first.read_bytes()[:200])  # the header reads, the pixels do not
+    Image.fromarray(np.zeros((5, 7), np.uint8)).save(sorted((scene / "masks").iterdir())[1])
+    r = subprocess.run([*CLI, "info", str(scene)], capture_output=True, text=True)
+    assert r.returncode == 0 and "not decoded" in r.stdout  # plain info reads no pixels
+    r = subprocess.run([*CLI, "info", str(scene), "--check", "--quiet"], capture_output=True, text=True)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "2 unreadable or mis-sized" in lines[0] and first.name in lines[0] and "7x5" in lines[0], lines[0]

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import DatasetError, InputError
 from .parser import command, load_dataset, parse_set
 
 EPILOG_INFO = """examples:
   mvrecon info ../shared/datasets/middlebury-mvs/dinoSparseRing
+  mvrecon info scene_dir --check     # also decode every image and mask
   mvrecon info scene_dir --masks my_masks/
 """
 
@@ -28,6 +29,23 @@ def _box_lines(ds) -> list[str]:
         f"bounding box {np.round(bb[0], 6).tolist()} .. {np.round(bb[1], 6).tolist()}",
         f"             size {np.round(size, 6).tolist()}, {ds.bbox_source}",
     ]
+
+
+def check_files(ds) -> list[str]:
+    """Decode every view's image, mask and depth; one line per file that fails (unreadable, mis-sized)."""
+    from tqdm import tqdm
+
+    from ..errors import MvreconError
+
+    bad = []
+    for v in tqdm(ds.views, desc="checking", unit="view", leave=False):
+        for what in ("image", "mask", "depth"):
+            try:
+                getattr(v, what)
+            except (MvreconError, OSError, ValueError) as e:
+                bad.append(f"{v.name} {what}: {e}")
+        v.release()
+    return bad
 
 
 def cmd_info(args) -> int:
@@ -58,7 +76,17 @@ def cmd_info(args) -> int:
     lines += [f"ground truth {k}: {v}" for k, v in ds.ground_truth.items()]
     if ds.meta.get("undistorted"):
         lines.append(f"note         undistorted on load from {', '.join(ds.meta['undistorted'])}")
+    if not args.check:
+        lines.append("files        images and masks not decoded (--check decodes every one)")
+        print("\n".join(lines))
+        return 0
     print("\n".join(lines))
+    bad = check_files(ds)
+    if bad:
+        raise DatasetError(
+            f"{len(bad)} unreadable or mis-sized file(s): {'; '.join(bad[:5])}" + (" ..." if len(bad) > 5 else "")
+        )
+    print(f"files        every image, mask and depth map of the {len(ds)} views decodes at its camera's size")
     return 0
 
 
@@ -80,8 +108,8 @@ def cmd_scene(args) -> int:
 
 def register(sub) -> None:
     """Add ``info`` and ``scene`` to the ``mvrecon`` sub-parsers."""
-    with command(sub, "info", "describe a dataset", cmd_info, epilog=EPILOG_INFO, dataset=True):
-        pass
+    with command(sub, "info", "describe a dataset", cmd_info, epilog=EPILOG_INFO, dataset=True) as s:
+        s.add_argument("--check", action="store_true", help="decode every image and mask; exit 2 on any bad file")
     help = "render a synthetic dataset with exact ground truth"
     with command(sub, "scene", help, cmd_scene, epilog=EPILOG_SCENE) as s:
         s.add_argument("name", nargs="?", help="scene name (see --list) or a .toml spec")
