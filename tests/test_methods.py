@@ -90,6 +90,7 @@ def test_run_json_records_the_threads_used_and_the_real_command_line(tiny, tmp_p
     argv = ["carve", str(tiny / "s"), "--resolution", "16", "-o", str(out), "--threads", "1", "--quiet"]
     r = subprocess.run([*CLI, *argv], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+    assert r.stderr.strip() == ""  # --quiet: no progress bars
     rec = json.loads((tmp_path / "m.ply.run.json").read_text())
     assert rec["versions"]["threads"] == 1
     assert rec["command"] == ["mvrecon", *argv]

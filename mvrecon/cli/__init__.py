@@ -22,6 +22,10 @@ def _interrupted_at_start(signum, frame):
 # Ctrl-C while numba, Open3D and the kernels load (a few seconds) exits 130 without a traceback;
 # main() restores Python's KeyboardInterrupt so that interrupted writes clean up after themselves.
 signal.signal(signal.SIGINT, _interrupted_at_start)
+if "--quiet" in sys.argv[1:]:
+    # tqdm reads TQDM_DISABLE when it is first imported, which the imports below do: set it first,
+    # so that every bar (the library's included) stays hidden. Each command also passes progress=False.
+    os.environ["TQDM_DISABLE"] = "1"
 
 from ..errors import InputError, MvreconError  # noqa: E402
 from ..versions import __version__  # noqa: E402

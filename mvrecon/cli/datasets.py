@@ -31,14 +31,14 @@ def _box_lines(ds) -> list[str]:
     ]
 
 
-def check_files(ds) -> list[str]:
+def check_files(ds, progress: bool = True) -> list[str]:
     """Decode every view's image, mask and depth; one line per file that fails (unreadable, mis-sized)."""
     from tqdm import tqdm
 
     from ..errors import MvreconError
 
     bad = []
-    for v in tqdm(ds.views, desc="checking", unit="view", leave=False):
+    for v in tqdm(ds.views, desc="checking", unit="view", leave=False, disable=not progress):
         for what in ("image", "mask", "depth"):
             try:
                 getattr(v, what)
@@ -81,7 +81,7 @@ def cmd_info(args) -> int:
         print("\n".join(lines))
         return 0
     print("\n".join(lines))
-    bad = check_files(ds)
+    bad = check_files(ds, progress=not args.quiet)
     if bad:
         raise DatasetError(
             f"{len(bad)} unreadable or mis-sized file(s): {'; '.join(bad[:5])}" + (" ..." if len(bad) > 5 else "")
