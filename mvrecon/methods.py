@@ -26,8 +26,10 @@ from .carving import CarveOptions, carve
 from .dataset import Dataset
 from .errors import InputError
 from .evaluate.reconstruction import mesh_metrics
+from .fusion.consistent import ConsistentFuseOptions, fuse_consistent
 from .fusion.depth_fusion import FuseOptions, fuse_depths
 from .mvs.depthmaps import DepthResult, compute_depths
+from .mvs.patchmatch import PatchMatchOptions, patchmatch_all
 from .mvs.plane_sweep import SweepOptions
 from .volume import VoxelGrid
 
@@ -39,6 +41,7 @@ class Method(StrEnum):
     VOXEL_COLORING = "voxel-coloring"
     SPACE_CARVING = "space-carving"
     TSDF = "tsdf"
+    PATCHMATCH = "patchmatch"
 
 
 @dataclass(kw_only=True)
@@ -201,4 +204,50 @@ def _depth_fusion(ds: Dataset, options: DepthFusionOptions, progress: bool) -> R
     return Result(method=Method.TSDF, mesh=mesh, depths=depths, timings=timings, params=params)
 
 
-__all__ = ["REGISTRY", "DepthFusionOptions", "Method", "MethodSpec", "Result", "get", "register", "run"]
+@dataclass(kw_only=True)
+class PatchMatchFusionOptions:
+    """Options of the PatchMatch route: slanted-plane PatchMatch MVS of every view, then consistent fusion.
+
+    Attributes
+    ----------
+    patchmatch : PatchMatchOptions
+        :class:`mvrecon.mvs.patchmatch.PatchMatchOptions` (window, iterations, views, seed, ...).
+    fuse : ConsistentFuseOptions
+        :class:`mvrecon.fusion.consistent.ConsistentFuseOptions`: multi-view agreement, weighted TSDF
+        or screened Poisson (``mesher``), components, the visual-hull limit.
+    """
+
+    patchmatch: PatchMatchOptions = field(default_factory=PatchMatchOptions)
+    fuse: ConsistentFuseOptions = field(default_factory=ConsistentFuseOptions)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.patchmatch, PatchMatchOptions) or not isinstance(self.fuse, ConsistentFuseOptions):
+            raise InputError(
+                "PatchMatchFusionOptions takes patchmatch=PatchMatchOptions(...) and fuse=ConsistentFuseOptions(...)"
+            )
+
+
+@register(Method.PATCHMATCH, "PatchMatch + fusion", PatchMatchFusionOptions, "texture and calibration")
+def _patchmatch(ds: Dataset, options: PatchMatchFusionOptions, progress: bool) -> Result:
+    depths = patchmatch_all(ds, options.patchmatch, progress=progress)
+    mesh, info = fuse_consistent(ds, depths, options.fuse, progress=progress)
+    timings = {"PatchMatch": depths.seconds}
+    timings["filter"] = info.pop("time_filter_s")
+    timings["fusion"] = info.pop("time_integrate_s")
+    timings["mesh extraction"] = info.pop("time_extract_s")
+    params = {k: v for k, v in depths.options.items() if not isinstance(v, list | tuple | dict)}
+    params.update(info)
+    return Result(method=Method.PATCHMATCH, mesh=mesh, depths=depths, timings=timings, params=params)
+
+
+__all__ = [
+    "REGISTRY",
+    "DepthFusionOptions",
+    "Method",
+    "MethodSpec",
+    "PatchMatchFusionOptions",
+    "Result",
+    "get",
+    "register",
+    "run",
+]

@@ -160,6 +160,11 @@ def _depth_section(ds: Dataset, res: Result, sel: list[int]) -> list[str]:
         parts.append(_figure(png_uri(rgb, 320), f"depth {name}") + _colorbar(lo, hi, "depth"))
         crgb, _, _ = colormap(dres.confs[i], 0.0, 1.0)
         parts.append(_figure(png_uri(crgb, 320), f"confidence {name}") + _colorbar(0.0, 1.0, "confidence"))
+        normals = getattr(dres, "normals", None)
+        if normals:
+            # camera-frame normals as colours: x (right) -> red, y (down) -> green, z (forward) -> blue
+            n = np.where((dres.depths[i] > 0)[..., None], 0.5 + 0.5 * normals[i], 1.0).astype(np.float32)
+            parts.append(_figure(png_uri(n, 320), f"normal {name} (x, y, z in the camera -> R, G, B)"))
         gt = ds.views[i].depth
         if gt is not None:
             err = np.where((gt > 0) & (dres.depths[i] > 0), np.abs(dres.depths[i] - gt), np.nan)

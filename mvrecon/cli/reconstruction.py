@@ -9,10 +9,11 @@ from pathlib import Path
 
 from ..carving import CARVE_METHODS, CarveOptions, carve
 from ..errors import InputError
+from ..fusion.consistent import MESHERS, ConsistentFuseOptions
 from ..fusion.depth_fusion import FuseOptions
 from ..io.atomic import atomic_paths, check_writable, refuse_existing
 from ..io.mesh import MESH_FORMATS, decimate, mesh_files
-from ..methods import REGISTRY, DepthFusionOptions, Method
+from ..methods import REGISTRY, DepthFusionOptions, Method, PatchMatchFusionOptions
 from ..mvs.plane_sweep import COSTS, SweepOptions
 from ..provenance import command_line, run_record, sidecar, write_run
 from .parser import (
@@ -30,8 +31,12 @@ EPILOG_CARVE = """examples:
   mvrecon carve scene_dir --method space-carving --resolution 128 -o carved.glb --voxels carved.npz
 """
 
+#: ``mvrecon depth --method`` choices.
+DEPTH_METHODS = ("sweep", "patchmatch")
+
 EPILOG_DEPTH = """examples:
   mvrecon depth scene_dir -o scene_depth --planes 128
+  mvrecon depth scene_dir -o scene_pm --method patchmatch
   mvrecon fuse scene_dir scene_depth -o fused.ply --voxel-size 0.005
 """
 
@@ -45,7 +50,8 @@ EPILOG_RECON = """examples:
 RECONSTRUCT_OPTION_USERS = {
     "resolution": CARVE_METHODS,
     "planes": (Method.TSDF.value,),
-    "voxel_size": (Method.TSDF.value,),
+    "voxel_size": (Method.TSDF.value, Method.PATCHMATCH.value),
+    "mesher": (Method.PATCHMATCH.value,),
 }
 
 
@@ -101,17 +107,37 @@ def cmd_carve(args) -> int:
     return 0
 
 
+#: ``depth`` / ``reconstruct`` options and the methods that use them (typed for another method: refused).
+DEPTH_OPTION_USERS = {"planes": ("sweep",), "cost": ("sweep",), "iterations": ("patchmatch",)}
+
+
+def depth_options(args, method: str):
+    """Plane-sweep or PatchMatch options from the ``depth`` flags (``--window``: each method's default)."""
+    from ..mvs.patchmatch import PatchMatchOptions
+
+    if method == "patchmatch":
+        given = {"neighbors": args.neighbors, "window": args.window, "iterations": args.iterations}
+        return PatchMatchOptions(**{k: v for k, v in given.items() if v is not None})
+    given = {"planes": args.planes, "neighbors": args.neighbors, "cost": args.cost, "window": args.window}
+    return SweepOptions(**{k: v for k, v in given.items() if v is not None})
+
+
 def cmd_depth(args) -> int:
     from ..mvs.depthmaps import compute_depths, write_depths
+    from ..mvs.patchmatch import patchmatch_all
 
+    refuse_unused(args, args.typed, DEPTH_OPTION_USERS, args.method)
     refuse_existing(args.output, args.overwrite)
-    options = SweepOptions(planes=args.planes, neighbors=args.neighbors, cost=args.cost, window=args.window)
+    options = depth_options(args, args.method)
     ds = load_dataset(args)
-    res = compute_depths(ds, options=options, progress=not args.quiet)
-    record = run_record(None, options, timings_s={"plane sweep": res.seconds})
+    if args.method == "patchmatch":
+        res = patchmatch_all(ds, options, progress=not args.quiet)
+    else:
+        res = compute_depths(ds, options=options, progress=not args.quiet)
+    record = run_record(None, options, method=args.method, timings_s={args.method: res.seconds})
     run_json = json.dumps(record, indent=1, default=float)
     out = write_depths(ds, res, args.output, overwrite=args.overwrite, extra={"run.json": run_json})
-    print(f"plane sweep: {len(ds)} views, {args.planes} planes, {res.seconds:.1f} s")
+    print(f"{args.method}: {len(ds)} views, {res.seconds:.1f} s")
     print(f"wrote {out}/ ({len(ds)} depth maps, confidences, depth.json, run.json)")
     return 0
 
@@ -144,6 +170,9 @@ def method_options(method: Method, args):
     """The options object of ``method`` from the ``reconstruct`` flags."""
     if method == Method.TSDF:
         return DepthFusionOptions(sweep=SweepOptions(planes=args.planes), fuse=_fuse_options(args))
+    if method == Method.PATCHMATCH:
+        fuse = ConsistentFuseOptions(mesher=args.mesher, voxel_size=args.voxel_size)
+        return PatchMatchFusionOptions(fuse=fuse)
     return CarveOptions(resolution=args.resolution)
 
 
@@ -195,13 +224,15 @@ def cmd_demo(args) -> int:
 
 
 def _depth_parser(sub) -> None:
-    help = "plane-sweep depth map of every view"
+    help = "depth map of every view: plane sweep or PatchMatch"
     with command(sub, "depth", help, cmd_depth, epilog=EPILOG_DEPTH, dataset=True) as s:
         output_args(s, "output depth folder")
-        s.add_argument("--planes", type=positive_int, default=128, help="planes, uniform in inverse depth (128)")
-        s.add_argument("--neighbors", type=positive_int, default=4, help="neighbour views per reference (4)")
-        s.add_argument("--cost", choices=tuple(COSTS), default="sad", help="matching cost (sad)")
-        s.add_argument("--window", type=positive_int, default=5, help="aggregation window, odd pixels (5)")
+        s.add_argument("--method", choices=DEPTH_METHODS, default="sweep", help="plane sweep (default) or patchmatch")
+        s.add_argument("--planes", type=positive_int, help="sweep: planes, uniform in inverse depth (128)")
+        s.add_argument("--neighbors", type=positive_int, help="neighbour views per reference (4)")
+        s.add_argument("--cost", choices=tuple(COSTS), help="sweep: matching cost (sad)")
+        s.add_argument("--window", type=positive_int, help="matching window, odd pixels (sweep 5, patchmatch 11)")
+        s.add_argument("--iterations", type=positive_int, help="patchmatch: propagation iterations (3)")
 
 
 def _fuse_parser(sub) -> None:
@@ -223,6 +254,7 @@ def _reconstruct_parser(sub) -> None:
         s.add_argument("--resolution", type=positive_int, default=128, help="carving: voxels along the longest side")
         s.add_argument("--voxel-size", type=positive_float, help="TSDF voxel edge in scene units (default box / 256)")
         s.add_argument("--planes", type=positive_int, default=128, help="plane-sweep planes (128)")
+        s.add_argument("--mesher", choices=MESHERS, default="tsdf", help="patchmatch: TSDF (default) or Poisson")
 
 
 def _carve_parser(sub) -> None:
