@@ -7,7 +7,10 @@ mean silhouette IoU against the masks, the largest component's share of the face
 fusion, extraction). Every method runs on the same dataset in the same process, after a warm-up call
 that compiles the numba kernels.
 
-    .venv/bin/python scripts/bench_mvs.py [--scenes wedding-cake dimple-box] [--no-real] [--json out.json]
+Defaults are chosen on the family's tune seeds (0-7) and on the unit tests' planes; the default report
+scenes are family seeds 100 and 101 (never tuned on).
+
+    .venv/bin/python scripts/bench_mvs.py [--scenes family-100 family-101 wedding-cake] [--no-real] [--json out.json]
                                           [--set rig.width=640 ...] [--mesher tsdf|poisson]
 """
 
@@ -25,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 import mvrecon as mv  # noqa: E402
 from mvrecon.evaluate.reconstruction import mesh_metrics  # noqa: E402
+from mvrecon.evaluate.surface import surface_metrics  # noqa: E402
 from mvrecon.fusion.consistent import ConsistentFuseOptions, fuse_consistent  # noqa: E402
 from mvrecon.fusion.depth_fusion import FuseOptions, fuse_depths  # noqa: E402
 from mvrecon.fusion.meshing import largest_share  # noqa: E402
@@ -52,8 +56,10 @@ def run_patchmatch(ds, mesher="tsdf"):
     )
 
 
-def score(ds, mesh, times):
+def score(ds, mesh, times, truth=None):
     m = mesh_metrics(ds, mesh)
+    if truth is not None:
+        m.update(surface_metrics(mesh, truth, ds.views, region=ds.bbox))
     out = {k: float(m[k]) for k in ("accuracy", "completeness", "silhouette_iou") if k in m}
     out.update(times)
     out["faces"] = len(mesh.faces)
@@ -72,6 +78,19 @@ def warm_up():
     run_patchmatch(ds)
 
 
+#: The issue's photo-like setting: one ring of 24 views at 640x480 (the family draws its own rig otherwise).
+FAMILY_RIG = {"rig.views": 24, "rig.second_ring_views": 0, "rig.width": 640, "rig.height": 480}
+
+
+def load_scene(name, overrides):
+    """A catalogue scene, or ``family-SEED``: a member of the seeded photo-like family on :data:`FAMILY_RIG`."""
+    if name.startswith("family-"):
+        from mvrecon.scenes.family import build_family_scene
+
+        return build_family_scene(int(name.split("-", 1)[1]), {**FAMILY_RIG, **overrides})
+    return mv.scenes.build_scene(name, overrides)
+
+
 def parse_set(items):
     out = {}
     for it in items or []:
@@ -85,7 +104,12 @@ def parse_set(items):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scenes", nargs="*", default=["wedding-cake", "dimple-box"])
+    ap.add_argument(
+        "--scenes",
+        nargs="*",
+        default=["family-100", "family-101"],
+        help="catalogue names, or family-SEED for the seeded photo-like family (report seeds 100-107)",
+    )
     ap.add_argument("--set", action="append", help="scene spec override key=value (all scenes)")
     ap.add_argument("--no-real", action="store_true", help="skip dinoSparseRing")
     ap.add_argument("--mesher", default="tsdf", choices=["tsdf", "poisson"], help="PatchMatch route's mesher")
@@ -95,10 +119,10 @@ def main(argv=None):
     warm_up()
     rows = []
     for name in a.scenes:
-        ds, _ = mv.scenes.build_scene(name, parse_set(a.set))
+        ds, truth = load_scene(name, parse_set(a.set))
         for method, fn in (("plane sweep + TSDF", run_sweep), ("PatchMatch + fusion", run_patchmatch)):
             mesh, times = fn(ds) if fn is run_sweep else fn(ds, a.mesher)
-            rows.append(dict(input=name, method=method, views=len(ds), **score(ds, mesh, times)))
+            rows.append(dict(input=name, method=method, views=len(ds), **score(ds, mesh, times, truth)))
             print(json.dumps(rows[-1]), flush=True)
     dino = ROOT.parent / "shared" / "datasets" / "middlebury-mvs" / "dinoSparseRing"
     if not a.no_real and dino.is_dir():

@@ -6,7 +6,8 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
 - **agreement**: a depth survives when at least ``min_agree`` other views see the same surface: the
   point, projected into the other view, lands on a pixel whose own point projects back within
   ``max_reproj`` pixels of where it started (forward-backward reprojection error) and at a depth
-  within ``rel_depth`` of it (defaults 2 views, 1 pixel, 1 %);
+  within ``rel_depth`` of it (defaults 2 views, 2 pixels, 1 %, COLMAP's fusion defaults; 1 pixel lost
+  half the object on the family's tune seed 0);
 - **weights**: a surviving depth enters the TSDF with weight ``confidence * cos(angle)`` between its
   normal and the viewing ray (at least ``min_weight_cos``), so grazing and doubtful samples count less;
 - **masks**: with reliable masks, depths outside the view's mask are dropped, and mesh faces that project
@@ -58,7 +59,7 @@ class ConsistentFuseOptions:
     min_agree : int
         Other views that must agree (2).
     max_reproj : float
-        Forward-backward reprojection error allowed, in pixels (1.0).
+        Forward-backward reprojection error allowed, in pixels (2.0).
     rel_depth : float
         Relative depth difference allowed (0.01).
     min_weight_cos : float
@@ -70,7 +71,9 @@ class ConsistentFuseOptions:
     min_component : float
         Components with fewer than this share of all faces are dropped (0.0).
     poisson_depth : int
-        Octree depth of the Poisson solver (9).
+        Octree depth of the Poisson solver (8: on the ring, 9 gave the same silhouettes in 40 % more time).
+    poisson_spacing : float
+        Points are averaged on a grid of this many voxels before Poisson (2).
     density_quantile : float
         Poisson low-density trimming quantile (0.05).
     """
@@ -80,13 +83,14 @@ class ConsistentFuseOptions:
     truncation: float | None = None
     min_conf: float = 0.2
     min_agree: int = 2
-    max_reproj: float = 1.0
+    max_reproj: float = 2.0
     rel_depth: float = 0.01
     min_weight_cos: float = 0.1
     hull_tolerance: float = 2.0
     keep_share: float = 0.1
     min_component: float = 0.0
-    poisson_depth: int = 9
+    poisson_depth: int = 8
+    poisson_spacing: float = 2.0
     density_quantile: float = 0.05
 
     def __post_init__(self) -> None:
@@ -104,6 +108,7 @@ class ConsistentFuseOptions:
         check_range("keep_share", self.keep_share, 0, 1)
         check_range("min_component", self.min_component, 0, 1)
         check_positive_int("poisson_depth", self.poisson_depth, 4)
+        check_range("poisson_spacing", self.poisson_spacing, 0, None)
         check_range("density_quantile", self.density_quantile, 0, 0.99)
 
 
@@ -164,7 +169,7 @@ def agreement_count(
     depth: np.ndarray,
     camera: Camera,
     neighbors: list[tuple[np.ndarray, Camera]],
-    max_reproj: float = 1.0,
+    max_reproj: float = 2.0,
     rel_depth: float = 0.01,
 ) -> np.ndarray:
     """Per pixel, how many neighbour depth maps agree with this one (int32 (H, W)).
@@ -221,27 +226,42 @@ def consistent_depths(ds: Dataset, res: DepthResult, o: ConsistentFuseOptions) -
     return out
 
 
+@njit(cache=True, parallel=True)
+def _outside_masks(points, Ps, masks, wh, out):
+    """``out[i]``: point ``i`` projects, in front of some camera and inside its image, outside its mask."""
+    for i in prange(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        bad = False
+        for n in range(Ps.shape[0]):
+            P = Ps[n]
+            w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+            if w <= 0:
+                continue
+            u = int(np.floor((P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / w + 0.5))
+            v = int(np.floor((P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / w + 0.5))
+            if 0 <= u < wh[n, 0] and 0 <= v < wh[n, 1] and not masks[n, v, u]:
+                bad = True
+                break
+        out[i] = bad
+
+
 def hull_trim(mesh: trimesh.Trimesh, ds: Dataset, tolerance: float = 2.0) -> trimesh.Trimesh:
     """Remove faces whose centroid projects outside a reliable mask (dilated by ``tolerance`` pixels)
     in any view that sees it inside the image: the mesh is kept within the visual hull."""
     views = [v for v in ds.views if v.mask is not None and v.mask_reliable]
     if tolerance < 0 or not views or len(mesh.faces) == 0:
         return mesh
-    cent = mesh.triangles_center
-    keep = np.ones(len(cent), bool)
     r = int(np.ceil(tolerance))
-    for v in views:
-        m = binary_dilation(v.mask, iterations=r) if r > 0 else v.mask
-        uv, z = v.camera.project(cent)
-        ok = np.isfinite(uv).all(axis=1) & (z > 0)
-        ui = np.floor(np.nan_to_num(uv[:, 0], nan=-1) + 0.5).astype(np.int64)
-        vi = np.floor(np.nan_to_num(uv[:, 1], nan=-1) + 0.5).astype(np.int64)
-        ok &= (ui >= 0) & (vi >= 0) & (ui < v.camera.width) & (vi < v.camera.height)
-        out = np.zeros(len(cent), bool)
-        out[ok] = ~m[vi[ok], ui[ok]]
-        keep &= ~out
-    if not keep.all():
-        mesh.update_faces(keep)
+    H = max(v.camera.height for v in views)
+    W = max(v.camera.width for v in views)
+    masks = np.zeros((len(views), H, W), np.bool_)
+    for i, v in enumerate(views):
+        masks[i, : v.camera.height, : v.camera.width] = binary_dilation(v.mask, iterations=r) if r > 0 else v.mask
+    wh = np.array([(v.camera.width, v.camera.height) for v in views], np.int64)
+    out = np.zeros(len(mesh.faces), np.bool_)
+    _outside_masks(mesh.triangles_center, np.stack([v.camera.P for v in views]), masks, wh, out)
+    if out.any():
+        mesh.update_faces(~out)
         mesh.remove_unreferenced_vertices()
     return mesh
 
@@ -311,7 +331,13 @@ def fuse_consistent(
         info["time_integrate_s"] = time.perf_counter() - t
         t = time.perf_counter()
         mesh = poisson_mesh(
-            pts, nrm, depth=o.poisson_depth, density_quantile=o.density_quantile, colors=col, bbox=box, spacing=vs
+            pts,
+            nrm,
+            depth=o.poisson_depth,
+            density_quantile=o.density_quantile,
+            colors=col,
+            bbox=box,
+            spacing=o.poisson_spacing * vs,
         )
     else:
         vol = TSDFVolume(box, vs, o.truncation)
