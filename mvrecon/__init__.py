@@ -29,6 +29,7 @@ _API = {
     "voxel_coloring": "carving",
     "space_carving": "carving",
     "plane_sweep": "mvs",
+    "patchmatch": "mvs.patchmatch",
     "TSDFVolume": "fusion.tsdf",
 }
 _SUBPACKAGES = ("stereo", "mvs", "carving", "fusion", "evaluate", "scenes", "io", "methods")
@@ -63,6 +64,7 @@ __all__ = [
     "ensure_bbox",
     "load",
     "load_mesh",
+    "patchmatch",
     "plane_sweep",
     "save_dataset",
     "save_mesh",
