@@ -32,6 +32,17 @@ def scene_set_args(overrides: dict) -> list[str]:
     return [arg for key, value in overrides.items() for arg in ("--set", f"{key}={value}")]
 
 
+def render_scene(out: Path, overrides: dict, name: str = "dimple-box") -> Path:
+    """Render a synthetic scene as a user would (``mvrecon scene NAME -o OUT --set ...``); returns ``out``."""
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "mvrecon.cli", "scene", name, "-o", str(out), "--quiet", *scene_set_args(overrides)]
+    r = subprocess.run(argv, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
 #: Turntable overrides for the CLI tests that render a scene: tiny (carve, browser report), and
 #: small enough to reconstruct (demo, depth -> fuse).
 TINY_CLI = {"rig.views": 8, "rig.second_ring_views": 4, "rig.width": 96, "rig.height": 72, "object.mesh_spacing": 0.02}

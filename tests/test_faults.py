@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import scene_set_args
+from conftest import render_scene
 from PIL import Image
 
 from mvrecon.cli import main
@@ -32,8 +32,7 @@ SCENE = {"rig.views": 6, "rig.second_ring_views": 2, "rig.width": 64, "rig.heigh
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("faults")
-    r = subprocess.run([*CLI, "scene", "dimple-box", "-o", str(d / "scene"), "--quiet", *scene_set_args(SCENE)])
-    assert r.returncode == 0
+    render_scene(d / "scene", SCENE)
     rng = np.random.default_rng(0)
     left = rng.integers(0, 256, (40, 64, 3), dtype=np.uint8)
     Image.fromarray(left).save(d / "l.png")

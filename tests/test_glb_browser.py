@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from conftest import TINY_CLI, scene_set_args
+from conftest import TINY_CLI, render_scene
 
 from mvrecon.io.mesh import load_mesh, read_gltf
 from mvrecon.viewer import viewer_html, viewer_page
@@ -98,12 +98,7 @@ def with_gltf(glb: bytes, edit) -> bytes:
 def carved(tmp_path_factory) -> Path:
     """A voxel-coloured dimple box, made as a user would: ``mvrecon scene``, then ``mvrecon carve``."""
     d = tmp_path_factory.mktemp("glb")
-    r = subprocess.run(
-        [*CLI, "scene", "dimple-box", "-o", str(d / "s"), "--quiet", *scene_set_args(TINY_CLI)],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
+    render_scene(d / "s", TINY_CLI)
     out = d / "box.glb"
     r = subprocess.run(
         [*CLI, "carve", str(d / "s"), "--method", "voxel-coloring", "--resolution", "32", "-o", str(out), "--quiet"],

@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import TINY_CLI, scene_set_args
+from conftest import TINY_CLI, render_scene
 
 import mvrecon as mv
 from mvrecon.carving import CarveOptions
@@ -20,12 +20,7 @@ CLI = [sys.executable, "-m", "mvrecon.cli"]
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     d = tmp_path_factory.mktemp("methods")
-    r = subprocess.run(
-        [*CLI, "scene", "dimple-box", "-o", str(d / "s"), "--quiet", *scene_set_args(TINY_CLI)],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
+    render_scene(d / "s", TINY_CLI)
     return d
 
 

@@ -11,19 +11,15 @@ import sys
 
 import pytest
 import trimesh
-from conftest import TINY_CLI, scene_set_args
+from conftest import TINY_CLI, render_scene
 
 CLI = [sys.executable, "-m", "mvrecon.cli"]
-SMALL = scene_set_args(TINY_CLI)
 
 
 @pytest.fixture(scope="module")
 def recon(tmp_path_factory):
     d = tmp_path_factory.mktemp("rep")
-    r = subprocess.run(
-        [*CLI, "scene", "dimple-box", "-o", str(d / "s"), "--quiet", *SMALL], capture_output=True, text=True
-    )
-    assert r.returncode == 0, r.stderr
+    render_scene(d / "s", TINY_CLI)
     r = subprocess.run(
         [*CLI, "reconstruct", str(d / "s"), "-o", str(d / "r"), "--planes", "48", "--quiet"],
         capture_output=True,
