@@ -1,10 +1,15 @@
 #!/usr/bin/env python
 """Visual hull of dinoSparseRing: mvrecon against Open3D ``VoxelGrid.carve_silhouette``, same masks and box.
 
-Also voxel coloring and space carving on a synthetic scene: time and voxels tested per second
-(the 1997 anchor: 7.6 M voxels tested in 7 minutes), and the concavity figures against ground truth.
+Open3D is timed on the carving calls only (the dense grid is built before the clock starts);
+mvrecon with one and with two numba threads. Then voxel coloring and space carving on the
+report seeds of the scene family (:mod:`mvrecon.scenes.family`; never the tuning seeds):
+per seed and as median and worst over the seeds, the share of the visual hull's excess
+volume removed, the share of the object lost, accuracy (90 %) and completeness against
+ground truth, and the time. ``--scenes`` adds the project's own dimple-box and wedding-cake.
 
     .venv/bin/python scripts/bench_carving.py [--data ../shared/datasets] [--repeat 5] [--json out.json]
+        [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--scenes]
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import os
 import sys
 from pathlib import Path
 
+import numba
 import numpy as np
 from timing import median_time
 
@@ -32,6 +38,13 @@ def open3d_hull(views, masks, origin, size, shape):
         height=shape[1] * size,
         depth=shape[2] * size,
     )
+    _carve_into(vg, views, masks)
+    return vg
+
+
+def _carve_into(vg, views, masks):
+    import open3d as o3d
+
     for v, m in zip(views, masks, strict=True):
         c = v.camera
         p = o3d.camera.PinholeCameraParameters()
@@ -41,7 +54,29 @@ def open3d_hull(views, masks, origin, size, shape):
         E[:3, :3], E[:3, 3] = c.R, c.t
         p.extrinsic = E
         vg.carve_silhouette(o3d.geometry.Image(m), p, keep_voxels_outside_image=True)
-    return vg
+
+
+def _open3d_carve_time(views, masks, origin, size, shape, repeat):
+    """Median time of Open3D's carving calls alone: each repeat builds a fresh dense grid before the clock."""
+    import time
+
+    ts, vg = [], None
+    for _ in range(repeat + 1):  # the first is a warm-up
+        vg = open3d_hull([], [], origin, size, shape)
+        t = time.perf_counter()
+        _carve_into(vg, views, masks)
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts[1:])), vg
+
+
+def _with_threads(n, fn):
+    """Run ``fn`` with numba limited to ``n`` threads."""
+    old = numba.get_num_threads()
+    numba.set_num_threads(min(n, old))
+    try:
+        return fn()
+    finally:
+        numba.set_num_threads(old)
 
 
 def o3d_occupancy(vg, shape):
@@ -63,7 +98,8 @@ def bench_hull(data: Path, repeat: int) -> list[dict]:
     rows = []
     for res in (128, 256):
         shape, size = grid_shape(ds.bbox, res)
-        t_o3d, vg = median_time(lambda s=size, sh=shape: open3d_hull(views, masks_f32, ds.bbox[0], s, sh), repeat)
+        t_o3d, vg = _open3d_carve_time(views, masks_f32, ds.bbox[0], size, shape, repeat)
+        t_mv1, _ = _with_threads(1, lambda r=res: median_time(lambda: visual_hull(ds, r), repeat))
         t_mv, grid = median_time(lambda r=res: visual_hull(ds, r), repeat)
         occ_o3d = o3d_occupancy(vg, shape)
         total = int(np.prod(shape))
@@ -74,17 +110,22 @@ def bench_hull(data: Path, repeat: int) -> list[dict]:
             dict(
                 resolution=res,
                 shape=list(shape),
-                open3d_s=t_o3d,
+                open3d_carve_s=t_o3d,
                 mvrecon_s=t_mv,
+                mvrecon_1thread_s=t_mv1,
+                threads=numba.get_num_threads(),
                 speedup=t_o3d / t_mv,
+                speedup_1thread=t_o3d / t_mv1,
                 iou=inter / union,
                 open3d_kept=int(occ_o3d.sum()),
                 mvrecon_kept=int(grid.occupancy.sum()),
             )
         )
         print(
-            f"visual hull {res}^3 {shape}: Open3D {t_o3d * 1000:.0f} ms, mvrecon {t_mv * 1000:.1f} ms, "
-            f"ratio {t_o3d / t_mv:.1f}x, IoU {inter / union:.4f} (kept {occ_o3d.sum()} / {grid.occupancy.sum()})"
+            f"visual hull {res}^3 {shape}: Open3D carve_silhouette {t_o3d * 1000:.0f} ms (grid built outside the "
+            f"timing), mvrecon {t_mv * 1000:.1f} ms with {numba.get_num_threads()} threads ({t_o3d / t_mv:.1f}x), "
+            f"{t_mv1 * 1000:.1f} ms with 1 thread ({t_o3d / t_mv1:.1f}x), IoU {inter / union:.4f} "
+            f"(kept {occ_o3d.sum()} / {grid.occupancy.sum()})"
         )
     t512, g512 = median_time(lambda: visual_hull(ds, 512), max(1, repeat // 2))
     del g512
@@ -113,21 +154,136 @@ def bench_hull(data: Path, repeat: int) -> list[dict]:
     return rows
 
 
+def carve_metrics(g, truth, shape, views, hull_excess: int | None) -> dict:
+    """Excess removed (against ``hull_excess``), object lost, accuracy, completeness, interior shells of a grid."""
+    from mvrecon.evaluate.surface import surface_metrics
+
+    inside = shape.contains(g.centers()).reshape(g.shape)
+    excess = int((g.occupancy & ~inside).sum())
+    mesh = g.to_mesh()
+    m = surface_metrics(mesh, truth, views)
+    parts = mesh.split(only_watertight=False)
+    return dict(
+        excess=excess,
+        excess_removed=0.0 if not hull_excess else 1 - excess / hull_excess,
+        object_lost=float((~g.occupancy & inside).sum() / max(inside.sum(), 1)),
+        accuracy=float(m["accuracy"]),
+        completeness=float(m["completeness"]),
+        inner_shells=int(sum(1 for q in parts if q.volume < 0)),
+    )
+
+
+def bench_family(seeds, resolution: int) -> dict:
+    """Hull, voxel coloring and space carving on family seeds; per-seed rows and median / worst summaries."""
+    import time
+
+    import mvrecon as mv
+    from mvrecon.scenes import scene_shape
+    from mvrecon.scenes.family import cached_family_scene
+
+    rows = []
+    for seed in seeds:
+        ds, truth = cached_family_scene(seed)
+        shape = scene_shape(ds)
+        spec = ds.meta["scene"]
+        r = spec["rig"]
+        what = (
+            f"{spec['object']['shape']}, {spec['texture']['kind']} {spec['texture'].get('name', '')}, "
+            f"{len(ds)} views {r['width']}x{r['height']}, noise {spec['render']['noise']:.3f}, "
+            f"exposure jitter {spec['render']['exposure_jitter']:.3f}"
+        )
+        base = None
+        for method, fn in (
+            ("visual hull", mv.visual_hull),
+            ("voxel coloring", mv.voxel_coloring),
+            ("space carving", mv.space_carving),
+        ):
+            t = time.perf_counter()
+            g = fn(ds, resolution)
+            dt = time.perf_counter() - t
+            row = dict(seed=seed, scene=what, method=method, time_s=dt, threshold=g.info.get("threshold"))
+            row.update(carve_metrics(g, truth, shape, ds.views, base))
+            base = row["excess"] if base is None else base
+            rows.append(row)
+            print(
+                f"seed {seed:3d} {method:15s} {dt:6.1f} s  excess removed {row['excess_removed']:6.1%}  "
+                f"object lost {row['object_lost']:5.2%}  accuracy {row['accuracy']:.4f}  completeness "
+                f"{row['completeness']:.3f}  inner shells {row['inner_shells']}"
+                + (f"  threshold {row['threshold']:.4f}" if row["threshold"] else "")
+                + (f"   [{what}]" if method == "visual hull" else ""),
+                flush=True,
+            )
+    return dict(rows=rows, summary=_family_summary(rows, resolution))
+
+
+def _family_summary(rows, resolution) -> list[dict]:
+    hull = {r["seed"]: r for r in rows if r["method"] == "visual hull"}
+    out = []
+    print(f"\nfamily report seeds {sorted(hull)} at {resolution}^3: median (worst)")
+    print("| method | hull excess removed | object lost | accuracy (90 %) | completeness | time |")
+    print("|---|---|---|---|---|---|")
+    for method in ("visual hull", "voxel coloring", "space carving"):
+        rs = [r for r in rows if r["method"] == method]
+        col = {
+            k: np.array([r[k] for r in rs])
+            for k in ("excess_removed", "object_lost", "accuracy", "completeness", "time_s")
+        }
+        acc_ok = sum(r["accuracy"] <= hull[r["seed"]]["accuracy"] for r in rs)
+        comp_ok = sum(r["completeness"] > hull[r["seed"]]["completeness"] for r in rs)
+        s = dict(
+            method=method,
+            seeds=len(rs),
+            **{f"median_{k}": float(np.median(v)) for k, v in col.items()},
+            worst_excess_removed=float(col["excess_removed"].min()),
+            worst_object_lost=float(col["object_lost"].max()),
+            worst_accuracy=float(col["accuracy"].max()),
+            worst_completeness=float(col["completeness"].min()),
+            worst_time_s=float(col["time_s"].max()),
+            accuracy_at_least_hull=int(acc_ok),
+            completeness_above_hull=int(comp_ok),
+        )
+        out.append(s)
+        removed = (
+            "—" if method == "visual hull" else (f"{s['median_excess_removed']:.1%} ({s['worst_excess_removed']:.1%})")
+        )
+        print(
+            f"| {method} | {removed} | {s['median_object_lost']:.2%} ({s['worst_object_lost']:.2%}) | "
+            f"{s['median_accuracy']:.4f} ({s['worst_accuracy']:.4f}) | {s['median_completeness']:.3f} "
+            f"({s['worst_completeness']:.3f}) | {s['median_time_s']:.1f} s ({s['worst_time_s']:.1f} s) |"
+        )
+        if method != "visual hull":
+            print(
+                f"  {method}: accuracy at least the hull's on {acc_ok}/{len(rs)} seeds, "
+                f"completeness above on {comp_ok}/{len(rs)}"
+            )
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     default_data = Path(os.environ.get("MVRECON_DATA", ROOT.parent / "shared" / "datasets"))
     ap.add_argument("--data", type=Path, default=default_data)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--json", type=Path)
-    ap.add_argument("--skip-photo", action="store_true", help="only the visual hull comparison")
+    ap.add_argument("--skip-hull", action="store_true", help="no visual hull comparison")
+    ap.add_argument("--skip-family", action="store_true", help="no scene-family figures")
+    ap.add_argument("--seeds", type=int, nargs="+", help="family seeds (default: the report seeds)")
+    ap.add_argument("--family-resolution", type=int, default=96)
+    ap.add_argument("--scenes", action="store_true", help="also the project's dimple-box and wedding-cake at 128^3")
     args = ap.parse_args(argv)
     print(f"threads: NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}, cpus={os.cpu_count()}")
     out = {}
-    if (args.data / "middlebury-mvs" / "dinoSparseRing").is_dir():
+    if args.skip_hull:
+        pass
+    elif (args.data / "middlebury-mvs" / "dinoSparseRing").is_dir():
         out["visual_hull"] = bench_hull(args.data, args.repeat)
     else:
         print(f"dinoSparseRing not found under {args.data}; skipping the visual hull comparison", file=sys.stderr)
-    if not args.skip_photo:
+    if not args.skip_family:
+        from mvrecon.scenes.family import REPORT_SEEDS
+
+        out["family"] = bench_family(args.seeds or REPORT_SEEDS, args.family_resolution)
+    if args.scenes:
         from bench_photo import bench_photo  # noqa: PLC0415 (beside this script)
 
         out["photo"] = bench_photo()

@@ -141,16 +141,24 @@ def outward_normal(occ, i, j, k):
 
 
 @njit(cache=True)
-def facing_views(x, y, z, nrm, centers, cos_min, active, out):
-    """``out[k]``: view k is active and sees the voxel within ``acos(cos_min)`` of its normal ``nrm``."""
+def facing_views(x, y, z, nrm, centers, cos_min, active, out, wts):
+    """``out[k]``: view k is active and sees the voxel within ``acos(cos_min)`` of its normal ``nrm``.
+
+    ``wts[k]`` is the foreshortening weight of view k: the cosine between its viewing ray and
+    the normal (at least 0.05), 1 where the voxel has no normal. A view at a grazing angle
+    sees the voxel's footprint spread over a long strip of surface, so it counts for less.
+    """
     n = 0
     has = nrm[0] != 0.0 or nrm[1] != 0.0 or nrm[2] != 0.0
     for k in range(centers.shape[0]):
         ok = active[k]
+        wts[k] = 1.0
         if ok and has:
             dx, dy, dz = centers[k, 0] - x, centers[k, 1] - y, centers[k, 2] - z
             L = np.sqrt(dx * dx + dy * dy + dz * dz)
-            ok = (dx * nrm[0] + dy * nrm[1] + dz * nrm[2]) >= cos_min * L
+            cos = (dx * nrm[0] + dy * nrm[1] + dz * nrm[2]) / L
+            ok = cos >= cos_min
+            wts[k] = max(cos, 0.05)
         out[k] = ok
         n += ok
     return n
@@ -221,18 +229,20 @@ def grid_voxel_views(occ, i, j, k, lat, va, cos_min, min_facing, occl, use_occl,
 
     Returns
     -------
-    (seen, means, counts, var) as :func:`voxel_views` fills them.
+    (seen, means, counts, var) as :func:`voxel_views` fills them, and the views' foreshortening
+    weights (see :func:`facing_views`).
     """
     V = va.P.shape[0]
     means = np.empty((V, 3))
     counts = np.zeros(V)
     var = np.empty(V)
+    wts = np.empty(V)
     x, y, z = voxel_center(lat, i, j, k)
     use = np.empty(V, np.bool_)
-    if facing_views(x, y, z, outward_normal(occ, i, j, k), va.centers, cos_min, active, use) < min_facing:
-        return 0, means, counts, var
+    if facing_views(x, y, z, outward_normal(occ, i, j, k), va.centers, cos_min, active, use, wts) < min_facing:
+        return 0, means, counts, var, wts
     seen = voxel_views(x, y, z, 0.5 * lat.size, va, occl, use_occl, use, means, counts, var)
-    return seen, means, counts, var
+    return seen, means, counts, var, wts
 
 
 @njit(cache=True)
@@ -242,12 +252,14 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
     A voxel seen by at least one but fewer than ``test.min_views`` views gets ``few``
     (1: keep and colour it, 0: leave it undecided).
     """
-    seen, means, counts, var = grid_voxel_views(occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active)
+    seen, means, counts, var, wts = grid_voxel_views(
+        occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active
+    )
     if seen == 0:
         return 0, means, counts
     if seen < test.min_views:
         return few, means, counts
-    if inconsistent(means, counts, var, test.measure, test.threshold, test.agree):
+    if inconsistent(means, counts, var, wts, test.measure, test.threshold, test.agree):
         return 2, means, counts
     return 1, means, counts
 
@@ -263,8 +275,25 @@ def voxel_center(lat, i, j, k):
 
 
 @njit(cache=True)
-def inconsistent(means, counts, var, measure, threshold, agree=AGREE):
-    """Whether the views' footprint statistics disagree (see the module docstring for the measures)."""
+def weighted_median(vals, w):
+    """Weighted median of ``vals`` (n,) with weights ``w`` (n,) > 0: the smallest value holding half the weight."""
+    order = np.argsort(vals)
+    half = 0.5 * w.sum()
+    acc = 0.0
+    for t in order:
+        acc += w[t]
+        if acc >= half:
+            return vals[t]
+    return vals[order[-1]]
+
+
+@njit(cache=True)
+def inconsistent(means, counts, var, wts, measure, threshold, agree=AGREE):
+    """Whether the views' footprint statistics disagree (see the module docstring for the measures).
+
+    ``wts`` (V,) are the views' foreshortening weights; the ``"robust"`` measure takes the
+    weighted median colour and the weighted share of agreeing views.
+    """
     V = counts.shape[0]
     nv = 0
     npx = 0.0
@@ -295,17 +324,20 @@ def inconsistent(means, counts, var, measure, threshold, agree=AGREE):
                 for c in range(3):
                     tot += (means[k, c] - mu[c]) ** 2
         return np.sqrt(tot / (3.0 * nv)) > threshold
-    # robust: share of views within threshold of the per-channel median
+    # robust: weighted share of views within threshold of the weighted per-channel median
     ref = np.empty(3)
     vals = np.empty(nv)
+    w = np.empty(nv)
     for c in range(3):
         j = 0
         for k in range(V):
             if counts[k] > 0:
                 vals[j] = means[k, c]
+                w[j] = wts[k]
                 j += 1
-        ref[c] = np.median(vals)
+        ref[c] = weighted_median(vals, w)
     n_agree = 0
+    w_agree = 0.0
     for k in range(V):
         if counts[k] > 0:
             d = 0.0
@@ -313,7 +345,8 @@ def inconsistent(means, counts, var, measure, threshold, agree=AGREE):
                 d = max(d, abs(means[k, c] - ref[c]))
             if d <= threshold:
                 n_agree += 1
-    return n_agree < max(2.0, agree * nv)
+                w_agree += wts[k]
+    return n_agree < 2 or w_agree < agree * w.sum()
 
 
 @njit(cache=True, inline="always")
@@ -363,6 +396,34 @@ def mark_voxel(lat, i, j, k, va, occl, active):
     """:func:`mark_footprint` of grid voxel (i, j, k)."""
     x, y, z = voxel_center(lat, i, j, k)
     mark_footprint(x, y, z, 0.5 * lat.size, va, occl, active)
+
+
+@njit(cache=True, inline="always")
+def on_surface(occ, i, j, k):
+    """Whether grid voxel (i, j, k) has an empty 6-neighbour or lies on the grid's border.
+
+    Carving starts from a volume without cavities and only ever removes such voxels, so
+    every empty voxel stays connected to the outside: no interior cavity, and no inner
+    shell in the mesh, can form.
+    """
+    nx, ny, nz = occ.shape
+    if i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1:
+        return True
+    return not (
+        occ[i - 1, j, k]
+        and occ[i + 1, j, k]
+        and occ[i, j - 1, k]
+        and occ[i, j + 1, k]
+        and occ[i, j, k - 1]
+        and occ[i, j, k + 1]
+    )
+
+
+def on_surface_mask(occ: np.ndarray) -> np.ndarray:
+    """:func:`on_surface` for every voxel of ``occ`` (nx, ny, nz) bool."""
+    from scipy.ndimage import binary_erosion, generate_binary_structure
+
+    return occ & ~binary_erosion(occ, generate_binary_structure(3, 1), border_value=0)
 
 
 @njit(cache=True)

@@ -5,12 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import binary_fill_holes
 
 from ..dataset import Dataset
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
 from ..volume import VoxelGrid, grid_bytes, grid_shape
-from .photo import DEFAULT_THRESHOLD, Lattice, PhotoTest, ViewArrays, measure_code
+from .calibrate import SPREAD_FACTOR, calibrate
+from .photo import AGREE, DEFAULT_THRESHOLD, Lattice, PhotoTest, ViewArrays, measure_code
 from .silhouette import visual_hull
 from .views import image_stack, projection_stack
 
@@ -23,6 +25,7 @@ class PhotoSetup:
     measure: int
     threshold: float
     names: list[str]
+    info: dict
 
     def test(self, agree: float, max_angle: float, min_views: int) -> PhotoTest:
         """The kernels' :class:`PhotoTest` (scalars typed so that numba compiles one signature)."""
@@ -35,12 +38,25 @@ def lattice(grid: VoxelGrid) -> Lattice:
     return Lattice(np.asarray(grid.origin, np.float64), float(grid.size))
 
 
-def photo_setup(ds: Dataset, measure: str, threshold: float | None, use_masks: bool) -> PhotoSetup:
-    """Pack the views for the kernels; ``valid`` is the silhouette where masks are used, else everything."""
+def photo_setup(
+    ds: Dataset,
+    measure: str,
+    threshold: float | None,
+    use_masks: bool,
+    grid: VoxelGrid | None = None,
+    agree: float = AGREE,
+    fallback: float | None = None,
+    method: str = "space-carving",
+) -> PhotoSetup:
+    """Pack the views for the kernels; ``valid`` is the silhouette where masks are used, else everything.
+
+    With a starting ``grid`` that is the visual hull (``use_masks``), the exposure gains
+    and, unless ``threshold`` is given, the threshold are estimated from it
+    (:mod:`mvrecon.carving.calibrate`) and the images are divided by the gains. Otherwise
+    the threshold is ``threshold``, else ``fallback``, else the measure's default.
+    ``method`` picks the factor of the estimated threshold (:data:`~.calibrate.SPREAD_FACTOR`).
+    """
     code = measure_code(measure)
-    thr = DEFAULT_THRESHOLD[measure] if threshold is None else float(threshold)
-    if not thr > 0:
-        raise InputError(f"photo-consistency threshold must be positive (got {threshold})")
     views = ds.views
     H = max(v.camera.height for v in views)
     W = max(v.camera.width for v in views)
@@ -57,7 +73,20 @@ def photo_setup(ds: Dataset, measure: str, threshold: float | None, use_masks: b
             if v.mask_reliable:
                 valid[i, : v.camera.height, : v.camera.width] = v.mask
     va = ViewArrays(P, f, wh, np.asarray(ds.centers, np.float64), images, valid)
-    return PhotoSetup(va, code, thr, [v.name for v in views])
+    cal = None
+    if use_masks and grid is not None:
+        cal = calibrate(ds, grid, va, lattice(grid), measure, agree, SPREAD_FACTOR[method])
+        images /= cal.gains[:, None, None, None].astype(np.float32)
+    if threshold is not None:
+        thr, source = float(threshold), "given"
+    elif cal is not None and np.isfinite(cal.threshold):
+        thr, source = cal.threshold, "estimated from the data"
+    else:
+        thr = DEFAULT_THRESHOLD[measure] if fallback is None else float(fallback)
+        source = "default (no visual hull to measure on)"
+    info = {} if cal is None else cal.info()
+    info["threshold_source"] = source
+    return PhotoSetup(va, code, thr, [v.name for v in views], info)
 
 
 def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> tuple[VoxelGrid, bool]:
@@ -74,6 +103,9 @@ def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> 
     check_memory(need, f"carving grid {shape[0]}x{shape[1]}x{shape[2]}", "use a lower --resolution")
     if use_hull:
         grid = visual_hull(ds, resolution, bbox=box)
+        # Carving removes only voxels next to empty ones, and no cavity may be left inside:
+        # start from a volume without any (a hull has none unless masks have holes).
+        grid.occupancy = binary_fill_holes(grid.occupancy)
     else:
         grid = VoxelGrid.empty(box, resolution, fill=True)
     grid.colors = np.zeros((*grid.shape, 3), np.uint8)

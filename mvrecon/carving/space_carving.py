@@ -22,23 +22,8 @@ from tqdm import tqdm
 from ..dataset import Dataset
 from ..volume import VoxelGrid
 from .options import CarveOptions
-from .photo import AGREE, MAX_ANGLE, apply_verdicts, grid_voxel_views, judge_voxel, mark_kept, store_color
+from .photo import AGREE, MAX_ANGLE, apply_verdicts, grid_voxel_views, judge_voxel, mark_kept, on_surface, store_color
 from .prepare import finish_sdf, lattice, photo_setup, starting_grid
-
-
-@njit(cache=True, inline="always")
-def _is_surface(occ, i, j, k):
-    nx, ny, nz = occ.shape
-    if i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1:
-        return True
-    return not (
-        occ[i - 1, j, k]
-        and occ[i + 1, j, k]
-        and occ[i, j - 1, k]
-        and occ[i, j + 1, k]
-        and occ[i, j, k - 1]
-        and occ[i, j, k + 1]
-    )
 
 
 @njit(cache=True)
@@ -91,7 +76,7 @@ def sweep(occ, lat, axis, direction, va, test, slot, vis, sweeps_seen, sweep_bit
         verdict = np.zeros(m, np.int8)  # 0 untested, 1 consistent, 2 carve
         for c in prange(m):
             i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
-            if not _is_surface(occ, i, j, k):
+            if not on_surface(occ, i, j, k):
                 continue
             verdict[c], _, counts = judge_voxel(occ, i, j, k, lat, va, test, test.min_views, 0, occl, True, active)
             if verdict[c] == 1:
@@ -137,7 +122,7 @@ def multi_sweep_check(occ, cells, lat, va, test, vis, sweeps_seen, slot):
         while b:
             nbits += b & 1
             b >>= 1
-        if nbits < 2 or not _is_surface(occ, i, j, k):
+        if nbits < 2 or not on_surface(occ, i, j, k):
             continue
         active = np.zeros(V, np.bool_)
         if _active_from_bits(vis[sl], V, active) < test.min_views:
@@ -161,7 +146,7 @@ def surface_colors(occ, cells, lat, va, vis, slot, colors):
         if _active_from_bits(vis[sl], V, active) == 0:
             continue
         # colour from every view that saw the voxel (no normal filter: cos_min -1)
-        _, means, counts, _ = grid_voxel_views(occ, i, j, k, lat, va, -1.0, 0, dummy, False, active)
+        _, means, counts, _, _ = grid_voxel_views(occ, i, j, k, lat, va, -1.0, 0, dummy, False, active)
         store_color(colors, i, j, k, means, counts)
 
 
@@ -175,7 +160,7 @@ def space_carving(
     bbox=None,
     measure: str = "robust",
     threshold: float | None = None,
-    min_views: int = 4,
+    min_views: int = 6,
     agree: float = AGREE,
     max_angle: float = MAX_ANGLE,
     max_rounds: int = 10,
@@ -202,7 +187,8 @@ def space_carving(
     min_views : int
         Views with unoccluded footprint pixels needed to decide about a voxel. Fewer views
         make the decision unreliable, and a wrongly carved voxel opens a pit whose
-        floor, seen by few views, fails in turn: 4 stops that erosion.
+        floor, seen by few views, fails in turn: 6 stops most of that erosion (on the tuning
+        seeds of the scene family; 4 lost twice as much of the object).
     max_rounds : int
         Upper bound on full rounds (six sweeps and the multi-sweep check).
     use_hull : bool, optional
@@ -220,7 +206,7 @@ def space_carving(
     CarveOptions.validate_arguments(locals())
     t0 = time.perf_counter()
     grid, hull = starting_grid(ds, resolution, bbox, use_hull)
-    setup = photo_setup(ds, measure, threshold, hull)
+    setup = photo_setup(ds, measure, threshold, hull, grid, agree)
     lat, va, test = lattice(grid), setup.views, setup.test(agree, max_angle, min_views)
     occ = grid.occupancy
     start_volume = int(occ.sum())
@@ -243,6 +229,7 @@ def space_carving(
         method="space-carving",
         measure=measure,
         threshold=setup.threshold,
+        **setup.info,
         min_views=min_views,
         start="visual hull" if hull else "full box",
         rounds=rounds,

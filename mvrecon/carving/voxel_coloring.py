@@ -23,7 +23,7 @@ from ..dataset import Dataset
 from ..errors import ConfigurationError
 from ..volume import VoxelGrid
 from .options import CarveOptions
-from .photo import AGREE, apply_verdicts, judge_voxel, mark_kept, store_color
+from .photo import AGREE, judge_voxel, mark_kept, on_surface, store_color
 from .prepare import finish_sdf, lattice, photo_setup, starting_grid
 
 #: Thresholds per measure: one sweep decides each voxel once, so it can be stricter than space carving.
@@ -68,6 +68,34 @@ def sweep_direction(centers: np.ndarray, bbox) -> tuple[np.ndarray, np.ndarray, 
     return cands[b], proj[b] > 0, float(proj[b][proj[b] > 0].min()) if best_count else 0.0
 
 
+@njit(cache=True)
+def carve_from_outside(occ, idx, verdict):
+    """Carve the inconsistent voxels (``verdict == 2``) of a layer that the outside reaches.
+
+    A voxel is carved once it has an empty 6-neighbour (:func:`~.photo.on_surface`),
+    repeatedly, so that a run of inconsistent voxels opens from the outside inwards (a
+    pocket in a side face); inconsistent voxels enclosed by kept ones stay, with verdict
+    0: carving them would leave a cavity inside the object. All verdicts were taken
+    before, against the same occlusion state, so one false carve cannot cascade inwards.
+    Returns the number carved.
+    """
+    carved = 0
+    while True:
+        n = 0
+        for c in range(idx.shape[0]):
+            i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
+            if verdict[c] == 2 and occ[i, j, k] and on_surface(occ, i, j, k):
+                occ[i, j, k] = False
+                n += 1
+        carved += n
+        if n == 0:
+            break
+    for c in range(idx.shape[0]):
+        if verdict[c] == 2 and occ[idx[c, 0], idx[c, 1], idx[c, 2]]:
+            verdict[c] = 0
+    return carved
+
+
 @njit(cache=True, parallel=True)
 def color_layers(occ, order, starts, lat, va, test, colors, occl):
     """Visit voxels ``order`` (M, 3) layer by layer (``starts``); carve ``occ`` and fill ``colors`` in place.
@@ -82,18 +110,18 @@ def color_layers(occ, order, starts, lat, va, test, colors, occl):
     carved = 0
     for layer in range(starts.shape[0] - 1):
         a, b = starts[layer], starts[layer + 1]
+        idx = order[a:b]
         m = b - a
-        verdict = np.zeros(m, np.int8)  # 0 unseen (kept), 1 coloured, 2 carved
+        verdict = np.zeros(m, np.int8)  # 0 unseen (kept), 1 coloured, 2 inconsistent
         for c in prange(m):
-            i, j, k = order[a + c, 0], order[a + c, 1], order[a + c, 2]
+            i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
             # voxels seen by too few views to judge are kept and coloured (few=1)
             verdict[c], means, counts = judge_voxel(occ, i, j, k, lat, va, test, 0, 1, occl, True, active)
             if verdict[c] == 1:
                 store_color(colors, i, j, k, means, counts)
-        t, n = apply_verdicts(occ, order[a:b], verdict)
-        tested += t
-        carved += n
-        mark_kept(occ, order[a:b], verdict, 1, lat, va, occl, active)
+        tested += np.sum(verdict > 0)
+        carved += carve_from_outside(occ, idx, verdict)
+        mark_kept(occ, idx, verdict, 1, lat, va, occl, active)
     return tested, carved
 
 
@@ -104,7 +132,7 @@ def voxel_coloring(
     bbox=None,
     measure: str = "robust",
     threshold: float | None = None,
-    min_views: int = 2,
+    min_views: int = 3,
     agree: float = AGREE,
     max_angle: float = 80.0,
     subset: bool = True,
@@ -167,7 +195,7 @@ def voxel_coloring(
             stacklevel=2,
         )
     grid, hull = starting_grid(used, resolution, box, use_hull)
-    setup = photo_setup(used, measure, DEFAULT_THRESHOLD.get(measure) if threshold is None else threshold, hull)
+    setup = photo_setup(used, measure, threshold, hull, grid, agree, DEFAULT_THRESHOLD.get(measure), "voxel-coloring")
     occ = grid.occupancy
     start = int(occ.sum())
     ijk = np.argwhere(occ)
@@ -196,6 +224,7 @@ def voxel_coloring(
         method="voxel-coloring",
         measure=measure,
         threshold=setup.threshold,
+        **setup.info,
         min_views=min_views,
         start="visual hull" if hull else "full box",
         sweep_normal=n.tolist(),

@@ -105,9 +105,17 @@ def build_scene(name_or_spec: str | dict, overrides: dict | None = None, progres
         supersample=r.get("supersample", 2),
     )
     cams = make_rig(spec.get("rig", {}))
+    # Camera effects: a per-view exposure gain (log-normal, sigma ``exposure_jitter``) and
+    # additive Gaussian noise (sigma ``noise``, colour values), seeded, before 8-bit quantisation.
+    rng = np.random.default_rng(int(r.get("seed", 0)))
+    gains = np.exp(rng.normal(0.0, float(r.get("exposure_jitter", 0.0)), len(cams)))
+    noise = float(r.get("noise", 0.0))
     views = []
     for i, cam in enumerate(tqdm(cams, desc=f"render {spec.get('name', 'scene')}", disable=not progress, unit="view")):
         img, mask, depth = renderer.render(cam)
+        if gains[i] != 1.0 or noise > 0:
+            img = img * gains[i] + (rng.normal(0.0, noise, img.shape) if noise > 0 else 0.0)
+            img = (np.round(np.clip(img, 0, 1) * 255) / 255).astype(np.float32)
         views.append(View(f"images/{i:03d}.png", cam, image=img, mask=mask, depth=depth))
     mesh = trimesh.util.concatenate([s.mesh for s in surfaces]) if len(surfaces) > 1 else obj_mesh
     lo, hi = shape.bounds if len(surfaces) == 1 else mesh.bounds
@@ -125,6 +133,7 @@ def build_scene(name_or_spec: str | dict, overrides: dict | None = None, progres
         mask_source="rendered (exact)",
     )
     ds.meta["scene"] = spec
+    ds.meta["exposure_gains"] = gains.tolist()
     return ds, mesh
 
 

@@ -105,18 +105,21 @@ def _cake_tiers(radii, heights, slope):
     return tiers
 
 
-def _wedding_cake_sdf(p, radii=(0.5, 0.35, 0.2), heights=(0.2, 0.2, 0.2), slope=0.15):
+def _wedding_cake_sdf(p, radii=(0.5, 0.35, 0.2), heights=(0.2, 0.2, 0.2), slope=0.15, round=False):  # noqa: A002
     d = np.full(p.shape[:-1], np.inf)
     for r, zb, zt in _cake_tiers(radii, heights, slope):
-        # Square tier with a sloping top (tilted along x): the "sloping wedding cake".
-        side = np.maximum(np.abs(p[..., 0]) - r, np.abs(p[..., 1]) - r)
+        # Square (or round) tier with a sloping top (tilted along x): the "sloping wedding cake".
+        if round:
+            side = np.hypot(p[..., 0], p[..., 1]) - r
+        else:
+            side = np.maximum(np.abs(p[..., 0]) - r, np.abs(p[..., 1]) - r)
         top = (p[..., 2] - zt - slope * p[..., 0]) / np.sqrt(1 + slope**2)
         tier = np.maximum(np.maximum(side, zb - p[..., 2]), top)
         d = np.minimum(d, tier)
     return d
 
 
-def _wedding_cake_bounds(radii=(0.5, 0.35, 0.2), heights=(0.2, 0.2, 0.2), slope=0.15):
+def _wedding_cake_bounds(radii=(0.5, 0.35, 0.2), heights=(0.2, 0.2, 0.2), slope=0.15, **_):
     r0 = max(radii)
     top = sum(heights) / 2 + abs(slope) * r0
     return (-r0, -r0, -sum(heights) / 2), (r0, r0, top)

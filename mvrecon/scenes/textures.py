@@ -44,8 +44,11 @@ def albedo(p: np.ndarray, spec: dict) -> np.ndarray:
     """Albedo (N, 3) in [0, 1] at surface points ``p`` (N, 3) for a texture spec.
 
     Kinds: ``"noise"`` (coloured multi-octave value noise, ``scale``, ``octaves``,
-    ``seed``), ``"dots"`` (random black/white cells of size ``scale``), ``"uniform"``
-    (``color``), ``"checker"`` (``scale``).
+    ``seed``, ``contrast`` (1 = full), ``tint``), ``"dots"`` (random black/white cells of
+    size ``scale``), ``"uniform"`` (``color``), ``"checker"`` (``scale``), ``"image"`` (a
+    natural image from ``skimage.data``, ``name``, one image width per ``scale`` scene
+    units, projected along the three axes and averaged so that every face is textured;
+    ``contrast``).
     """
     kind = spec.get("kind", "noise")
     scale = float(spec.get("scale", 0.05))
@@ -62,6 +65,8 @@ def albedo(p: np.ndarray, spec: dict) -> np.ndarray:
         i = np.floor(p / scale).astype(np.int64)
         v = _hash(i[..., 0], i[..., 1], i[..., 2], seed) > 0.5
         return np.repeat((0.1 + 0.8 * v)[..., None].astype(np.float64), 3, axis=-1)
+    if kind == "image":
+        return _image_albedo(p, spec.get("name", "astronaut"), scale, float(spec.get("contrast", 1.0)))
     if kind == "noise":
         octaves = int(spec.get("octaves", 3))
         out = np.zeros(p.shape)
@@ -73,7 +78,34 @@ def albedo(p: np.ndarray, spec: dict) -> np.ndarray:
                 amp *= 0.5
             out[..., c] = acc / total
         # Stretch the contrast (value noise clusters around 0.5).
-        out = np.clip(0.5 + 2.2 * (out - 0.5), 0, 1)
+        out = np.clip(0.5 + 2.2 * float(spec.get("contrast", 1.0)) * (out - 0.5), 0, 1)
         base = np.asarray(spec.get("tint", (1.0, 0.85, 0.7)))
         return 0.08 + 0.9 * out * base
-    raise InputError(f"unknown texture kind {kind!r} (noise, dots, checker, uniform)")
+    raise InputError(f"unknown texture kind {kind!r} (noise, dots, checker, uniform, image)")
+
+
+#: Natural images of ``skimage.data`` usable as textures (shipped with scikit-image: no download).
+IMAGES = ("astronaut", "chelsea", "coffee", "rocket", "brick", "grass", "gravel", "camera")
+
+
+def _image_albedo(p: np.ndarray, name: str, scale: float, contrast: float) -> np.ndarray:
+    """Mean of three axis projections of a tiled natural image (bilinear), contrast around the mean."""
+    import skimage.data
+    from scipy.ndimage import map_coordinates
+
+    if name not in IMAGES:
+        raise InputError(f"unknown texture image {name!r}; choose one of {', '.join(IMAGES)}")
+    img = getattr(skimage.data, name)().astype(np.float64) / 255.0
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=-1)
+    img = img[..., :3]
+    h, w = img.shape[:2]
+    out = np.zeros(p.shape)
+    for a, b in ((0, 1), (1, 2), (0, 2)):
+        u = (p[..., a] / scale) * w
+        v = (p[..., b] / scale) * w
+        for c in range(3):
+            out[..., c] += map_coordinates(img[..., c], [v % h, u % w], order=1, mode="grid-wrap")
+    out /= 3
+    mean = out.mean(axis=tuple(range(out.ndim - 1)), keepdims=True) if out.size else out
+    return np.clip(mean + 1.8 * contrast * (out - mean), 0.03, 1.0)

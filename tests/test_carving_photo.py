@@ -1,0 +1,146 @@
+"""Photo-consistency carving on scenes it was not tuned on: thresholds from the data, exposure gains,
+no interior cavities, concavities silhouettes cannot see (issue 13)."""
+
+import numpy as np
+import pytest
+from conftest import SMALL
+from scipy.ndimage import binary_fill_holes
+
+import mvrecon as mv
+from mvrecon.carving.calibrate import estimate_gains, estimate_noise, pass_thresholds
+from mvrecon.carving.photo import MEASURES, inconsistent, weighted_median
+from mvrecon.scenes import build_scene, family_spec, scene_shape
+from mvrecon.scenes.family import REPORT_SEEDS, TUNE_SEEDS
+
+RES = 64
+
+
+def _render(name, **over):
+    return build_scene(name, {**SMALL, **over})
+
+
+@pytest.fixture(scope="module")
+def jittered_box():
+    return _render("dimple-box", **{"render.exposure_jitter": 0.15, "render.noise": 0.01, "render.seed": 3})
+
+
+def test_noise_estimate_recovers_added_noise():
+    clean, _ = _render("sphere", **{"object.mesh_spacing": 0.02})
+    noisy, _ = _render("sphere", **{"object.mesh_spacing": 0.02, "render.noise": 0.03, "render.seed": 1})
+    masks = [v.mask for v in noisy.views]
+    s_clean = estimate_noise([v.image for v in clean.views], masks)
+    s_noisy = estimate_noise([v.image for v in noisy.views], masks)
+    assert s_clean < 0.01
+    assert abs(s_noisy - 0.03) < 0.2 * 0.03, s_noisy
+
+
+def test_exposure_gains_recovered_from_synthetic_samples():
+    rng = np.random.default_rng(4)
+    V, N = 12, 400
+    gains = np.exp(rng.normal(0, 0.2, V))
+    albedo = rng.uniform(0.2, 0.8, N)
+    seen = rng.random((N, V)) < 0.6
+    lum = albedo[:, None] * gains[None, :] * np.exp(rng.normal(0, 0.02, (N, V)))
+    est = estimate_gains(lum, seen)
+    rel = est / gains
+    assert np.allclose(rel / np.exp(np.log(rel).mean()), 1, atol=0.02)
+
+
+def test_weighted_median_matches_numpy():
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 5, 8):
+        v, w = rng.random(n), rng.uniform(0.1, 1, n)
+        o = np.argsort(v)
+        ref = v[o][np.searchsorted(np.cumsum(w[o]), 0.5 * w.sum())]
+        assert weighted_median(v, w) == ref
+
+
+@pytest.mark.parametrize("measure", list(MEASURES))
+def test_pass_thresholds_agree_with_the_kernel(measure):
+    """The numpy pass threshold of a sample is where the numba measure switches from carve to keep."""
+    rng = np.random.default_rng(6)
+    V = 9
+    for _ in range(50):
+        counts = (rng.random(V) < 0.7) * rng.integers(1, 9, V).astype(float)
+        if (counts > 0).sum() < 2:
+            continue
+        means = rng.uniform(0.2, 0.6, (V, 3))
+        var = rng.uniform(0, 0.01, V)
+        wts = rng.uniform(0.1, 1, V)
+        t = pass_thresholds(means[None], counts[None], var[None], wts[None], measure, 0.6)[0]
+        code = MEASURES[measure]
+        assert not inconsistent(means, counts, var, wts, code, t + 1e-9, 0.6)
+        assert inconsistent(means, counts, var, wts, code, t - 1e-6, 0.6)
+
+
+def _no_cavities(g):
+    return np.array_equal(binary_fill_holes(g.occupancy), g.occupancy)
+
+
+def test_carving_leaves_no_interior_cavity_or_inner_shell(jittered_box):
+    ds, _ = jittered_box
+    for fn in (mv.voxel_coloring, mv.space_carving):
+        g = fn(ds, RES)
+        assert _no_cavities(g), fn.__name__
+        parts = g.to_mesh().split(only_watertight=False)
+        assert sum(1 for p in parts if p.volume < 0) == 0, fn.__name__
+
+
+def test_threshold_is_estimated_and_overridable(jittered_box):
+    ds, _ = jittered_box
+    g = mv.voxel_coloring(ds, RES)
+    assert g.info["threshold_source"] == "estimated from the data"
+    assert 0.005 < g.info["threshold"] < 0.3
+    lo, hi = g.info["gain_range"]
+    assert lo < 0.97 and hi > 1.03  # the jitter is seen
+    h = mv.voxel_coloring(ds, RES, threshold=0.5)
+    assert h.info["threshold"] == 0.5 and h.info["threshold_source"] == "given"
+    assert h.occupancy.sum() > g.occupancy.sum()
+
+
+def _dimple_removed(ds, g):
+    """Share of the hull's excess inside the dimple's sphere that carving removed."""
+    shape = scene_shape(ds)
+    p = shape.params
+    half = np.asarray(p["size"]) / 2
+    c = np.array([0.1 * p["size"][0], 0.0, half[2] + p["dimple_radius"] - p["dimple_depth"]])
+    hull = mv.visual_hull(ds, RES)
+    x = hull.centers()
+    dimple = (np.linalg.norm(x - c, axis=1) < p["dimple_radius"]) & (x[:, 2] < half[2]) & ~shape.contains(x)
+    dimple = dimple.reshape(hull.shape) & hull.occupancy
+    assert dimple.sum() > 20
+    return 1 - (g.occupancy & dimple).sum() / dimple.sum()
+
+
+def _removed_lost(ds, g):
+    shape = scene_shape(ds)
+    hull = mv.visual_hull(ds, RES)
+    inside = shape.contains(hull.centers()).reshape(hull.shape)
+    excess = (hull.occupancy & ~inside).sum()
+    return 1 - (g.occupancy & ~inside).sum() / excess, (~g.occupancy & inside).sum() / inside.sum()
+
+
+def test_exposure_jitter_still_removes_most_of_the_excess(jittered_box):
+    """With per-view gains of up to +-30 % the carving removes about what it removes without them."""
+    ds, _ = jittered_box
+    steady, _ = _render("dimple-box", **{"render.noise": 0.01, "render.seed": 3})
+    removed, lost = _removed_lost(ds, mv.voxel_coloring(ds, RES))
+    removed0, _ = _removed_lost(steady, mv.voxel_coloring(steady, RES))
+    assert removed >= 0.8 * removed0 and removed >= 0.25, (removed, removed0)
+    assert lost <= 0.02
+
+
+@pytest.mark.parametrize("seed", [5, 17])
+def test_dimple_invisible_to_silhouettes_is_carved(seed):
+    ds, _ = _render("dimple-box", **{"texture.seed": seed, "render.seed": seed, "render.noise": 0.005})
+    assert _dimple_removed(ds, mv.voxel_coloring(ds, RES)) >= 0.5
+
+
+def test_family_is_seeded_and_split():
+    assert not set(TUNE_SEEDS) & set(REPORT_SEEDS)
+    assert family_spec(3) == family_spec(3) and family_spec(3) != family_spec(4)
+    specs = [family_spec(s) for s in TUNE_SEEDS + REPORT_SEEDS]
+    assert {s["object"]["shape"] for s in specs} == {"dimple_box", "wedding_cake"}
+    assert {s["texture"]["kind"] for s in specs} == {"noise", "image"}
+    n = [s["rig"]["views"] + s["rig"]["second_ring_views"] for s in specs]
+    assert min(n) >= 12 and max(n) <= 48
