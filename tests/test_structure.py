@@ -26,7 +26,15 @@ LAYERS = [
     ("mvrecon.bounds",),
     ("mvrecon.io",),  # the dataset loaders and their registry build Datasets
     ("mvrecon.kernels", "mvrecon.viewer"),
-    ("mvrecon.carving", "mvrecon.stereo", "mvrecon.mvs", "mvrecon.fusion", "mvrecon.evaluate", "mvrecon.scenes"),
+    (
+        "mvrecon.carving",
+        "mvrecon.stereo",
+        "mvrecon.mvs",
+        "mvrecon.fusion",
+        "mvrecon.evaluate",
+        "mvrecon.scenes",
+        "mvrecon.sfm",
+    ),
     ("mvrecon.methods",),
     ("mvrecon.report", "mvrecon.provenance"),
     ("mvrecon.pipeline",),

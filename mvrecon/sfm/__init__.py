@@ -1,0 +1,16 @@
+"""Structure from motion: camera poses of plain photos (pycolmap on the CPU) as a COLMAP workspace."""
+
+from .align import RigErrors, rig_errors, similarity
+from .colmap_sfm import MATCHERS, SfmReport, is_photo_folder, rescale, run_sfm, sfm_dataset
+
+__all__ = [
+    "MATCHERS",
+    "RigErrors",
+    "SfmReport",
+    "is_photo_folder",
+    "rescale",
+    "rig_errors",
+    "run_sfm",
+    "sfm_dataset",
+    "similarity",
+]

@@ -1,0 +1,88 @@
+"""Comparing a recovered camera rig with a known one, up to a similarity (Umeyama 1991)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError
+
+
+def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """The least-squares similarity ``dst ~ s R src + t`` (Umeyama, PAMI 1991).
+
+    Parameters
+    ----------
+    src, dst : (N, 3) float
+        Corresponding points, N >= 3 not all on a line.
+
+    Returns
+    -------
+    s : float
+        Scale.
+    R : (3, 3) float
+        Rotation (det +1).
+    t : (3,) float
+        Translation.
+    """
+    src = np.asarray(src, float)
+    dst = np.asarray(dst, float)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
+        raise InputError(f"similarity needs two (N, 3) arrays with N >= 3 (got {src.shape} and {dst.shape})")
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - ms, dst - md
+    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = U @ D @ Vt
+    var = (a**2).sum() / len(src)
+    s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
+    return s, R, md - s * R @ ms
+
+
+@dataclass
+class RigErrors:
+    """Errors of recovered cameras against reference ones after the best similarity.
+
+    Attributes
+    ----------
+    center : (N,) float
+        Distance between each aligned centre and its reference, reference units.
+    rotation_deg : (N,) float
+        Angle of each aligned rotation's difference from its reference, degrees.
+    diameter : float
+        Largest distance between two reference centres (the ring's diameter on a turntable).
+    scale : float
+        Scale of the similarity (reference units per model unit).
+    """
+
+    center: np.ndarray
+    rotation_deg: np.ndarray
+    diameter: float
+    scale: float
+
+    @property
+    def max_center_fraction(self) -> float:
+        """The largest centre error as a share of :attr:`diameter`."""
+        return float(self.center.max() / self.diameter)
+
+
+def rig_errors(recovered: list[Camera], reference: list[Camera]) -> RigErrors:
+    """Align ``recovered`` to ``reference`` by the similarity of their centres and measure what is left.
+
+    A world point ``X`` of the recovered model is ``s R X + t`` in the reference frame, so a
+    recovered world-to-camera rotation ``R_c`` becomes ``R_c R^T`` there.
+    """
+    if len(recovered) != len(reference):
+        raise InputError(f"rig_errors: {len(recovered)} recovered cameras but {len(reference)} reference ones")
+    src = np.array([c.center for c in recovered])
+    dst = np.array([c.center for c in reference])
+    s, R, t = similarity(src, dst)
+    err_c = np.linalg.norm((s * src @ R.T + t) - dst, axis=1)
+    ang = []
+    for a, b in zip(recovered, reference, strict=True):
+        d = (a.R @ R.T) @ b.R.T
+        ang.append(np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))))
+    diam = float(max(np.linalg.norm(dst[:, None] - dst[None], axis=2).max(), 1e-12))
+    return RigErrors(err_c, np.array(ang), diam, s)

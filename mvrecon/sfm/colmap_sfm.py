@@ -1,0 +1,370 @@
+"""Structure from motion on the CPU with pycolmap: SIFT, matching, incremental mapping.
+
+The pipeline of Schönberger & Frahm, "Structure-from-Motion Revisited" (CVPR 2016), as pycolmap
+4.x exposes it: :func:`pycolmap.extract_features` (SIFT, Lowe 2004), :func:`pycolmap.match_exhaustive`
+or :func:`pycolmap.match_sequential` (with two-view geometric verification), then
+:func:`pycolmap.incremental_mapping` (bundle adjustment by Ceres). The output is a COLMAP workspace
+(``images/``, ``sparse/0/``, ``database.db``) that :func:`mvrecon.io.load` reads.
+
+The model is known up to a similarity (rotation, translation, scale): from images alone nothing
+fixes the metric scale. ``scale=`` multiplies it by a factor, ``baseline=`` sets the distance between
+two named cameras.
+
+Determinism: the random seed of every RANSAC and of the mapper is fixed (``pycolmap.set_random_seed``
+and ``random_seed`` options) and the mapper and bundle adjustment run on one thread, which makes the
+model repeat bit for bit on the same machine and pycolmap build. Feature extraction and matching
+run on ``threads`` threads; each image's (or pair's) result does not depend on the thread that
+computed it. Different pycolmap, Ceres or BLAS builds may still differ in the last digits.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DatasetError, InputError
+from ..io.atomic import atomic_dir, refuse_existing
+from ..io.images import IMAGE_EXTENSIONS_READ, image_size, read_mask
+from ..io.masks import masks_from_folder
+
+MATCHERS = ("exhaustive", "sequential")
+#: The smallest share of the images that must register (else :class:`DatasetError`).
+MIN_REGISTERED_FRACTION = 0.5
+#: The fewest registered images that make a model.
+MIN_REGISTERED = 3
+#: The seed of every random choice pycolmap makes (RANSAC, the mapper's initial pair).
+SEED = 0
+
+
+@dataclass
+class SfmReport:
+    """What a structure-from-motion run found.
+
+    Attributes
+    ----------
+    workspace : Path
+        The COLMAP workspace written (``images/``, ``sparse/0/``, ``database.db``).
+    images : int
+        Input images.
+    registered : int
+        Images with a pose in the model written.
+    registered_names : list of str
+    mean_reprojection_error : float
+        Mean reprojection error of the model's observations, pixels.
+    points : int
+        Sparse 3D points.
+    models : int
+        Models the mapper made (the largest is written; more than one means the images fell in
+        groups that share no matches).
+    scale : float
+        Factor the model was multiplied by after mapping (1 when none was asked for).
+    scale_note : str
+        How the metric scale is (or is not) fixed.
+    seconds : dict
+        Wall time of each step.
+    """
+
+    workspace: Path
+    images: int
+    registered: int
+    registered_names: list[str]
+    mean_reprojection_error: float
+    points: int
+    models: int
+    scale: float = 1.0
+    scale_note: str = ""
+    seconds: dict = field(default_factory=dict)
+
+    def summary(self) -> str:
+        """One line for people: registered of N, reprojection error, points, scale."""
+        return (
+            f"SfM: {self.registered} of {self.images} images registered, mean reprojection error "
+            f"{self.mean_reprojection_error:.3f} px, {self.points} points; {self.scale_note}"
+        )
+
+    def as_dict(self) -> dict:
+        """JSON-ready fields (for run.json)."""
+        return {
+            "workspace": str(self.workspace),
+            "images": self.images,
+            "registered": self.registered,
+            "registered_names": list(self.registered_names),
+            "mean_reprojection_error_px": self.mean_reprojection_error,
+            "points": self.points,
+            "models": self.models,
+            "scale": self.scale,
+            "scale_note": self.scale_note,
+            "seconds": dict(self.seconds),
+        }
+
+
+def list_images(images_dir: str | Path) -> list[Path]:
+    """The image files directly inside ``images_dir``, sorted by name (the order of a sequence)."""
+    d = Path(images_dir)
+    if not d.is_dir():
+        raise InputError(f"{d}: not a folder of images")
+    files = sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS_READ)
+    if not files:
+        raise InputError(f"{d}: no images ({', '.join(IMAGE_EXTENSIONS_READ)}) in the folder")
+    return files
+
+
+def is_photo_folder(path: str | Path) -> bool:
+    """Whether ``path`` is a folder of plain images that no dataset format recognises (SfM's input)."""
+    from ..io import FORMATS
+
+    p = Path(path)
+    if not p.is_dir() or any(module.detect(p) for module in FORMATS.values()):
+        return False
+    return any(f.is_file() and f.suffix.lower() in IMAGE_EXTENSIONS_READ for f in p.iterdir())
+
+
+def _write_masks(files: list[Path], masks: str | Path, out: Path) -> None:
+    """COLMAP's mask files, ``<image name>.png`` (0 = no features there), from mvrecon's masks."""
+    from PIL import Image
+
+    out.mkdir()
+    for img, mp in zip(files, masks_from_folder(masks, [f.name for f in files]), strict=True):
+        # an image without a mask keeps all its features: an all-white mask
+        m = np.ones(image_size(img)[::-1], bool) if mp is None else read_mask(mp)
+        if m.shape != image_size(img)[::-1]:
+            raise InputError(f"--masks {mp}: mask is {m.shape[1]}x{m.shape[0]}, image {img.name} is not")
+        Image.fromarray(m.astype(np.uint8) * 255).save(out / f"{img.name}.png")
+
+
+def _options(threads: int, matcher: str, masks_dir: Path | None, camera_model: str, single_camera: bool):
+    """The pycolmap option objects of the three steps (CPU only, seeded)."""
+    import pycolmap
+
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = camera_model
+    if masks_dir is not None:
+        reader.mask_path = str(masks_dir)
+    extract = pycolmap.FeatureExtractionOptions()
+    extract.num_threads = threads
+    extract.use_gpu = False
+    match = pycolmap.FeatureMatchingOptions()
+    match.num_threads = threads
+    match.use_gpu = False
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.ransac.random_seed = SEED
+    mapping = pycolmap.IncrementalPipelineOptions()
+    mapping.num_threads = 1  # one thread: the same model every run
+    mapping.random_seed = SEED
+    mapping.mapper.random_seed = SEED
+    mapping.mapper.num_threads = 1
+    mapping.triangulation.random_seed = SEED
+    mapping.ba_refine_principal_point = False
+    mode = pycolmap.CameraMode.SINGLE if single_camera else pycolmap.CameraMode.AUTO
+    return reader, extract, match, verify, mapping, mode
+
+
+def _best_model(models: dict) -> tuple[object | None, int]:
+    """The model with most registered images (lowest id on ties), and how many models there were."""
+    if not models:
+        return None, 0
+    best = max(sorted(models), key=lambda k: models[k].num_reg_images())
+    return models[best], len(models)
+
+
+def _centre(rec, name: str) -> np.ndarray:
+    im = rec.find_image_with_name(name)
+    if im is None or not im.has_pose:
+        raise InputError(f"baseline: image {name!r} is not registered in the model")
+    pose = im.cam_from_world()
+    return -pose.rotation.matrix().T @ np.asarray(pose.translation)
+
+
+def rescale(rec, *, scale: float | None = None, baseline: tuple[str, str, float] | None = None) -> tuple[float, str]:
+    """Multiply a pycolmap reconstruction's scale in place; returns (factor, note on the scale).
+
+    Parameters
+    ----------
+    rec : pycolmap.Reconstruction
+    scale : float, optional
+        Factor to multiply the model by.
+    baseline : (str, str, float), optional
+        Two image names and their known distance (scene units): the factor that makes the model's
+        distance between the two camera centres equal to it.
+    """
+    import pycolmap
+
+    if scale is not None and baseline is not None:
+        raise InputError("give scale or baseline, not both")
+    if baseline is not None:
+        a, b, dist = baseline
+        if not dist > 0:
+            raise InputError(f"baseline distance must be positive (got {dist})")
+        d = float(np.linalg.norm(_centre(rec, a) - _centre(rec, b)))
+        if d <= 0:
+            raise InputError(f"baseline: images {a!r} and {b!r} have the same camera centre")
+        factor, note = dist / d, f"scale fixed by the baseline {a}-{b} = {dist:g}"
+    elif scale is not None:
+        if not 0 < scale < float("inf"):
+            raise InputError(f"scale must be a positive number (got {scale})")
+        factor, note = float(scale), f"model multiplied by {scale:g} (scale given)"
+    else:
+        return 1.0, "scale arbitrary: the model is up to a similarity (pass scale= or a known baseline)"
+    rec.transform(pycolmap.Sim3d(factor, pycolmap.Rotation3d(), np.zeros(3)))
+    return factor, note
+
+
+def _check_registered(n_reg: int, n: int, images_dir: Path, models: int) -> None:
+    if n_reg >= MIN_REGISTERED and n_reg >= MIN_REGISTERED_FRACTION * n:
+        return
+    extra = f" (largest of {models} disconnected models)" if models > 1 else ""
+    raise DatasetError(
+        f"{images_dir}: only {n_reg} of {n} images registered{extra}; need at least {MIN_REGISTERED} and "
+        f"{MIN_REGISTERED_FRACTION:.0%}: use more overlapping, textured photos (or --masks to keep features on "
+        "the object, --matcher exhaustive for unordered photos)"
+    )
+
+
+def _stage_images(files: list[Path], dst: Path) -> None:
+    """The workspace's ``images/``: hard links where the file system allows, else copies."""
+    dst.mkdir()
+    for f in files:
+        try:
+            (dst / f.name).hardlink_to(f.resolve())
+        except OSError:
+            shutil.copy2(f, dst / f.name)
+
+
+def run_sfm(
+    images_dir: str | Path,
+    workspace: str | Path,
+    *,
+    masks: str | Path | None = None,
+    matcher: str = "exhaustive",
+    scale: float | None = None,
+    baseline: tuple[str, str, float] | None = None,
+    camera_model: str = "SIMPLE_RADIAL",
+    single_camera: bool | None = None,
+    threads: int = 2,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> SfmReport:
+    """Recover the cameras of a folder of plain photos (pycolmap on the CPU) into a COLMAP workspace.
+
+    Parameters
+    ----------
+    images_dir : path
+        Folder of images (PNG, JPEG, ...), in sequence order for ``matcher="sequential"``.
+    workspace : path
+        Output folder: ``images/`` (links to or copies of the inputs), ``sparse/0/`` (the model,
+        binary), ``database.db`` (features and matches). Built beside and swapped in when complete.
+    masks : path, optional
+        Folder of masks named like the images: features are kept only where the mask is set.
+    matcher : {"exhaustive", "sequential"}
+        Every pair (unordered photos, up to a few hundred), or neighbours in name order (video,
+        turntables in order; quadratic overlap of 10, no loop closure).
+    scale, baseline : optional
+        Fix the arbitrary scale: multiply the model by ``scale``, or make the distance between the
+        centres of the two named images ``baseline = (name_a, name_b, distance)``.
+    camera_model : str
+        COLMAP camera model (``SIMPLE_RADIAL`` default; the loader undistorts it).
+    single_camera : bool, optional
+        One camera shared by every image; default when all images have the same size.
+    threads : int
+        Threads for extraction and matching (the mapper uses one, for determinism).
+    overwrite : bool
+        Replace an existing workspace.
+    progress : bool
+        Print each step.
+
+    Returns
+    -------
+    SfmReport
+
+    Raises
+    ------
+    DatasetError
+        When fewer than 3 images, or fewer than half of them, register.
+    """
+    import pycolmap
+
+    if matcher not in MATCHERS:
+        raise InputError(f"matcher must be one of {', '.join(MATCHERS)} (got {matcher!r})")
+    images_dir = Path(images_dir)
+    files = list_images(images_dir)
+    if len(files) < MIN_REGISTERED:
+        raise DatasetError(f"{images_dir}: {len(files)} images; structure from motion needs at least {MIN_REGISTERED}")
+    out = refuse_existing(workspace, overwrite)
+    if single_camera is None:
+        single_camera = len({image_size(f) for f in files}) == 1
+    pycolmap.set_random_seed(SEED)
+    say = print if progress else (lambda *a, **k: None)
+    level = pycolmap.logging.minloglevel
+    # COLMAP logs every image and pair at INFO; our own lines say what is going on
+    pycolmap.logging.minloglevel = 1 if progress else 2
+    try:
+        report = _run(pycolmap, files, images_dir, out, masks, matcher, scale, baseline, camera_model,
+                      single_camera, threads, overwrite, say)  # fmt: skip
+    finally:
+        pycolmap.logging.minloglevel = level
+    say(report.summary())
+    return report
+
+
+def _run(pycolmap, files, images_dir, out, masks, matcher, scale, baseline, camera_model, single_camera, threads,
+         overwrite, say) -> SfmReport:  # fmt: skip
+    """The three pycolmap steps into a temporary folder swapped in for ``out`` (see :func:`run_sfm`)."""
+    import time
+
+    seconds = {}
+    with atomic_dir(out, overwrite) as tmp:
+        _stage_images(files, tmp / "images")
+        mdir = None
+        if masks is not None:
+            mdir = tmp / "masks"
+            _write_masks(files, masks, mdir)
+        reader, extract, match, verify, mapping, mode = _options(threads, matcher, mdir, camera_model, single_camera)
+        db = tmp / "database.db"
+        t = time.perf_counter()
+        say(f"sfm: SIFT features of {len(files)} images")
+        pycolmap.extract_features(
+            db, tmp / "images", camera_mode=mode, reader_options=reader, extraction_options=extract,
+            device=pycolmap.Device.cpu,
+        )  # fmt: skip
+        seconds["features"] = time.perf_counter() - t
+        t = time.perf_counter()
+        say(f"sfm: {matcher} matching")
+        pair_up = pycolmap.match_exhaustive if matcher == "exhaustive" else pycolmap.match_sequential
+        pair_up(db, matching_options=match, verification_options=verify, device=pycolmap.Device.cpu)
+        seconds["matching"] = time.perf_counter() - t
+        t = time.perf_counter()
+        say("sfm: incremental mapping")
+        with tempfile.TemporaryDirectory(dir=tmp) as maps_dir:
+            models = pycolmap.incremental_mapping(db, tmp / "images", maps_dir, options=mapping)
+            rec, n_models = _best_model(models)
+            n_reg = 0 if rec is None else rec.num_reg_images()
+            _check_registered(n_reg, len(files), images_dir, n_models)
+            factor, note = rescale(rec, scale=scale, baseline=baseline)
+            (tmp / "sparse" / "0").mkdir(parents=True)
+            rec.write(tmp / "sparse" / "0")
+        seconds["mapping"] = time.perf_counter() - t
+        names = sorted(rec.images[i].name for i in rec.reg_image_ids())
+        report = SfmReport(
+            out, len(files), n_reg, names, float(rec.compute_mean_reprojection_error()), rec.num_points3D(),
+            n_models, factor, note, seconds,
+        )  # fmt: skip
+    return report
+
+
+def sfm_dataset(images_dir: str | Path, workspace: str | Path, *, masks: str | Path | None = None, **options):
+    """Run :func:`run_sfm` and load the workspace it wrote: ``(Dataset, SfmReport)``.
+
+    ``masks`` serves both steps (features kept on the object, then the dataset's silhouettes);
+    ``options`` are :func:`run_sfm`'s (``matcher``, ``scale``, ``baseline``, ``threads``, ``overwrite``,
+    ``progress``, ...). The dataset's ``meta["sfm"]`` holds the report's fields.
+    """
+    from ..io import load
+
+    report = run_sfm(images_dir, workspace, masks=masks, **options)
+    ds = load(report.workspace, masks=masks)
+    ds.meta["sfm"] = report.as_dict()
+    return ds, report

@@ -1,0 +1,78 @@
+"""Structure from motion on the images alone of a Middlebury ring, against the published calibration.
+
+    .venv/bin/python scripts/bench_sfm.py [--dataset ../shared/datasets/middlebury-mvs/dinoSparseRing]
+        [--matcher exhaustive] [--masks] [--threads 2] [--json out.json]
+
+Prints the images registered, the mean reprojection error, and after the best similarity (Umeyama) of
+the recovered camera centres to the published ones: the centre errors as a share of the ring's
+diameter and the rotation errors in degrees. Targets (issue 15): >= 90 % registered, centres within
+1 % of the diameter, rotations within 1 degree. Data: Seitz et al., CVPR 2006.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import mvrecon as mv
+from mvrecon.sfm import rig_errors, run_sfm
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", type=Path, default=ROOT.parent / "shared/datasets/middlebury-mvs/dinoSparseRing")
+    p.add_argument("--matcher", default="exhaustive", choices=("exhaustive", "sequential"))
+    p.add_argument("--masks", action="store_true", help="keep features inside the dataset's silhouettes")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", type=Path)
+    a = p.parse_args()
+    ref = mv.load(a.dataset)
+    with tempfile.TemporaryDirectory() as tmp:
+        masks = None
+        if a.masks:
+            from mvrecon.io.images import write_image
+
+            masks = Path(tmp) / "masks"
+            masks.mkdir()
+            for v in ref:
+                write_image(masks / f"{Path(v.name).stem}.png", v.mask.astype("float32"))
+        t = time.perf_counter()
+        rep = run_sfm(a.dataset, Path(tmp) / "ws", masks=masks, matcher=a.matcher, threads=a.threads, progress=False)
+        secs = time.perf_counter() - t
+        rec = mv.load(Path(tmp) / "ws")
+        by_name = {Path(v.name).name: v.camera for v in ref}
+        err = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec])
+    out = {
+        "dataset": str(a.dataset),
+        "matcher": a.matcher,
+        "masks": a.masks,
+        "registered": rep.registered,
+        "images": rep.images,
+        "registered_fraction": rep.registered / rep.images,
+        "mean_reprojection_error_px": rep.mean_reprojection_error,
+        "points": rep.points,
+        "center_error_max_fraction_of_diameter": err.max_center_fraction,
+        "center_error_mean_fraction_of_diameter": float(err.center.mean() / err.diameter),
+        "rotation_error_max_deg": float(err.rotation_deg.max()),
+        "rotation_error_mean_deg": float(err.rotation_deg.mean()),
+        "seconds": secs,
+    }
+    print(
+        f"{a.dataset.name}: {rep.registered}/{rep.images} registered ({out['registered_fraction']:.0%}), "
+        f"reprojection {rep.mean_reprojection_error:.3f} px, {rep.points} points, {secs:.1f} s\n"
+        f"  after the best similarity: centres max {out['center_error_max_fraction_of_diameter']:.3%} "
+        f"(mean {out['center_error_mean_fraction_of_diameter']:.3%}) of the ring's diameter, "
+        f"rotations max {out['rotation_error_max_deg']:.3f} deg (mean {out['rotation_error_mean_deg']:.3f})"
+    )
+    if a.json:
+        a.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

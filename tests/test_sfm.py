@@ -1,0 +1,117 @@
+"""Structure from motion (pycolmap, CPU): a rendered turntable's rig is recovered up to a similarity."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pycolmap")
+
+import mvrecon as mv  # noqa: E402
+from mvrecon.errors import DatasetError  # noqa: E402
+from mvrecon.io.images import write_image  # noqa: E402
+from mvrecon.sfm import is_photo_folder, rescale, rig_errors, run_sfm, similarity  # noqa: E402
+
+#: A turntable SIFT can follow: 24 views 15 degrees apart, one ring, 320x240.
+RING = {"rig.views": 24, "rig.second_ring_views": 0, "rig.width": 320, "rig.height": 240, "object.mesh_spacing": 0.01}
+
+
+@pytest.fixture(scope="module")
+def turntable(tmp_path_factory):
+    """(folder of the rendered photos, exact cameras by file name)."""
+    from mvrecon.scenes import build_scene
+
+    ds, _ = build_scene("dimple-box", RING)
+    d = tmp_path_factory.mktemp("photos")
+    for i, v in enumerate(ds):
+        write_image(d / f"{i:03d}.png", v.image)
+    return d, {f"{i:03d}.png": v.camera for i, v in enumerate(ds)}
+
+
+@pytest.fixture(scope="module")
+def workspace(turntable, tmp_path_factory):
+    ws = tmp_path_factory.mktemp("sfm") / "ws"
+    report = run_sfm(turntable[0], ws, progress=False)
+    return ws, report
+
+
+def test_similarity_exact():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(10, 3))
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R = q * np.sign(np.linalg.det(q))
+    dst = 2.5 * src @ R.T + [1.0, -2.0, 0.5]
+    s, R2, t = similarity(src, dst)
+    assert s == pytest.approx(2.5) and np.allclose(R2, R) and np.allclose(t, [1.0, -2.0, 0.5])
+
+
+def test_sfm_recovers_the_turntable(turntable, workspace):
+    ws, report = workspace
+    assert report.registered == report.images == 24
+    assert report.mean_reprojection_error < 1.0
+    assert "similarity" in report.scale_note
+    ds = mv.load(ws)  # the workspace is a COLMAP dataset
+    assert ds.format == "colmap" and len(ds) == 24
+    err = rig_errors([v.camera for v in ds], [turntable[1][v.name] for v in ds])
+    # measured 0.28 % and 0.37 degrees
+    assert err.max_center_fraction < 0.01
+    assert err.rotation_deg.max() < 1.0
+    assert not is_photo_folder(ws) and is_photo_folder(turntable[0])
+
+
+def test_scale_and_baseline(workspace):
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(workspace[0] / "sparse" / "0"))
+    ds = mv.load(workspace[0])
+    d0 = np.linalg.norm(ds[0].camera.center - ds[1].camera.center)
+    factor, note = rescale(rec, baseline=(ds[0].name, ds[1].name, 0.5))
+    assert factor == pytest.approx(0.5 / d0, rel=1e-6) and "baseline" in note
+    c = {rec.images[i].name: rec.images[i].cam_from_world() for i in rec.reg_image_ids()}
+    centre = {n: -p.rotation.matrix().T @ p.translation for n, p in c.items()}
+    assert np.linalg.norm(centre[ds[0].name] - centre[ds[1].name]) == pytest.approx(0.5, rel=1e-6)
+    factor, _ = rescale(rec, scale=2.0)
+    assert factor == 2.0
+
+
+def _noise_folder(d, n):
+    d.mkdir()
+    rng = np.random.default_rng(1)
+    for i in range(n):  # independent noise: nothing matches between images
+        write_image(d / f"{i}.png", rng.random((120, 160, 3)).astype(np.float32))
+    return d
+
+
+def test_too_few_images_register(tmp_path):
+    d = _noise_folder(tmp_path / "noise", 4)
+    with pytest.raises(DatasetError, match=r"only 0 of 4 images registered.*overlapping"):
+        run_sfm(d, tmp_path / "ws", progress=False)
+    assert not (tmp_path / "ws").exists()  # nothing half-written
+
+
+def test_too_few_images_given(tmp_path, turntable):
+    d = tmp_path / "two"
+    d.mkdir()
+    for name in ("000.png", "001.png"):
+        shutil.copy(turntable[0] / name, d / name)
+    with pytest.raises(DatasetError, match="2 images; structure from motion needs at least 3"):
+        run_sfm(d, tmp_path / "ws", progress=False)
+
+
+def test_cli_sfm_error_is_one_line(tmp_path, capsys):
+    from mvrecon.cli import photos
+    from mvrecon.cli.parser import Parser
+
+    d = _noise_folder(tmp_path / "noise", 3)
+    p = Parser(prog="mvrecon")
+    photos.register(p.add_subparsers(dest="command", parser_class=Parser))
+    args = p.parse_args(["sfm", str(d), "-o", str(tmp_path / "ws"), "--quiet"])
+    with pytest.raises(DatasetError) as e:
+        args.func(args)
+    assert "\n" not in str(e.value) and "of 3 images registered" in str(e.value)
+    with pytest.raises(SystemExit):
+        p.parse_args(["sfm", str(d), "-o", "x", "--scale", "1", "--baseline", "a", "b", "1"])
+    assert isinstance(args, argparse.Namespace)
