@@ -22,13 +22,19 @@ RING = {"rig.views": 24, "rig.second_ring_views": 0, "rig.width": 320, "rig.heig
 @pytest.fixture(scope="module")
 def turntable(tmp_path_factory):
     """(folder of the rendered photos, exact cameras by file name)."""
+    from scipy.ndimage import distance_transform_edt
+
     from mvrecon.scenes import build_scene
 
     ds, _ = build_scene("dimple-box", RING)
     d = tmp_path_factory.mktemp("photos")
+    masks = tmp_path_factory.mktemp("masks")
     for i, v in enumerate(ds):
         write_image(d / f"{i:03d}.png", v.image)
-    return d, {f"{i:03d}.png": v.camera for i, v in enumerate(ds)}
+        # the silhouette less a 4-pixel rim: no features on the outline
+        m = distance_transform_edt(v.mask) > 4
+        write_image(masks / f"{i:03d}.png", m.astype(np.float32))
+    return d, {f"{i:03d}.png": v.camera for i, v in enumerate(ds)}, masks
 
 
 @pytest.fixture(scope="module")
@@ -115,3 +121,20 @@ def test_cli_sfm_error_is_one_line(tmp_path, capsys):
     with pytest.raises(SystemExit):
         p.parse_args(["sfm", str(d), "-o", "x", "--scale", "1", "--baseline", "a", "b", "1"])
     assert isinstance(args, argparse.Namespace)
+
+
+def test_masks_keep_features_inside(turntable, workspace, tmp_path):
+    import pycolmap
+
+    from mvrecon.io.images import read_mask
+
+    report = run_sfm(turntable[0], tmp_path / "ws", masks=turntable[2], progress=False)
+    assert report.registered == 24
+    assert report.points < workspace[1].points
+    rec = pycolmap.Reconstruction(str(tmp_path / "ws" / "sparse" / "0"))
+    for iid in rec.reg_image_ids():  # every observation lies inside its image's mask
+        im = rec.images[iid]
+        m = read_mask(turntable[2] / im.name)
+        xy = np.array([p.xy for p in im.points2D if p.has_point3D()])
+        c, r = np.floor(xy).astype(int).T  # COLMAP pixel (i, j) spans [i, i + 1)
+        assert len(xy) and m[r, c].all()
