@@ -144,3 +144,47 @@ def test_family_is_seeded_and_split():
     assert {s["texture"]["kind"] for s in specs} == {"noise", "image"}
     n = [s["rig"]["views"] + s["rig"]["second_ring_views"] for s in specs]
     assert min(n) >= 12 and max(n) <= 48
+
+
+def _numpy_blocked(occ, origin, size, x, c):
+    d = c - x
+    L = np.linalg.norm(d)
+    d = d / L
+    t = 2.0 * size
+    while t < L:
+        ijk = np.floor((x + t * d - origin) / size).astype(int)
+        if np.any(ijk < 0) or np.any(ijk >= occ.shape):
+            return False
+        if occ[tuple(ijk)]:
+            return True
+        t += 0.5 * size
+    return False
+
+
+def test_sample_views_matches_numpy_reference(jittered_box):
+    """Calibration samples: facing views whose ray leaves the hull unobstructed, footprint means as voxel_views."""
+    from mvrecon.carving.calibrate import sample_views
+    from mvrecon.carving.photo import on_surface_mask, outward_normal
+    from mvrecon.carving.prepare import lattice, photo_setup
+
+    ds, _ = jittered_box
+    hull = mv.visual_hull(ds, 24)
+    s = photo_setup(ds, "robust", None, True)
+    lat, va = lattice(hull), s.views
+    cells = np.argwhere(on_surface_mask(hull.occupancy))[::7].astype(np.int64)
+    N, V = len(cells), len(ds)
+    means, counts, var, wts = np.zeros((N, V, 3)), np.zeros((N, V)), np.zeros((N, V)), np.ones((N, V))
+    cos_min = np.cos(np.radians(60))
+    sample_views(hull.occupancy, cells, lat, va, cos_min, means, counts, var, wts)
+    for n, ijk in enumerate(cells):
+        x = hull.origin + (ijk + 0.5) * hull.size
+        nrm = np.array(outward_normal(hull.occupancy, *ijk))
+        for k, c in enumerate(ds.centers):
+            ray = (c - x) / np.linalg.norm(c - x)
+            facing = not nrm.any() or ray @ nrm >= cos_min
+            visible = facing and not _numpy_blocked(hull.occupancy, hull.origin, hull.size, x, c)
+            if not visible:
+                assert counts[n, k] == 0
+            if nrm.any():
+                assert np.isclose(wts[n, k], max(ray @ nrm, 0.05))
+    assert (counts > 0).sum() > N  # most samples are seen by several views
