@@ -111,3 +111,23 @@ def test_texture_round_trips(scene, textured, tmp_path, ext):
     model = o3d.io.read_triangle_model(str(path))
     albedo = np.asarray(model.materials[model.meshes[0].material_idx].albedo_img)
     assert np.array_equal(albedo[..., :3], np.asarray(textured.visual.material.image))
+
+
+def test_cli_texture(scene, tmp_path, capsys):
+    from PIL import Image
+
+    from mvrecon.cli import photos
+    from mvrecon.cli.parser import Parser
+    from mvrecon.errors import InputError
+
+    ds = scene[0]
+    p = Parser(prog="mvrecon")
+    photos.register(p.add_subparsers(dest="command", parser_class=Parser))
+    gt = str(ds.root / "ground_truth" / "mesh.ply")
+    args = p.parse_args(["texture", str(ds.root), gt, "-o", str(tmp_path / "t.obj"), "--size", "128", "--quiet"])
+    assert args.func(args) == 0
+    assert Image.open(tmp_path / "t.png").size == (128, 128)
+    assert (tmp_path / "t.mtl").is_file() and (tmp_path / "t.obj.run.json").is_file()
+    args = p.parse_args(["texture", str(ds.root), gt, "-o", str(tmp_path / "t.ply")])
+    with pytest.raises(InputError, match="PLY and STL hold no texture"):
+        args.func(args)

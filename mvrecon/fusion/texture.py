@@ -386,8 +386,8 @@ def texture_mesh(
     mesh : trimesh.Trimesh
         The surface, in the dataset's frame (F faces).
     size : int, optional
-        Texture side in texels. Default: from the views' resolution (each face gets about as many
-        texels as it covers pixels in its chosen view), between 256 and 8192.
+        Texture side in texels (a square texture). Default: from the views' resolution (each face
+        gets about as many texels as it covers pixels in its chosen view), between 256 and 8192.
     views : sequence of int, optional
         Indices of the views to paint from (default all).
     min_cos : float
@@ -444,6 +444,8 @@ def texture_mesh(
     t = time.perf_counter()
     area3d = np.asarray(trimesh.triangles.area(V[F]))
     vmap, faces_uv, uv, W, H, charts = make_atlas(V, F, _texture_size(scores, labels, area3d, size), size)
+    if size is not None:  # xatlas only approaches the resolution asked for; the UVs are normalised
+        W = H = int(size)
     secs["atlas"] = time.perf_counter() - t
     t = time.perf_counter()
     face_id = np.full((H, W), -1, np.int64)
