@@ -15,6 +15,8 @@ import json
 import resource
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 CASES = ("carving", "sgm", "tsdf")
 
@@ -37,15 +39,21 @@ def _record_estimates() -> list[tuple[str, int]]:
     return seen
 
 
-def _carving(big: bool) -> None:
+#: Scenes the cases read (rendered once, by the parent process, into a temporary folder: rendering's
+#: own memory never enters the measuring process).
+SCENES = {
+    "carving": {"rig.views": 12, "rig.second_ring_views": 0, "rig.width": 160, "rig.height": 120},
+    "tsdf": {"rig.views": 8, "rig.second_ring_views": 0, "rig.width": 320, "rig.height": 240},
+}
+
+
+def _carving(scene: str, big: bool) -> None:
     import mvrecon as mv
-    from mvrecon.scenes import build_scene
 
-    ds, _ = build_scene("sphere", {"rig.views": 12, "rig.second_ring_views": 0, "rig.width": 160, "rig.height": 120})
-    mv.visual_hull(ds, resolution=400 if big else 32)
+    mv.visual_hull(mv.load(scene), resolution=400 if big else 32)
 
 
-def _sgm(big: bool) -> None:
+def _sgm(scene: str, big: bool) -> None:
     import numpy as np
 
     import mvrecon as mv
@@ -56,39 +64,45 @@ def _sgm(big: bool) -> None:
     mv.stereo.match(left, np.roll(left, -5, axis=1), d, "sgm")
 
 
-def _tsdf(big: bool) -> None:
+def _tsdf(scene: str, big: bool) -> None:
     import mvrecon as mv
-    from mvrecon.scenes import build_scene
 
-    ds, _ = build_scene("sphere", {"rig.views": 8, "rig.second_ring_views": 0, "rig.width": 320, "rig.height": 240})
+    ds = mv.load(scene)
     vol = mv.TSDFVolume(ds.bbox, voxel_size=0.002 if big else 0.02)
     for v in ds.views:
         vol.integrate(v.depth, v.camera, v.image)
     vol.extract_mesh()
 
 
-def run_case(name: str) -> dict:
+def run_case(name: str, scene: str) -> dict:
     """Measure one case in this process: estimate and peak growth in bytes."""
     seen = _record_estimates()
     fn = {"carving": _carving, "sgm": _sgm, "tsdf": _tsdf}[name]
-    fn(False)
+    fn(scene, False)
     base = _peak()
     seen.clear()
-    fn(True)
+    fn(scene, True)
     grown = _peak() - base
     what, est = max(seen, key=lambda s: s[1]) if seen else ("(none)", 0)
     return {"case": name, "estimate": est, "estimate_of": what, "measured": grown, "ratio": grown / max(est, 1)}
 
 
 def measure(name: str) -> dict:
-    """Run :func:`run_case` in a fresh process (so earlier cases do not raise the peak)."""
-    r = subprocess.run([sys.executable, __file__, name, "--json"], capture_output=True, text=True, check=True)
+    """Render the case's scene, then run :func:`run_case` in a fresh process (nothing earlier raises its peak)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        scene = str(Path(tmp) / "scene")
+        if name in SCENES:
+            sets = [a for k, v in SCENES[name].items() for a in ("--set", f"{k}={v}")]
+            argv = [sys.executable, "-m", "mvrecon.cli", "scene", "sphere", "-o", scene, "--quiet", *sets]
+            subprocess.run(argv, check=True, capture_output=True)
+        argv = [sys.executable, __file__, name, scene, "--json"]
+        r = subprocess.run(argv, capture_output=True, text=True, check=True)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
-    if len(sys.argv) > 2 and sys.argv[2] == "--json":
-        print(json.dumps(run_case(sys.argv[1])))
+    if len(sys.argv) > 3 and sys.argv[3] == "--json":
+        print(json.dumps(run_case(sys.argv[1], sys.argv[2])))
         return
     names = sys.argv[1:] or CASES
     print(f"{'case':8s} {'estimate':>10s} {'measured':>10s} {'measured/est':>12s}  estimate of")
