@@ -417,9 +417,17 @@ def patchmatch_all(ds: Dataset, options: PatchMatchOptions | None = None, progre
     hull = hull_mesh(ds) if o.hull_range and o.use_mask else None
     views = [_prepare(ds, i, o, hull) for i in range(len(ds))]
     plain = [v if not o.use_mask else _prepare(ds, i, replace(o, use_mask=False)) for i, v in enumerate(views)]
-    srcs = [_sources(ds, i, None, o) for i in range(len(ds))]
+    # a view without sources (nothing within max_angle) gets no depth, as in the plane sweep
+    srcs = [select_neighbors(ds, i, o.neighbors, max_angle=o.max_angle) for i in range(len(ds))]
     states, history = [], []
     for i in tqdm(range(len(ds)), desc="PatchMatch", unit="view", disable=not progress):
+        if not srcs[i]:
+            h, w = views[i].active.shape
+            states.append(
+                _State(np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32), np.ones((h, w), np.float32))
+            )
+            history.append([])
+            continue
         pb = _problem(views[i], [plain[s] for s in srcs[i]], o)
         st, hist = _solve(pb, views[i], o)
         states.append(st)
@@ -428,6 +436,8 @@ def patchmatch_all(ds: Dataset, options: PatchMatchOptions | None = None, progre
     if o.geom_iterations > 0:
         photometric = [s.depth for s in states]
         for i in tqdm(range(len(ds)), desc="geometric pass", unit="view", disable=not progress):
+            if not srcs[i]:
+                continue
             pb = _problem(views[i], [plain[s] for s in srcs[i]], o)
             geo = [photometric[s] for s in srcs[i]]
             states[i], hist = _solve(pb, views[i], o, init=states[i], geo=geo, iterations=o.geom_iterations)
