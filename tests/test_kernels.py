@@ -5,17 +5,9 @@ import pytest
 from scipy.ndimage import map_coordinates
 
 import mvrecon as mv
-from mvrecon.kernels.costs import (
-    COST_CODES,
-    INVALID,
-    CostParams,
-    best_k_mean,
-    canonical_cost,
-    census_transform,
-    cost_scratch,
-    view_cost,
-)
-from mvrecon.kernels.sampling import warp_homography, warp_shift
+from mvrecon.kernels.costs import COST_CODES, INVALID, CostParams, best_k_mean, canonical_cost, census_transform
+from mvrecon.kernels.sampling import bilinear_pixel
+from mvrecon.kernels.sweep import _scratch, view_cost
 from mvrecon.kernels.wta import wta_volume
 from mvrecon.stereo.refine import subpixel_disparity, wta_sum
 
@@ -116,25 +108,18 @@ def test_best_k_mean_against_numpy():
                 assert out[y, x] == pytest.approx(expect, rel=1e-6), (k, y, x)
 
 
-def test_warps_against_scipy():
+def test_bilinear_against_scipy():
     rng = np.random.default_rng(4)
     img = rng.random((20, 30, 3)).astype(np.float32)
-    hom = np.array([[0.9, 0.05, 2.0], [-0.03, 1.1, -1.0], [1e-4, 2e-4, 1.0]])
-    out, valid = np.empty((16, 25, 3)), np.empty((16, 25), np.float32)
-    warp_homography(img, 30, 20, hom, out, valid)
-    ys, xs = np.mgrid[0:16, 0:25]
-    p = hom @ np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)])
-    u, v = p[0] / p[2], p[1] / p[2]
-    inside = ((u >= -0.5) & (v >= -0.5) & (u <= 29.5) & (v <= 19.5)).reshape(16, 25)
-    assert np.array_equal(valid > 0, inside) and inside.mean() > 0.5
-    for c in range(3):
-        ref = map_coordinates(img[..., c], [v, u], order=1, mode="nearest").reshape(16, 25)
-        assert np.allclose(out[..., c][inside], ref[inside], atol=1e-5)
-    out2, valid2 = np.empty((20, 30, 3)), np.empty((20, 30), np.float32)
-    warp_shift(img, 2.25, out2, valid2)
-    assert np.array_equal(valid2 > 0, np.broadcast_to(np.arange(30) >= 2.25, (20, 30)))
-    ref = map_coordinates(img[..., 1], np.mgrid[0:20, 0:30] - np.array([0, 2.25])[:, None, None], order=1)
-    assert np.allclose(out2[:, 3:, 1], ref[:, 3:], atol=1e-5)
+    pts = rng.uniform(-1, 31, (200, 2))
+    out = np.empty((1, 3))
+    for x, y in pts:
+        ok = bilinear_pixel(img, 30, 20, x, y, 0.5, out, 0)
+        assert ok == (-0.5 <= x <= 29.5 and -0.5 <= y <= 19.5)
+        if ok:
+            ref = [map_coordinates(img[..., c], [[y], [x]], order=1, mode="nearest")[0] for c in range(3)]
+            assert np.allclose(out[0], ref, atol=1e-5)
+    assert not bilinear_pixel(img, 30, 20, -0.2, 3.0, 0.0, out, 0)  # margin 0: only between pixel centres
 
 
 def _box(a, r):
@@ -145,22 +130,30 @@ def _box(a, r):
     )
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the reference divides by empty windows
 @pytest.mark.parametrize("cost", ["sad", "ssd", "zncc", "census"])
 def test_view_cost_against_numpy(cost):
     rng = np.random.default_rng(5)
     H, W, r = 14, 17, 2
     ref = rng.random((H, W, 3)).astype(np.float32)
-    scratch = cost_scratch(H, W, 3)
-    warped, valid = scratch[0], scratch[1]
-    warped[...] = np.clip(ref + rng.normal(0, 0.2, ref.shape), 0, 1)
-    valid[...] = rng.random((H, W)) > 0.2
-    warped[valid == 0] = 0
-    v = valid > 0
-    grey_r, grey_w = ref.mean(axis=2), warped.mean(axis=2)
-    cr = census_transform(grey_r.astype(np.float32), 3, 3)
+    img = np.clip(ref + rng.normal(0, 0.2, ref.shape), 0, 1).astype(np.float32)
+    shift = 2.5  # the view seen through x' = x - shift: the left 2 columns and a half fall outside
+    hom = np.array([[1.0, 0, -shift], [0, 1, 0], [0, 0, 1]])
     p = CostParams(COST_CODES[cost], r, 0.25, 0.5 * (2 * r + 1) ** 2)
+    cr = census_transform(ref.mean(axis=2).astype(np.float32), 3, 3)
     out = np.empty((H, W), np.float32)
-    view_cost(ref, cr, scratch, p, out)
+    view_cost(ref, cr, img, np.array([W, H]), hom, 0.0, _scratch(H, W, 3, p.cost), p, out)
+    xs = np.arange(W) - shift
+    v = np.broadcast_to(xs >= 0, (H, W))
+    warped = np.stack(
+        [
+            map_coordinates(img[..., c], np.mgrid[0:H, 0:W] - np.array([0, shift])[:, None, None], order=1)
+            for c in range(3)
+        ],
+        -1,
+    )
+    warped[~v] = 0
+    grey_r, grey_w = ref.mean(axis=2), warped.mean(axis=2)
     nv = _box(v.astype(np.float64), r)
     if cost == "zncc":
         s1, s2, s11, s22, s12 = (

@@ -9,11 +9,10 @@ Names (every method accepts the ones that make sense for it, see each method's `
 - ``bt``, ``rank``, ``ad-census``: two-view only (:mod:`mvrecon.stereo.cost`);
 - ``variance``: plane sweep only (variance of all views around their mean colour).
 
-The kernels here serve the multi-view sweeps (plane sweep, multi-baseline): a warped neighbour
-(:mod:`mvrecon.kernels.sampling`) against the reference, aggregated over a window as the mean over
-its valid pixels (:func:`view_cost`), and the best ``k`` of ``N`` views per pixel (:func:`best_k_mean`,
-Kang, Szeliski & Chai 2001). Census signatures (:func:`census_transform`) and Hamming rows
-(:func:`census_cost_row`) also serve two-view matching.
+Here: the vocabulary, census signatures (:func:`census_transform`) and their Hamming rows
+(:func:`census_cost_row`, two-view matching), ZNCC from window sums (:func:`zncc_cost`), and the
+best ``k`` of ``N`` views per pixel (:func:`best_k_mean`, Kang, Szeliski & Chai 2001). The
+multi-view sweep that combines them is :mod:`mvrecon.kernels.sweep`.
 """
 
 from __future__ import annotations
@@ -24,7 +23,6 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
-from .windows import box_sum
 
 __all__ = [
     "COST_ALIASES",
@@ -38,10 +36,9 @@ __all__ = [
     "cost_params",
     "reference_census",
     "census_cost_row",
+    "census_serial",
     "census_transform",
-    "cost_scratch",
     "popcount",
-    "view_cost",
     "zncc_cost",
 ]
 
@@ -75,7 +72,7 @@ def canonical_cost(name: str, allowed: tuple[str, ...], what: str) -> str:
     return c
 
 
-#: options of :func:`view_cost`: kernel cost code, window radius, truncation of per-pixel
+#: options of :func:`mvrecon.kernels.sweep.view_cost`: kernel cost code, window radius, truncation of per-pixel
 #: differences (``inf``: none), and the fewest valid pixels a window needs
 CostParams = namedtuple("CostParams", ["cost", "radius", "trunc", "min_valid"])
 
@@ -146,7 +143,7 @@ def census_transform(img, ry, rx):
 
 
 @njit(cache=True)
-def _census_serial(img, ry, rx, out):
+def census_serial(img, ry, rx, out):
     """:func:`census_transform` into ``out``, one thread (for callers already inside a parallel loop)."""
     pad = _census_pad(img, ry, rx)
     for y in range(img.shape[0]):
@@ -183,110 +180,6 @@ def zncc_cost(s1, s2, s11, s22, s12, n):
     v1 = max(s11 / n - m1 * m1, 1e-6)
     v2 = max(s22 / n - m2 * m2, 1e-6)
     return 1.0 - (s12 / n - m1 * m2) / np.sqrt(v1 * v2)
-
-
-@njit(cache=True)
-def cost_scratch(H, W, C):
-    """Work arrays of :func:`view_cost` for (H, W) images with C channels (one set per thread)."""
-    f = np.float32
-    return (
-        np.empty((H, W, C), np.float64),  # warped image
-        np.empty((H, W), f),  # validity
-        np.empty((H, W), f),  # per-pixel cost
-        np.empty((7, H, W), f),  # window sums, the last one box_sum's scratch
-        np.empty((H, W), f),  # warped grey (census)
-        np.empty((H, W), np.uint64),  # warped census
-    )
-
-
-@njit(cache=True, inline="always")
-def _grey(img, y, x):
-    """Mean of the channels, summed in the image's own type (float32 reference, float64 warped samples)."""
-    C = img.shape[2]
-    g = img[y, x, 0]
-    for ch in range(1, C):
-        g += img[y, x, ch]
-    return g / C
-
-
-@njit(cache=True)
-def _zncc_view(ref, warped, valid, p, sums, out):
-    H, W = valid.shape
-    s1, s2, s11, s22, s12, sv, tmp = sums[0], sums[1], sums[2], sums[3], sums[4], sums[5], sums[6]
-    for y in range(H):
-        for x in range(W):
-            if valid[y, x] == 0:
-                s1[y, x] = s2[y, x] = s11[y, x] = s22[y, x] = s12[y, x] = 0.0
-                continue
-            gr = _grey(ref, y, x)
-            gw = _grey(warped, y, x)
-            s1[y, x] = gr
-            s2[y, x] = gw
-            s11[y, x] = gr * gr
-            s22[y, x] = gw * gw
-            s12[y, x] = gr * gw
-    for k in range(5):
-        box_sum(sums[k], p.radius, sums[k], tmp)
-    box_sum(valid, p.radius, sv, tmp)
-    for y in range(H):
-        for x in range(W):
-            nv = sv[y, x]
-            if nv < p.min_valid:
-                out[y, x] = INVALID
-            else:
-                out[y, x] = zncc_cost(s1[y, x], s2[y, x], s11[y, x], s22[y, x], s12[y, x], nv)
-
-
-@njit(cache=True)
-def view_cost(ref, ref_census, scratch, p, out):
-    """Window cost (H, W) of one warped view against the reference, into ``out``.
-
-    Parameters
-    ----------
-    ref : (H, W, C) float32
-        Reference image.
-    ref_census : (H, W) uint64
-        Census signatures of the reference grey (``census`` only; any array otherwise).
-    scratch : tuple from :func:`cost_scratch`
-        Its first two arrays hold the warped view (H, W, C) float64 and its validity (H, W).
-    p : CostParams
-        ``sad`` / ``ssd`` per-pixel differences (channel mean) are truncated at ``trunc`` (``ssd``:
-        ``trunc^2``); ``census`` is the Hamming distance over 48, in [0, 1].
-
-    Returns (in ``out``) the mean over the window's valid pixels, or :data:`INVALID` where fewer than
-    ``min_valid`` are valid.
-    """
-    warped, valid, c, sums, grey, wcensus = scratch
-    if p.cost == ZNCC:
-        _zncc_view(ref, warped, valid, p, sums, out)
-        return
-    H, W, C = ref.shape
-    if p.cost == CENSUS:
-        for y in range(H):
-            for x in range(W):
-                grey[y, x] = _grey(warped, y, x)
-        _census_serial(grey, CENSUS_R, CENSUS_R, wcensus)
-    trunc2 = p.trunc * p.trunc
-    for y in range(H):
-        for x in range(W):
-            if valid[y, x] == 0:
-                c[y, x] = 0.0
-                continue
-            if p.cost == CENSUS:
-                c[y, x] = popcount(ref_census[y, x] ^ wcensus[y, x]) / 48.0
-                continue
-            e = 0.0
-            for ch in range(C):
-                diff = ref[y, x, ch] - warped[y, x, ch]
-                e += abs(diff) if p.cost == SAD else diff * diff
-            c[y, x] = min(e / C, p.trunc if p.cost == SAD else trunc2)
-    sc, sv, tmp = sums[0], sums[5], sums[6]
-    box_sum(c, p.radius, sc, tmp)
-    box_sum(valid, p.radius, sv, tmp)
-    for y in range(H):
-        for x in range(W):
-            nv = sv[y, x]
-            out[y, x] = sc[y, x] / nv if nv >= p.min_valid else INVALID
 
 
 @njit(cache=True)

@@ -1,9 +1,10 @@
-"""Image sampling for the sweeps: bilinear samples and whole-image warps into the reference view.
+"""Image sampling for the sweeps: bilinear samples of a view at a point of the reference's rays.
 
 Pixel centres are at integer coordinates (the project's convention), so an image of width ``w``
-covers ``[-0.5, w - 0.5]``; samples outside are invalid. The plane sweep warps by homographies
-(:func:`warp_homography`), multi-baseline stereo by horizontal shifts (:func:`warp_shift`); both
-write the warped image and a validity mask that the cost kernels (:mod:`mvrecon.kernels.costs`) read.
+covers ``[-0.5, w - 0.5]``; samples farther out than ``margin`` beyond the outer pixel centres are
+invalid (the plane sweep allows half a pixel, multi-baseline stereo none). Within the margin the
+nearest row / column is repeated. Both sweeps warp by homographies (a multi-baseline shift is the
+homography ``x' = x - shift``), so :func:`homography_sample` serves both.
 """
 
 from __future__ import annotations
@@ -11,17 +12,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["bilinear", "warp_homography", "warp_shift"]
+__all__ = ["bilinear", "bilinear_pixel", "bilinear_taps", "homography_sample", "inside"]
 
 
 @njit(cache=True, inline="always")
-def bilinear(img, w, h, x, y, c):
-    """Bilinear sample of channel ``c`` of ``img`` (H, W, C) at (x, y); NaN outside the pixel extents.
+def bilinear(img, w, h, x, y, c, margin=0.5):
+    """Bilinear sample of channel ``c`` of ``img`` (H, W, C) at (x, y); NaN outside the image and margin.
 
-    ``w``, ``h``: the image's valid size (``img`` may be zero-padded beyond it). Within half a pixel
-    of the border the nearest row / column is repeated.
+    ``w``, ``h``: the image's valid size (``img`` may be zero-padded beyond it).
     """
-    if x < -0.5 or y < -0.5 or x > w - 0.5 or y > h - 0.5:
+    if x < -margin or y < -margin or x > w - 1 + margin or y > h - 1 + margin:
         return np.nan
     x0 = int(np.floor(x))
     y0 = int(np.floor(y))
@@ -36,52 +36,48 @@ def bilinear(img, w, h, x, y, c):
     return top * (1 - fy) + bot * fy
 
 
-@njit(cache=True)
-def warp_homography(img, w, h, hom, out, valid):
-    """Warp ``img`` (Hn, Wn, C) into ``out`` (H, W, C): ``out[y, x] = img(hom @ (x, y, 1))``, bilinear.
+@njit(cache=True, inline="always")
+def bilinear_taps(w, h, x, y):
+    """The four pixels and weights of a bilinear sample at (x, y): ``x0, x1, y0, y1, fx, fy``
+    (rows / columns clamped to the image, so the outer half pixel repeats the border)."""
+    x0 = int(np.floor(x))
+    y0 = int(np.floor(y))
+    fx = x - x0
+    fy = y - y0
+    x1 = min(max(x0 + 1, 0), w - 1)
+    y1 = min(max(y0 + 1, 0), h - 1)
+    return min(max(x0, 0), w - 1), x1, min(max(y0, 0), h - 1), y1, fx, fy
 
-    ``hom`` (3, 3) takes reference pixels to ``img`` pixels (a plane's homography). ``valid``
-    (H, W) float32 gets 1 where the point lies in front of the camera and inside the image, else 0
-    (and ``out`` 0 there). ``out`` float64 keeps the samples exact for the costs.
+
+@njit(cache=True, inline="always")
+def inside(w, h, x, y, margin):
+    """Whether (x, y) lies within ``margin`` pixels of the outer pixel centres of a (h, w) image."""
+    return not (x < -margin or y < -margin or x > w - 1 + margin or y > h - 1 + margin)
+
+
+@njit(cache=True, inline="always")
+def bilinear_pixel(img, w, h, x, y, margin, out, i):
+    """Every channel of ``img`` at (x, y) into ``out[i]`` (C channels, float64): :func:`bilinear` with the
+    weights computed once. False (and ``out`` untouched) outside the image and margin."""
+    if not inside(w, h, x, y, margin):
+        return False
+    x0, x1, y0, y1, fx, fy = bilinear_taps(w, h, x, y)
+    for c in range(img.shape[2]):
+        top = img[y0, x0, c] * (1 - fx) + img[y0, x1, c] * fx
+        bot = img[y1, x0, c] * (1 - fx) + img[y1, x1, c] * fx
+        out[i, c] = top * (1 - fy) + bot * fy
+    return True
+
+
+@njit(cache=True, inline="always")
+def homography_sample(img, w, h, hom, margin, x, y, out, i):
+    """``img`` at ``hom @ (x, y, 1)`` into ``out[i]`` (C channels, float64): False behind the camera or outside.
+
+    ``hom`` (3, 3) takes reference pixels to ``img`` pixels (a plane's homography, or a shift).
     """
-    H, W, C = out.shape
-    for y in range(H):
-        for x in range(W):
-            zz = hom[2, 0] * x + hom[2, 1] * y + hom[2, 2]
-            ok = zz > 0
-            if ok:
-                xn = (hom[0, 0] * x + hom[0, 1] * y + hom[0, 2]) / zz
-                yn = (hom[1, 0] * x + hom[1, 1] * y + hom[1, 2]) / zz
-                s0 = bilinear(img, w, h, xn, yn, 0)
-                ok = not np.isnan(s0)
-            if not ok:
-                valid[y, x] = 0.0
-                out[y, x] = 0.0
-                continue
-            valid[y, x] = 1.0
-            out[y, x, 0] = s0
-            for c in range(1, C):
-                out[y, x, c] = bilinear(img, w, h, xn, yn, c)
-
-
-@njit(cache=True)
-def warp_shift(img, shift, out, valid):
-    """Warp ``img`` (H, W, C) by a horizontal shift: ``out[y, x] = img(x - shift, y)``, linear along the row.
-
-    Rectified views along a baseline see a point ``shift`` pixels apart. Samples must lie within
-    the pixel centres ``[0, W - 1]``; ``valid`` (H, W) float32 is 0 elsewhere (and ``out`` 0).
-    """
-    H, W, C = img.shape
-    for y in range(H):
-        for x in range(W):
-            xs = x - shift
-            if xs < 0 or xs > W - 1:
-                valid[y, x] = 0.0
-                out[y, x] = 0.0
-                continue
-            x0 = int(np.floor(xs))
-            f = xs - x0
-            x1 = min(x0 + 1, W - 1)
-            valid[y, x] = 1.0
-            for ch in range(C):
-                out[y, x, ch] = img[y, x0, ch] * (1 - f) + img[y, x1, ch] * f
+    zz = hom[2, 0] * x + hom[2, 1] * y + hom[2, 2]
+    if not zz > 0:
+        return False
+    xn = (hom[0, 0] * x + hom[0, 1] * y + hom[0, 2]) / zz
+    yn = (hom[1, 0] * x + hom[1, 1] * y + hom[1, 2]) / zz
+    return bilinear_pixel(img, w, h, xn, yn, margin, out, i)

@@ -21,27 +21,15 @@ composite / variance error image; no best-k).
 
 from __future__ import annotations
 
-from collections import namedtuple
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit, prange
 
 from ..dataset import Dataset
 from ..errors import InputError
 from ..kernels.checks import check_odd_window, check_positive_int, check_range, option
-from ..kernels.costs import (
-    VARIANCE,
-    accepted_names,
-    best_k_mean,
-    canonical_cost,
-    cost_params,
-    cost_scratch,
-    reference_census,
-    view_cost,
-)
-from ..kernels.sampling import warp_homography
-from ..kernels.windows import box_sum
+from ..kernels.costs import accepted_names, canonical_cost, cost_params, reference_census
+from ..kernels.sweep import SweepInputs, sweep_volume
 from ..kernels.wta import winners
 from ..memory import array_bytes, check_memory
 from .neighbors import depth_bounds, select_neighbors
@@ -49,11 +37,9 @@ from .neighbors import depth_bounds, select_neighbors
 __all__ = [
     "COSTS",
     "SWEEP_COSTS",
-    "SweepInputs",
     "SweepOptions",
     "plane_homographies",
     "plane_sweep",
-    "sweep_cost_volume",
 ]
 
 #: the plane sweep's costs (canonical names)
@@ -95,90 +81,6 @@ class SweepOptions:
         check_range("truncation", self.truncation, 0, open_lo=True)
 
 
-#: the sweep kernel's inputs: reference (H, W, 3) float32, census of its grey (H, W) uint64,
-#: zero-padded neighbours (N, Hn, Wn, 3) float32, their sizes (N, 2) int64 (W, H), and the
-#: homographies (D, N, 3, 3) float64 taking reference pixels to neighbour pixels
-SweepInputs = namedtuple("SweepInputs", ["ref", "ref_census", "nbrs", "nbr_wh", "homographies"])
-
-
-@njit(cache=True)
-def _add_moments(warped, valid, m1, m2, cnt):
-    """Running first and second moments of the warped views per pixel and channel (``variance``)."""
-    H, W, C = warped.shape
-    for y in range(H):
-        for x in range(W):
-            if valid[y, x] == 0:
-                continue
-            for ch in range(C):
-                s = warped[y, x, ch]
-                m1[y, x, ch] += s
-                m2[y, x, ch] += s * s
-            cnt[y, x] += 1.0
-
-
-@njit(cache=True)
-def _variance_cost(ref, m1, m2, cnt, radius, c, sc, tmp, out):
-    """Window mean of the variance of the reference and the warped views around their mean colour."""
-    H, W, C = ref.shape
-    for y in range(H):
-        for x in range(W):
-            if cnt[y, x] < 1:
-                c[y, x] = 1.0
-                continue
-            n1 = cnt[y, x] + 1.0
-            v = 0.0
-            for ch in range(C):
-                mu = (m1[y, x, ch] + ref[y, x, ch]) / n1
-                v += (m2[y, x, ch] + ref[y, x, ch] ** 2) / n1 - mu * mu
-            c[y, x] = max(v / C, 0.0)
-    box_sum(c, radius, sc, tmp)
-    area = (2 * radius + 1) ** 2
-    for y in range(H):
-        for x in range(W):
-            out[y, x] = sc[y, x] / area
-
-
-@njit(cache=True, parallel=True)
-def sweep_cost_volume(inp, p, k_best, out):
-    """Cost of every plane at every reference pixel into ``out`` (D, H, W) float32.
-
-    Parameters
-    ----------
-    inp : SweepInputs
-    p : mvrecon.kernels.costs.CostParams
-        Cost code (:data:`mvrecon.kernels.costs.COST_CODES`), window radius, truncation, fewest
-        valid pixels per window.
-    k_best : int
-        Neighbours combined per pixel (best k of N; ignored by ``variance``).
-
-    Planes run in parallel, each with its own work arrays; per plane each neighbour is warped
-    (:func:`mvrecon.kernels.sampling.warp_homography`) and scored (:func:`mvrecon.kernels.costs.view_cost`).
-    """
-    ref, ref_census, nbrs, wh, homs = inp
-    H, W, C = ref.shape
-    D, N = homs.shape[0], homs.shape[1]
-    for d in prange(D):
-        scratch = cost_scratch(H, W, C)
-        warped, valid, c, sums = scratch[0], scratch[1], scratch[2], scratch[3]
-        per = np.empty((N, H, W), np.float32)
-        best = np.empty(max(k_best, 1), np.float32)
-        # moment buffers only for ``variance`` (numba needs every variable defined on all paths)
-        hv, wv = (H, W) if p.cost == VARIANCE else (1, 1)
-        m1 = np.zeros((hv, wv, C), np.float32)
-        m2 = np.zeros((hv, wv, C), np.float32)
-        cnt = np.zeros((hv, wv), np.float32)
-        for n in range(N):
-            warp_homography(nbrs[n], wh[n, 0], wh[n, 1], homs[d, n], warped, valid)
-            if p.cost == VARIANCE:
-                _add_moments(warped, valid, m1, m2, cnt)
-            else:
-                view_cost(ref, ref_census, scratch, p, per[n])
-        if p.cost == VARIANCE:
-            _variance_cost(ref, m1, m2, cnt, p.radius, c, sums[0], sums[6], out[d])
-        else:
-            best_k_mean(per, k_best, best, out[d])
-
-
 def plane_homographies(ref_cam, nbr_cams, depths: np.ndarray) -> np.ndarray:
     """Homographies (D, N, 3, 3) taking reference pixels to neighbour pixels for planes at ``depths``."""
     Kr_inv = np.linalg.inv(ref_cam.K)
@@ -205,7 +107,8 @@ def _sweep_inputs(ds: Dataset, r: int, nbr: list[int], inv: np.ndarray, cost: st
         imgs[j, : v.camera.height, : v.camera.width] = v.image
         wh[j] = (v.camera.width, v.camera.height)
     ref = np.ascontiguousarray(rv.image, np.float32)
-    return SweepInputs(ref, reference_census(ref, cost), imgs, wh, Hs)
+    # samples stay valid up to the pixel edges, half a pixel beyond the outer centres
+    return SweepInputs(ref, reference_census(ref, cost), imgs, wh, Hs, 0.5)
 
 
 def plane_sweep(
@@ -271,7 +174,7 @@ def plane_sweep(
     # a window counts where at least half its pixels see the neighbour
     p = cost_params(o.cost, o.window, o.truncation, 0.5 * (o.window // 2 * 2 + 1) ** 2)
     vol = np.empty((o.planes, H, W), np.float32)
-    sweep_cost_volume(_sweep_inputs(ds, r, nbr, inv, o.cost), p, k, vol)
+    sweep_volume(_sweep_inputs(ds, r, nbr, inv, o.cost), p, k, vol)
     best, off, conf = winners(vol)
     step = (inv[-1] - inv[0]) / (o.planes - 1)
     inv_d = inv[0] + (best + off) * step

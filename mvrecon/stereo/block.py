@@ -24,7 +24,7 @@ from ..kernels.windows import (
     window_row,
     window_rows_init,
 )
-from .refine import wta_row
+from .refine import wta_params, wta_row
 
 __all__ = ["block_match", "block_match_census"]
 
@@ -41,11 +41,11 @@ def block_match(
     C = np.ascontiguousarray(C, np.uint8)
     H, W, D = C.shape
     sums = (alloc or _new)("bm sums", (strips_for(H), 2, W, D), np.uint16)
-    return _block_match(C, int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), sums)
+    return _block_match(C, int(r), wta_params(uniqueness, subpixel, min_curv), sums)
 
 
 @njit(cache=True, parallel=True)
-def _block_match(C, r, uniqueness, min_curv, subpixel, sums):
+def _block_match(C, r, p, sums):
     H, W, D = C.shape
     n = sums.shape[0]
     dl = np.empty((H, W), np.float32)
@@ -58,7 +58,7 @@ def _block_match(C, r, uniqueness, min_curv, subpixel, sums):
         window_rows_init(C, r, y0, col)
         for y in range(y0, y1):
             window_row(C, r, y, y0, col, row)
-            wta_row(row, uniqueness, min_curv, subpixel, dl[y], dr[y])
+            wta_row(row, p, dl[y], dr[y])
     return dl, dr
 
 
@@ -84,9 +84,7 @@ def block_match_census(
     ring = alloc("bm ring", (strips, 2 * r + 1, W, max_disp), np.uint8)
     sums = alloc("bm sums", (strips, 2, W, max_disp), np.uint16)
     cR_rev = np.ascontiguousarray(cR[:, ::-1])  # see census_cost_row
-    return _block_match_census(
-        cL, cR_rev, int(r), np.float32(uniqueness), np.float32(min_curv), bool(subpixel), ring, sums
-    )
+    return _block_match_census(cL, cR_rev, int(r), wta_params(uniqueness, subpixel, min_curv), ring, sums)
 
 
 def _new(name: str, shape: tuple, dtype) -> np.ndarray:
@@ -94,7 +92,7 @@ def _new(name: str, shape: tuple, dtype) -> np.ndarray:
 
 
 @njit(cache=True, parallel=True)
-def _block_match_census(cL, cR_rev, r, uniqueness, min_curv, subpixel, rings, sums):
+def _block_match_census(cL, cR_rev, r, p, rings, sums):
     H, W = cL.shape
     n, m = rings.shape[0], rings.shape[1]
     invalid = np.uint8(48)  # as in the census cost volume: every bit differs
@@ -119,5 +117,5 @@ def _block_match_census(cL, cR_rev, r, uniqueness, min_curv, subpixel, rings, su
                     census_cost_row(cL[y + r], cR_rev[y + r], invalid, ring[(y + r) % m])
                     add_row(col, ring[(y + r) % m])
             row_window_sums(col, r, row)
-            wta_row(row, uniqueness, min_curv, subpixel, dl[y], dr[y])
+            wta_row(row, p, dl[y], dr[y])
     return dl, dr

@@ -17,21 +17,18 @@ too), the best-k combination, and the winner-take-all + parabola + confidence.
 
 from __future__ import annotations
 
-from collections import namedtuple
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit, prange
 
 from ..errors import InputError
-from ..kernels import costs as _costs
 from ..kernels.checks import check_odd_window, check_positive_int, check_range, option
 from ..kernels.costs import accepted_names, canonical_cost, cost_params, reference_census
-from ..kernels.sampling import warp_shift
+from ..kernels.sweep import SweepInputs, sweep_volume
 from ..kernels.wta import winners
 from ..memory import array_bytes, check_memory
 
-__all__ = ["BASELINE_COSTS", "COSTS", "BaselineInputs", "MultiBaselineOptions", "multi_baseline", "sssd_volume"]
+__all__ = ["BASELINE_COSTS", "COSTS", "MultiBaselineOptions", "multi_baseline", "shift_homographies"]
 
 #: multi-baseline costs (canonical names)
 BASELINE_COSTS = ("ssd", "sad", "zncc", "census")
@@ -66,31 +63,12 @@ class MultiBaselineOptions:
             self.positions = tuple(float(p) for p in self.positions)
 
 
-#: the SSSD kernel's inputs: the views (V, H, W, C) float32, the reference index, the census of the
-#: reference grey (H, W) uint64 (``census`` only), the other views' indices (N,) int64 and their
-#: baselines in steps (N,) float64 (negative before the reference)
-BaselineInputs = namedtuple("BaselineInputs", ["images", "ref", "ref_census", "others", "baselines"])
-
-
-@njit(cache=True, parallel=True)
-def sssd_volume(inp, disps, p, k_best, out):
-    """SSSD (D, H, W): window cost at disparity ``d * b_j``, averaged over the best ``k_best`` views per pixel.
-
-    ``k_best`` >= the number of other views gives Okutomi & Kanade's plain sum (as a mean). Each
-    view's cost is the mean over the valid part of its window, so border pixels are not favoured;
-    :data:`~mvrecon.kernels.costs.INVALID` where no view has one.
-    """
-    images, ref, ref_census, others, baselines = inp
-    V, H, W, C = images.shape
-    N = others.shape[0]
-    for di in prange(disps.shape[0]):
-        scratch = _costs.cost_scratch(H, W, C)
-        per = np.empty((N, H, W), np.float32)
-        best = np.empty(max(k_best, 1), np.float32)
-        for j in range(N):
-            warp_shift(images[others[j]], disps[di] * baselines[j], scratch[0], scratch[1])
-            _costs.view_cost(images[ref], ref_census, scratch, p, per[j])
-        _costs.best_k_mean(per, k_best, best, out[di])
+def shift_homographies(disps: np.ndarray, baselines: np.ndarray) -> np.ndarray:
+    """Homographies (D, N, 3, 3) of the shifts ``x' = x - d b``: disparity ``d`` per step, baseline ``b`` in steps."""
+    H = np.zeros((len(disps), len(baselines), 3, 3))
+    H[:, :, 0, 0] = H[:, :, 1, 1] = H[:, :, 2, 2] = 1.0
+    H[:, :, 0, 2] = -(disps[:, None] * baselines[None, :])
+    return H
 
 
 def _stack(images) -> np.ndarray:
@@ -170,8 +148,12 @@ def multi_baseline(
     # sad / ssd untruncated; a window counts where one of its pixels overlaps
     p = cost_params(o.cost, o.window, np.inf, 0.5)
     vol = np.empty((len(disps), H, W), np.float32)
-    inp = BaselineInputs(stack, int(ref), reference_census(stack[ref], o.cost), others, b[others])
-    sssd_volume(inp, disps, p, k, vol)
+    wh = np.tile(np.array([W, H], np.int64), (len(others), 1))
+    # samples only between the outer pixel centres (margin 0): the SSSD of Okutomi & Kanade
+    inp = SweepInputs(
+        stack[ref], reference_census(stack[ref], o.cost), stack[others], wh, shift_homographies(disps, b[others]), 0.0
+    )
+    sweep_volume(inp, p, k, vol)
     best, off, conf = winners(vol)
     step = disps[1] - disps[0] if len(disps) > 1 else 1.0
     disp = np.where(best >= 0, disps[np.maximum(best, 0)] + off * step, np.inf).astype(np.float32)

@@ -8,6 +8,8 @@ image's disparities from the left winners' claims).
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit, prange
 
@@ -19,15 +21,27 @@ __all__ = [
     "lr_check",
     "median3",
     "remove_speckles",
+    "WtaParams",
     "subpixel_disparity",
+    "wta_params",
     "wta_row",
     "wta_sum",
 ]
 
 
+#: the two-view winner-take-all's options, packed for the kernels: uniqueness ratio (float32),
+#: smallest curvature at the minimum (float32, cost units) and whether to refine by the parabola
+WtaParams = namedtuple("WtaParams", ["uniqueness", "min_curv", "subpixel"])
+
+
+def wta_params(uniqueness: float, subpixel: bool = True, min_curv: float = 0.0) -> WtaParams:
+    """:class:`WtaParams` in the kernels' types (one compiled specialisation whatever the caller passes)."""
+    return WtaParams(np.float32(uniqueness), np.float32(min_curv), bool(subpixel))
+
+
 @njit(cache=True)
-def wta_row(row, uniqueness, min_curv, subpixel, dl, dr):
-    """Winner-take-all over one row of aggregated uint16 costs ``row`` (W, D), both ways.
+def wta_row(row, p, dl, dr):
+    """Winner-take-all over one row of aggregated uint16 costs ``row`` (W, D), both ways; ``p``: :class:`WtaParams`.
 
     ``dl[x]``: the left pixel's best disparity, ``inf`` when its confidence is below ``1 - uniqueness``
     (its cost exceeds ``uniqueness`` times the runner-up, the best at a disparity more than one
@@ -42,6 +56,7 @@ def wta_row(row, uniqueness, min_curv, subpixel, dl, dr):
     The shared kernels (:func:`~mvrecon.kernels.wta.winner`, :func:`~mvrecon.kernels.wta.runner_up`)
     run as 16-bit reductions over d, which vectorise at full width.
     """
+    uniqueness, min_curv, subpixel = p
     W, D = row.shape
     top = np.uint16(65535)
     rcost = np.full(W, top, np.uint16)  # cheapest claim on each right pixel, and its disparity
@@ -75,7 +90,7 @@ def wta_row(row, uniqueness, min_curv, subpixel, dl, dr):
 
 
 @njit(cache=True, parallel=True)
-def _wta_sum(S, uniqueness, min_curv, subpixel):
+def _wta_sum(S, p):
     n, H, W, D = S.shape
     dl = np.empty((H, W), np.float32)
     dr = np.empty((H, W), np.float32)
@@ -85,7 +100,7 @@ def _wta_sum(S, uniqueness, min_curv, subpixel):
             for x in range(W):
                 for d in range(D):
                     row[x, d] = np.uint16(row[x, d] + S[k, y, x, d])
-        wta_row(row, uniqueness, min_curv, subpixel, dl[y], dr[y])
+        wta_row(row, p, dl[y], dr[y])
     return dl, dr
 
 
@@ -100,7 +115,7 @@ def wta_sum(
     """
     if S.dtype != np.uint16 or S.ndim != 4:
         raise InputError(f"winner-take-all needs (n, H, W, D) uint16 costs (got {S.dtype} {S.shape})")
-    return _wta_sum(np.ascontiguousarray(S), np.float32(uniqueness), np.float32(min_curv), bool(subpixel))
+    return _wta_sum(np.ascontiguousarray(S), wta_params(uniqueness, subpixel, min_curv))
 
 
 @njit(cache=True, parallel=True)

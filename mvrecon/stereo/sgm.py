@@ -15,10 +15,20 @@ return their partial sums.
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
+
+__all__ = ["SgmPenalties", "SgmWork", "p2_table", "path_directions", "sgm_aggregate"]
+
+#: the path-cost penalties, packed for the kernels: ``p1`` (int) and ``P2`` by grey step (256,) uint16
+SgmPenalties = namedtuple("SgmPenalties", ["p1", "p2_lut"])
+#: the passes' arrays: the sums (2, H, W, D), the last three rows of path costs (2, K, 3, W, D)
+#: and their minima (2, K, 3, W), all uint16
+SgmWork = namedtuple("SgmWork", ["sums", "rows", "row_minima"])
 
 _DOWN8 = [(0, 1), (1, 1), (1, 0), (1, -1)]
 _DOWN16 = _DOWN8 + [(1, 2), (2, 1), (2, -1), (1, -2)]
@@ -58,16 +68,18 @@ def _path_step(c, prev, mprev, p1, p2, cur):
 
 
 @njit(cache=True)
-def _sgm_pass(C, guide, P1, p2_lut, dirs, down, S, buf, mbuf):
+def _sgm_pass(C, guide, pen, dirs, down, S, buf, mbuf):
     """Sum into ``S`` (H, W, D) of the path costs along ``dirs``; rows top-down (``down``) or bottom-up.
 
+    ``pen``: :class:`SgmPenalties`.
     ``buf`` (K, 3, W, D) and ``mbuf`` (K, 3, W): the path costs of the last three rows (steps are
     at most two rows long) and their minima; every entry is written before it is read.
     """
     H, W, D = C.shape
     K = dirs.shape[0]
     T = C.dtype.type
-    p1 = T(P1)
+    p1 = T(pen.p1)
+    p2_lut = pen.p2_lut
     for i in range(H):
         y = i if down else H - 1 - i
         s = y % 3
@@ -96,9 +108,10 @@ def _sgm_pass(C, guide, P1, p2_lut, dirs, down, S, buf, mbuf):
 
 
 @njit(cache=True, parallel=True)
-def _sgm_two_passes(C, guide, P1, p2_lut, down_dirs, up_dirs, S, bufs, mbufs):
+def _sgm_two_passes(C, guide, pen, down_dirs, up_dirs, work):
+    S, bufs, mbufs = work
     for p in prange(2):
-        _sgm_pass(C, guide, P1, p2_lut, down_dirs if p == 0 else up_dirs, p == 0, S[p], bufs[p], mbufs[p])
+        _sgm_pass(C, guide, pen, down_dirs if p == 0 else up_dirs, p == 0, S[p], bufs[p], mbufs[p])
     return S
 
 
@@ -162,4 +175,5 @@ def sgm_aggregate(
     H, W, D = C.shape
     bufs = alloc("sgm rows", (2, len(down), 3, W, D), np.uint16)
     mbufs = alloc("sgm row minima", (2, len(down), 3, W), np.uint16)
-    return _sgm_two_passes(np.ascontiguousarray(C), g8, P1, p2_table(P1, P2, edge), down, up, out, bufs, mbufs)
+    pen = SgmPenalties(P1, p2_table(P1, P2, edge))
+    return _sgm_two_passes(np.ascontiguousarray(C), g8, pen, down, up, SgmWork(out, bufs, mbufs))
