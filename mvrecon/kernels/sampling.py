@@ -16,27 +16,6 @@ __all__ = ["bilinear", "bilinear_pixel", "bilinear_taps", "homography_sample", "
 
 
 @njit(cache=True, inline="always")
-def bilinear(img, w, h, x, y, c, margin=0.5):
-    """Bilinear sample of channel ``c`` of ``img`` (H, W, C) at (x, y); NaN outside the image and margin.
-
-    ``w``, ``h``: the image's valid size (``img`` may be zero-padded beyond it).
-    """
-    if x < -margin or y < -margin or x > w - 1 + margin or y > h - 1 + margin:
-        return np.nan
-    x0 = int(np.floor(x))
-    y0 = int(np.floor(y))
-    fx = x - x0
-    fy = y - y0
-    x1 = min(max(x0 + 1, 0), w - 1)
-    y1 = min(max(y0 + 1, 0), h - 1)
-    x0 = min(max(x0, 0), w - 1)
-    y0 = min(max(y0, 0), h - 1)
-    top = img[y0, x0, c] * (1 - fx) + img[y0, x1, c] * fx
-    bot = img[y1, x0, c] * (1 - fx) + img[y1, x1, c] * fx
-    return top * (1 - fy) + bot * fy
-
-
-@njit(cache=True, inline="always")
 def bilinear_taps(w, h, x, y):
     """The four pixels and weights of a bilinear sample at (x, y): ``x0, x1, y0, y1, fx, fy``
     (rows / columns clamped to the image, so the outer half pixel repeats the border)."""
@@ -53,6 +32,20 @@ def bilinear_taps(w, h, x, y):
 def inside(w, h, x, y, margin):
     """Whether (x, y) lies within ``margin`` pixels of the outer pixel centres of a (h, w) image."""
     return not (x < -margin or y < -margin or x > w - 1 + margin or y > h - 1 + margin)
+
+
+@njit(cache=True, inline="always")
+def bilinear(img, w, h, x, y, c, margin=0.5):
+    """Bilinear sample of channel ``c`` of ``img`` (H, W, C) at (x, y); NaN outside the image and margin.
+
+    ``w``, ``h``: the image's valid size (``img`` may be zero-padded beyond it).
+    """
+    if not inside(w, h, x, y, margin):
+        return np.nan
+    x0, x1, y0, y1, fx, fy = bilinear_taps(w, h, x, y)
+    top = img[y0, x0, c] * (1 - fx) + img[y0, x1, c] * fx
+    bot = img[y1, x0, c] * (1 - fx) + img[y1, x1, c] * fx
+    return top * (1 - fy) + bot * fy
 
 
 @njit(cache=True, inline="always")
