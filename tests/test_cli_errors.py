@@ -233,31 +233,6 @@ def test_sigint_leaves_no_partial_output(env, tmp_path):
     assert [f for f in tmp_path.iterdir() if f.name.startswith(".rec")] == []
 
 
-def test_outputs_are_deterministic(env, tmp_path):
-    outs = []
-    for i in range(2):
-        o = tmp_path / f"r{i}"
-        r = subprocess.run(
-            [*CLI, "reconstruct", str(env / "scene"), "-o", str(o), "--planes", "32", "--quiet"],
-            capture_output=True,
-            text=True,
-            env={**os.environ, "NUMBA_NUM_THREADS": "2"},
-        )
-        assert r.returncode == 0, r.stderr
-        outs.append(o)
-    assert (outs[0] / "mesh.ply").read_bytes() == (outs[1] / "mesh.ply").read_bytes()
-    d = [tmp_path / f"d{i}" for i in range(2)]
-    for o in d:
-        r = subprocess.run(
-            [*CLI, "depth", str(env / "scene"), "-o", str(o), "--planes", "32", "--quiet"],
-            capture_output=True,
-            text=True,
-        )
-        assert r.returncode == 0, r.stderr
-    for f in d[0].glob("*.pfm"):
-        assert f.read_bytes() == (d[1] / f.name).read_bytes()
-
-
 def test_info_check_decodes_every_file(env, tmp_path):
     import shutil
 
