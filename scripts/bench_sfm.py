@@ -1,7 +1,7 @@
 """Structure from motion on the images alone of a Middlebury ring, against the published calibration.
 
     .venv/bin/python scripts/bench_sfm.py [--dataset ../shared/datasets/middlebury-mvs/dinoSparseRing]
-        [--matcher exhaustive] [--masks] [--threads 2] [--json out.json]
+        [--matcher exhaustive] [--masks] [--threads 2] [--camera-model SIMPLE_PINHOLE] [--json out.json]
 
 Prints the images registered, the mean reprojection error, and after the best similarity (Umeyama) of
 the recovered camera centres to the published ones: the centre errors as a share of the ring's
@@ -29,6 +29,8 @@ def main() -> int:
     p.add_argument("--matcher", default="exhaustive", choices=("exhaustive", "sequential"))
     p.add_argument("--masks", action="store_true", help="keep features inside the dataset's silhouettes")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--no-guided", action="store_true", help="without guided matching (faster)")
+    p.add_argument("--camera-model", default="SIMPLE_PINHOLE", help="COLMAP camera model (the rings are undistorted)")
     p.add_argument("--json", type=Path)
     a = p.parse_args()
     ref = mv.load(a.dataset)
@@ -42,7 +44,16 @@ def main() -> int:
             for v in ref:
                 write_image(masks / f"{Path(v.name).stem}.png", v.mask.astype("float32"))
         t = time.perf_counter()
-        rep = run_sfm(a.dataset, Path(tmp) / "ws", masks=masks, matcher=a.matcher, threads=a.threads, progress=False)
+        rep = run_sfm(
+            a.dataset,
+            Path(tmp) / "ws",
+            masks=masks,
+            matcher=a.matcher,
+            threads=a.threads,
+            camera_model=a.camera_model,
+            guided_matching=not a.no_guided,
+            progress=False,
+        )
         secs = time.perf_counter() - t
         rec = mv.load(Path(tmp) / "ws")
         by_name = {Path(v.name).name: v.camera for v in ref}
@@ -51,6 +62,8 @@ def main() -> int:
         "dataset": str(a.dataset),
         "matcher": a.matcher,
         "masks": a.masks,
+        "camera_model": a.camera_model,
+        "guided_matching": not a.no_guided,
         "registered": rep.registered,
         "images": rep.images,
         "registered_fraction": rep.registered / rep.images,

@@ -16,7 +16,15 @@ from mvrecon.io.images import write_image  # noqa: E402
 from mvrecon.sfm import is_photo_folder, rescale, rig_errors, run_sfm, similarity  # noqa: E402
 
 #: A turntable SIFT can follow: 24 views 15 degrees apart, one ring, 320x240.
-RING = {"rig.views": 24, "rig.second_ring_views": 0, "rig.width": 320, "rig.height": 240, "object.mesh_spacing": 0.01}
+#: SIFT features per image: enough for the rig, few enough for a fast exhaustive match.
+FEATURES = 512
+RING = {
+    "rig.views": 24,
+    "rig.second_ring_views": 0,
+    "rig.width": 320,
+    "rig.height": 240,
+    "object.mesh_spacing": 0.01,
+}
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +48,7 @@ def turntable(tmp_path_factory):
 @pytest.fixture(scope="module")
 def workspace(turntable, tmp_path_factory):
     ws = tmp_path_factory.mktemp("sfm") / "ws"
-    report = run_sfm(turntable[0], ws, progress=False)
+    report = run_sfm(turntable[0], ws, max_features=FEATURES, progress=False)
     return ws, report
 
 
@@ -123,12 +131,13 @@ def test_cli_sfm_error_is_one_line(tmp_path, capsys):
     assert isinstance(args, argparse.Namespace)
 
 
+@pytest.mark.slow  # a second SfM run: about 30 s on 2 busy cores
 def test_masks_keep_features_inside(turntable, workspace, tmp_path):
     import pycolmap
 
     from mvrecon.io.images import read_mask
 
-    report = run_sfm(turntable[0], tmp_path / "ws", masks=turntable[2], progress=False)
+    report = run_sfm(turntable[0], tmp_path / "ws", masks=turntable[2], max_features=FEATURES, progress=False)
     assert report.registered == 24
     assert report.points < workspace[1].points
     rec = pycolmap.Reconstruction(str(tmp_path / "ws" / "sparse" / "0"))

@@ -38,6 +38,13 @@ MIN_REGISTERED_FRACTION = 0.5
 MIN_REGISTERED = 3
 #: The seed of every random choice pycolmap makes (RANSAC, the mapper's initial pair).
 SEED = 0
+#: SIFT's peak threshold (COLMAP's default is 0.02 / 3): lower keeps the weak corners of sparsely
+#: textured objects; on the Middlebury dino it takes adjacent ring views from 15 to 80+ verified matches.
+PEAK_THRESHOLD = 0.001
+#: Lowe's ratio test (COLMAP's default 0.8), relaxed a little: geometric verification re-checks every match.
+MAX_RATIO = 0.85
+#: Camera models without distortion parameters: bundle adjustment refines only the focal length.
+NO_DISTORTION = ("SIMPLE_PINHOLE", "PINHOLE")
 
 
 @dataclass
@@ -136,7 +143,16 @@ def _write_masks(files: list[Path], masks: str | Path, out: Path) -> None:
         Image.fromarray(m.astype(np.uint8) * 255).save(out / f"{img.name}.png")
 
 
-def _options(threads: int, matcher: str, masks_dir: Path | None, camera_model: str, single_camera: bool):
+def _options(
+    *,
+    threads: int,
+    matcher: str,
+    masks_dir: Path | None,
+    camera_model: str,
+    single_camera: bool,
+    features: int,
+    guided: bool,
+):
     """The pycolmap option objects of the three steps (CPU only, seeded)."""
     import pycolmap
 
@@ -147,9 +163,13 @@ def _options(threads: int, matcher: str, masks_dir: Path | None, camera_model: s
     extract = pycolmap.FeatureExtractionOptions()
     extract.num_threads = threads
     extract.use_gpu = False
+    extract.sift.peak_threshold = PEAK_THRESHOLD
+    extract.sift.max_num_features = int(features)
     match = pycolmap.FeatureMatchingOptions()
     match.num_threads = threads
     match.use_gpu = False
+    match.guided_matching = guided
+    match.sift.max_ratio = MAX_RATIO
     verify = pycolmap.TwoViewGeometryOptions()
     verify.ransac.random_seed = SEED
     mapping = pycolmap.IncrementalPipelineOptions()
@@ -159,6 +179,9 @@ def _options(threads: int, matcher: str, masks_dir: Path | None, camera_model: s
     mapping.mapper.num_threads = 1
     mapping.triangulation.random_seed = SEED
     mapping.ba_refine_principal_point = False
+    if camera_model in NO_DISTORTION:  # nothing to refine, and nothing for a narrow lens to drift into
+        mapping.ba_refine_extra_params = False
+        mapping.mapper.abs_pose_refine_extra_params = False
     mode = pycolmap.CameraMode.SINGLE if single_camera else pycolmap.CameraMode.AUTO
     return reader, extract, match, verify, mapping, mode
 
@@ -244,6 +267,8 @@ def run_sfm(
     baseline: tuple[str, str, float] | None = None,
     camera_model: str = "SIMPLE_RADIAL",
     single_camera: bool | None = None,
+    max_features: int = 8192,
+    guided_matching: bool = False,
     threads: int = 2,
     overwrite: bool = False,
     progress: bool = True,
@@ -266,9 +291,16 @@ def run_sfm(
         Fix the arbitrary scale: multiply the model by ``scale``, or make the distance between the
         centres of the two named images ``baseline = (name_a, name_b, distance)``.
     camera_model : str
-        COLMAP camera model (``SIMPLE_RADIAL`` default; the loader undistorts it).
+        COLMAP camera model (``SIMPLE_RADIAL`` default; the loader undistorts it). Give
+        ``SIMPLE_PINHOLE`` for undistorted images with a narrow field of view (the Middlebury rings),
+        where a free radial term is poorly constrained and drifts.
     single_camera : bool, optional
         One camera shared by every image; default when all images have the same size.
+    max_features : int
+        SIFT features kept per image (the strongest; matching time grows with its square).
+    guided_matching : bool
+        Match again under the verified two-view geometry: more matches across wide baselines (on the
+        Middlebury dino, part of what registers 10 of 16 views), about ten times slower matching.
     threads : int
         Threads for extraction and matching (the mapper uses one, for determinism).
     overwrite : bool
@@ -302,17 +334,21 @@ def run_sfm(
     # COLMAP logs every image and pair at INFO; our own lines say what is going on
     pycolmap.logging.minloglevel = 1 if progress else 2
     try:
-        report = _run(pycolmap, files, images_dir, out, masks, matcher, scale, baseline, camera_model,
-                      single_camera, threads, overwrite, say)  # fmt: skip
+        steps = {"threads": threads, "matcher": matcher, "camera_model": camera_model,
+                 "single_camera": single_camera, "features": max_features, "guided": guided_matching}  # fmt: skip
+        report = _run(pycolmap, files, images_dir, out, masks, scale, baseline, overwrite, say, steps)
     finally:
         pycolmap.logging.minloglevel = level
     say(report.summary())
     return report
 
 
-def _run(pycolmap, files, images_dir, out, masks, matcher, scale, baseline, camera_model, single_camera, threads,
-         overwrite, say) -> SfmReport:  # fmt: skip
-    """The three pycolmap steps into a temporary folder swapped in for ``out`` (see :func:`run_sfm`)."""
+def _run(pycolmap, files, images_dir, out, masks, scale, baseline, overwrite, say, steps: dict) -> SfmReport:
+    """The three pycolmap steps into a temporary folder swapped in for ``out`` (see :func:`run_sfm`).
+
+    ``steps`` holds :func:`_options`' keyword arguments but the mask folder.
+    """
+    matcher = steps["matcher"]
     import time
 
     seconds = {}
@@ -322,7 +358,7 @@ def _run(pycolmap, files, images_dir, out, masks, matcher, scale, baseline, came
         if masks is not None:
             mdir = tmp / "masks"
             _write_masks(files, masks, mdir)
-        reader, extract, match, verify, mapping, mode = _options(threads, matcher, mdir, camera_model, single_camera)
+        reader, extract, match, verify, mapping, mode = _options(masks_dir=mdir, **steps)
         db = tmp / "database.db"
         t = time.perf_counter()
         say(f"sfm: SIFT features of {len(files)} images")
