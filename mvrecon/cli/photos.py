@@ -14,6 +14,7 @@ EPILOG_SFM = """examples:
   mvrecon sfm photos/ -o photos_ws                    # COLMAP workspace: images/, sparse/0/, database.db
   mvrecon sfm photos/ -o photos_ws --masks photos_masks/ --matcher sequential --scale 0.01
   mvrecon sfm photos/ -o photos_ws --baseline IMG_0001.JPG IMG_0002.JPG 0.25
+  mvrecon sfm ../shared/datasets/middlebury-mvs/dinoSparseRing -o dino_ws --camera-model SIMPLE_PINHOLE --guided
   mvrecon info photos_ws                              # then any command reads the workspace
 """
 
@@ -45,11 +46,14 @@ def cmd_sfm(args) -> int:
         matcher=args.matcher,
         scale=args.scale,
         baseline=baseline,
+        camera_model=args.camera_model,
+        guided_matching=args.guided,
         threads=args.threads or 2,
         overwrite=args.overwrite,
         progress=not args.quiet,
     )
-    options = {"matcher": args.matcher, "masks": args.masks, "scale": args.scale, "baseline": args.baseline}
+    options = {"matcher": args.matcher, "masks": args.masks, "scale": args.scale, "baseline": args.baseline,
+               "camera_model": args.camera_model, "guided": args.guided}  # fmt: skip
     write_run(report.workspace / "run.json", run_record(None, options, sfm=report.as_dict()))
     if args.quiet:  # run_sfm prints its summary unless quiet; the result is worth one line anyway
         print(report.summary())
@@ -98,6 +102,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         output_args(s, "output COLMAP workspace folder")
         s.add_argument("--masks", metavar="DIR", help="folder of masks named like the images: features only inside")
         s.add_argument("--matcher", choices=MATCHERS, default="exhaustive", help="pairs to match (exhaustive)")
+        s.add_argument(
+            "--camera-model",
+            default="SIMPLE_RADIAL",
+            choices=("SIMPLE_RADIAL", "SIMPLE_PINHOLE", "PINHOLE", "RADIAL", "OPENCV"),
+            help="COLMAP camera model (SIMPLE_RADIAL; SIMPLE_PINHOLE for undistorted narrow lenses)",
+        )
+        s.add_argument("--guided", action="store_true", help="guided matching: more matches, slower")
         scale = s.add_mutually_exclusive_group()
         scale.add_argument("--scale", type=positive_float, help="multiply the model by S (it is up to a similarity)")
         scale.add_argument(
