@@ -18,25 +18,32 @@ from .methods import Method, Result, get, run
 from .provenance import run_record, write_run
 from .report import write_report
 
-#: Median gradient energy (see :func:`texture_score`) above which a dataset counts as textured.
-TEXTURE_THRESHOLD = 0.03
+#: Fine-texture contrast (see :func:`texture_score`) above which a dataset counts as textured.
+TEXTURE_THRESHOLD = 0.028
 
 
 def texture_score(ds: Dataset, max_views: int = 8) -> float:
-    """Median over views of the mean gradient magnitude inside the masks (or the whole image).
+    """Fine-texture contrast: median over views of ``mean |I - G_2 * I| / mean I`` inside the masks.
 
-    Untextured objects (the Middlebury dino: about 0.02) score far below textured ones
-    (the synthetic scenes: about 0.06); :data:`TEXTURE_THRESHOLD` separates them.
+    ``G_2 * I`` is the grey image blurred by a Gaussian of 2 pixels, so smooth shading (which an
+    untextured object shows, and which gives plane sweeps and PatchMatch nothing to match) is
+    removed; dividing by the mean brightness makes the score independent of exposure. Masks are
+    eroded by 6 pixels first, so the silhouette's own edge does not count. The Middlebury dino
+    (matte ceramic) scores 0.023-0.024; the project's textured scenes 0.034-0.12.
+    :data:`TEXTURE_THRESHOLD` was set between those (on dinoSparseRing, dinoRing, the catalogue
+    scenes and the photo-like family's tune seeds 0-5).
     """
+    from scipy.ndimage import binary_erosion, gaussian_filter
+
     step = max(1, len(ds) // max_views)
     scores = []
     for v in ds.views[::step][:max_views]:
         g = v.image.mean(axis=2)
-        gy, gx = np.gradient(g)
-        mag = np.hypot(gx, gy)
         m = v.mask if v.mask is not None else np.ones(g.shape, bool)
+        m = binary_erosion(m, iterations=6)
         if m.sum() > 100:
-            scores.append(float(mag[m].mean()))
+            detail = np.abs(g - gaussian_filter(g, 2.0))[m].mean()
+            scores.append(float(detail / max(float(g[m].mean()), 1e-3)))
         v.release()
     return float(np.median(scores)) if scores else 0.0
 
@@ -45,19 +52,24 @@ def choose_method(ds: Dataset) -> tuple[Method, str]:
     """Default method for a dataset and the reason, as printed by ``mvrecon reconstruct``.
 
     RGB-D (sensor depth in every view) -> TSDF of the sensor depth; textured images
-    (:func:`texture_score` above :data:`TEXTURE_THRESHOLD`) -> plane sweep + TSDF;
-    untextured with reliable masks -> silhouette carving; otherwise plane sweep + TSDF.
+    (:func:`texture_score` above :data:`TEXTURE_THRESHOLD`) -> PatchMatch MVS + consistent fusion
+    (more accurate and faster than plane sweep + TSDF on the photo-like scene family and the real
+    ring: ``scripts/bench_mvs.py``); untextured with reliable masks -> silhouette carving; otherwise
+    PatchMatch, the only option left.
     """
     if all(v.has_depth for v in ds.views) and ds.format == "rgbd":
         return Method.TSDF, "the views carry sensor depth: fuse it directly"
     score = texture_score(ds)
     if score >= TEXTURE_THRESHOLD:
-        return Method.TSDF, f"textured images (gradient energy {score:.3f} >= {TEXTURE_THRESHOLD}): plane sweep + TSDF"
+        return Method.PATCHMATCH, (
+            f"textured images (fine-texture contrast {score:.3f} >= {TEXTURE_THRESHOLD}): PatchMatch MVS + fusion"
+        )
     if len(ds.silhouette_views()) >= 2:
         return Method.SILHOUETTE, (
-            f"little texture (gradient energy {score:.3f} < {TEXTURE_THRESHOLD}) and reliable masks: silhouette carving"
+            f"little texture (fine-texture contrast {score:.3f} < {TEXTURE_THRESHOLD}) and reliable masks: "
+            "silhouette carving"
         )
-    return Method.TSDF, f"little texture ({score:.3f}) and no masks: plane sweep + TSDF is the only option"
+    return Method.PATCHMATCH, f"little texture ({score:.3f}) and no masks: PatchMatch MVS is the only option"
 
 
 def write_result_meshes(res: Result, folder: Path, ds: Dataset, *, up=None, recenter: bool = False) -> None:

@@ -212,9 +212,9 @@ def small_scene_dir(tmp_path_factory):
 
 def test_reconstruct_end_to_end(small_scene_dir, tmp_path):
     out = tmp_path / "rec"
-    r = _run("reconstruct", str(small_scene_dir), "-o", str(out), "--planes", "64", "--quiet")
+    r = _run("reconstruct", str(small_scene_dir), "-o", str(out), "--method", "tsdf", "--planes", "64", "--quiet")
     assert r.returncode == 0, r.stderr
-    assert "method: tsdf (textured images" in r.stdout
+    assert "method: tsdf (chosen with --method)" in r.stdout
     for f in ("mesh.ply", "mesh.glb", "report.html", "run.json"):
         assert (out / f).is_file()
     run = json.loads((out / "run.json").read_text())

@@ -140,7 +140,7 @@ def _signal_at(argv: list[str], sig: int, delay: float) -> tuple[int, str]:
 @pytest.mark.parametrize("delay", [0.2, 3.0, 6.0])
 def test_ctrl_c_at_any_time_exits_130_and_leaves_nothing(data, tmp_path, delay):
     out = tmp_path / "rec"
-    argv = ["reconstruct", str(data / "scene"), "--planes", "32", "-o", str(out), "--quiet"]
+    argv = ["reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "32", "-o", str(out), "--quiet"]
     rc, err = _signal_at(argv, signal.SIGINT, delay)
     if rc == 0:  # finished before the signal: complete output
         assert (out / "report.html").is_file()
@@ -152,7 +152,7 @@ def test_ctrl_c_at_any_time_exits_130_and_leaves_nothing(data, tmp_path, delay):
 
 def test_after_sigkill_the_same_command_succeeds_without_overwrite(data, tmp_path):
     out = tmp_path / "rec"
-    argv = ["reconstruct", str(data / "scene"), "--planes", "32", "-o", str(out), "--quiet"]
+    argv = ["reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "32", "-o", str(out), "--quiet"]
     rc, _ = _signal_at(argv, signal.SIGKILL, 5.0)
     if rc == 0:
         pytest.skip("the run finished within 5 s: nothing was killed")
@@ -173,7 +173,8 @@ def test_results_are_identical_at_one_and_two_threads(data, tmp_path):
             r = subprocess.run([*CLI, *argv, "--threads", threads, "--quiet"], capture_output=True, text=True)
             assert r.returncode == 0, (argv, r.stderr)
         r = subprocess.run(
-            [*CLI, "reconstruct", str(data / "scene"), "--planes", "16", "-o", str(out / "tsdf"), "--threads", threads],
+            [*CLI, "reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "16", "-o", str(out / "tsdf")]
+            + ["--threads", threads],
             capture_output=True,
             text=True,
         )

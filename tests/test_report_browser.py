@@ -21,7 +21,7 @@ def recon(tmp_path_factory):
     d = tmp_path_factory.mktemp("rep")
     render_scene(d / "s", TINY_CLI)
     r = subprocess.run(
-        [*CLI, "reconstruct", str(d / "s"), "-o", str(d / "r"), "--planes", "48", "--quiet"],
+        [*CLI, "reconstruct", str(d / "s"), "-o", str(d / "r"), "--method", "tsdf", "--planes", "48", "--quiet"],
         capture_output=True,
         text=True,
     )
