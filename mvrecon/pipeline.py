@@ -18,6 +18,9 @@ from .methods import Method, Result, get, run
 from .provenance import run_record, write_run
 from .report import write_report
 
+#: Faces of the mesh that ``reconstruct --texture`` textures (the UV atlas's time grows fast with faces).
+TEXTURE_FACES = 40_000
+
 #: Fine-texture contrast (see :func:`texture_score`) above which a dataset counts as textured.
 TEXTURE_THRESHOLD = 0.028
 
@@ -91,6 +94,7 @@ def reconstruct(
     decimate_to: int | None = None,
     recenter: bool = False,
     dataset_label: str | None = None,
+    texture: bool = False,
 ) -> tuple[Result, str]:
     """The full pipeline: writes ``mesh.ply``, ``mesh.glb``, ``report.html`` and ``run.json`` in ``out``.
 
@@ -106,6 +110,9 @@ def reconstruct(
         Simplify the mesh to about that many faces after evaluation.
     dataset_label : str, optional
         The dataset as the user named it, for the report and run.json (default ``ds.root``).
+    texture : bool
+        Also write ``mesh_textured.glb``: the mesh (decimated to :data:`TEXTURE_FACES` faces unless
+        ``decimate_to`` is smaller) with a texture atlas from the views (:func:`mvrecon.fusion.texture.texture_mesh`).
 
     Returns
     -------
@@ -125,6 +132,15 @@ def reconstruct(
         res.mesh = decimate(res.mesh, decimate_to)
         res.timings["decimation"] = time.perf_counter() - t
         res.params["decimated_to"] = decimate_to
+    textured = None
+    if texture:
+        from .fusion.texture import texture_mesh
+
+        t = time.perf_counter()
+        faces = min(decimate_to or TEXTURE_FACES, TEXTURE_FACES)
+        textured = texture_mesh(ds, decimate(res.mesh, faces), progress=progress)
+        res.timings["texture"] = time.perf_counter() - t
+        res.params["texture"] = str(textured.metadata.get("texture", ""))
     label = dataset_label if dataset_label is not None else str(ds.root)
     record = run_record(
         command,
@@ -137,6 +153,8 @@ def reconstruct(
     )
     with atomic_dir(out, overwrite) as tmp:
         write_result_meshes(res, tmp, ds, up=up, recenter=recenter)
+        if textured is not None:
+            save_mesh(textured, tmp / "mesh_textured.glb", up=ds.up if up is None else up, recenter=recenter)
         write_report(tmp / "report.html", ds, [res], record, dataset_label=label, progress=progress)
         write_run(tmp / "run.json", record)
     return res, reason

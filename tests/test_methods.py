@@ -115,3 +115,12 @@ def test_box_estimation_is_explicit(tiny):
     res = run(Method.SILHOUETTE, bare, CarveOptions(resolution=16), progress=False, evaluate=False)
     assert bare.bbox_source == "estimated from masks"
     assert np.all(bare.bbox[1] > bare.bbox[0]) and res.mesh.volume > 0
+
+
+def test_carve_prints_the_photo_consistency_threshold_it_chose(tiny, tmp_path):
+    base = [*CLI, "carve", str(tiny / "s"), "--method", "voxel-coloring", "--resolution", "16", "--quiet"]
+    r = subprocess.run([*base, "-o", str(tmp_path / "a.ply")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "photo-consistency threshold" in r.stdout and "estimated from the data" in r.stdout
+    r = subprocess.run([*base, "-o", str(tmp_path / "b.ply"), "--threshold", "0.07"], capture_output=True, text=True)
+    assert r.returncode == 0 and "photo-consistency threshold 0.07 " in r.stdout, r.stdout

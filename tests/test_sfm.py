@@ -147,3 +147,26 @@ def test_masks_keep_features_inside(turntable, workspace, tmp_path):
         xy = np.array([p.xy for p in im.points2D if p.has_point3D()])
         c, r = np.floor(xy).astype(int).T  # COLMAP pixel (i, j) spans [i, i + 1)
         assert len(xy) and m[r, c].all()
+
+
+def test_reconstruct_plain_photos_runs_sfm_first_and_textures(turntable, tmp_path):
+    """``mvrecon reconstruct IMAGES_DIR`` on uncalibrated photos: SfM, then the method, then a textured GLB."""
+    import json
+    import subprocess
+    import sys
+
+    import trimesh
+
+    photos, _, masks = turntable
+    out = tmp_path / "rec"
+    argv = [sys.executable, "-m", "mvrecon.cli", "reconstruct", str(photos), "-o", str(out), "--masks", str(masks)]
+    r = subprocess.run(
+        [*argv, "--method", "silhouette", "--resolution", "32", "--texture", "--quiet"], capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    assert "structure from motion first" in r.stdout and "registered" in r.stdout
+    assert (tmp_path / "rec_sfm" / "sparse" / "0").is_dir()
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["metrics"]["silhouette_iou"] > 0.8 and "texture" in rec["timings_s"]
+    tm = trimesh.load(out / "mesh_textured.glb", force="mesh")
+    assert tm.visual.kind == "texture" and tm.visual.uv is not None and len(tm.visual.uv) == len(tm.vertices)

@@ -29,7 +29,7 @@ if "--quiet" in sys.argv[1:]:
 
 from ..errors import InputError, MvreconError  # noqa: E402
 from ..versions import __version__  # noqa: E402
-from . import datasets, reconstruction, stereo  # noqa: E402
+from . import datasets, photos, reconstruction, stereo  # noqa: E402
 from .parser import Parser, apply_config, explicit_options  # noqa: E402
 
 
@@ -41,6 +41,7 @@ def build_parser() -> Parser:
     datasets.register(sub)
     reconstruction.register(sub)
     stereo.register(sub)
+    photos.register(sub)
     return p
 
 

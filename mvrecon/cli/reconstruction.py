@@ -102,6 +102,9 @@ def cmd_carve(args) -> int:
         f"{args.method}: {grid.shape[0]}x{grid.shape[1]}x{grid.shape[2]} voxels of {grid.size:.4g}, "
         f"{grid.occupancy.sum()} occupied, {time.perf_counter() - t:.1f} s"
     )
+    if "threshold" in grid.info:
+        source = grid.info.get("threshold_source", "given")
+        print(f"photo-consistency threshold {grid.info['threshold']:.4g} ({source})")
     print(f"wrote {out} ({len(mesh.faces)} faces)" + (f" and {args.voxels}" if args.voxels else ""))
     print(f"wrote {sidecar(out)}")
     return 0
@@ -180,7 +183,7 @@ def cmd_reconstruct(args) -> int:
     from ..pipeline import choose_method, reconstruct
 
     refuse_existing(args.output, args.overwrite)
-    ds = load_dataset(args)
+    ds = _photos_or_dataset(args)
     method, reason = (Method(args.method), "chosen with --method") if args.method else choose_method(ds)
     refuse_unused(args, args.typed, RECONSTRUCT_OPTION_USERS, method.value)
     print(f"method: {method} ({reason})")
@@ -189,6 +192,7 @@ def cmd_reconstruct(args) -> int:
         args.output,
         method=method,
         options=method_options(method, args),
+        texture=args.texture,
         overwrite=args.overwrite,
         progress=not args.quiet,
         command=command_line(),
@@ -206,6 +210,23 @@ def cmd_reconstruct(args) -> int:
     print("  ".join(bits))
     print(f"wrote {args.output}/mesh.ply, mesh.glb, report.html, run.json")
     return 0
+
+
+def _photos_or_dataset(args):
+    """The dataset; for a folder of plain photos, structure from motion first (workspace ``<output>_sfm``)."""
+    from ..sfm import is_photo_folder, sfm_dataset
+
+    if not is_photo_folder(args.dataset):
+        return load_dataset(args)
+    workspace = args.output.with_name(args.output.name + "_sfm")
+    print(f"{args.dataset}: plain photos without calibration: structure from motion first, into {workspace}/")
+    ds, report = sfm_dataset(
+        args.dataset, workspace, masks=args.masks, overwrite=args.overwrite, progress=not args.quiet
+    )
+    print(f"structure from motion: {report.summary()}")
+    if args.bbox is not None:
+        ds.set_bbox((args.bbox[:3], args.bbox[3:]), "given")
+    return ds
 
 
 def cmd_demo(args) -> int:
@@ -255,6 +276,7 @@ def _reconstruct_parser(sub) -> None:
         s.add_argument("--voxel-size", type=positive_float, help="TSDF voxel edge in scene units (default box / 256)")
         s.add_argument("--planes", type=positive_int, default=128, help="plane-sweep planes (128)")
         s.add_argument("--mesher", choices=MESHERS, default="tsdf", help="patchmatch: TSDF (default) or Poisson")
+        s.add_argument("--texture", action="store_true", help="also write mesh_textured.glb (a texture atlas)")
 
 
 def _carve_parser(sub) -> None:
