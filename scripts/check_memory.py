@@ -1,7 +1,7 @@
 """The memory guard's estimates against measured peak resident memory, for carving, SGM and TSDF.
 
 Each case runs in a fresh process: it warms up (numba compiles, libraries load) on a small input,
-records its peak resident set size, runs the large input, and reports the growth of the peak next
+records its resident set size, runs the large input, and reports how far the peak rose above it, next
 to the largest estimate the guard was asked to check (``mvrecon.memory.check_memory``).
 ``tracemalloc`` would not see numba's allocations; ``ru_maxrss`` does.
 
@@ -23,6 +23,12 @@ CASES = ("carving", "sgm", "tsdf")
 
 def _peak() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _current() -> int:
+    """Resident set size now (the warm-up's transients, numba's compiler among them, are gone)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize()
 
 
 def _record_estimates() -> list[tuple[str, int]]:
@@ -79,7 +85,7 @@ def run_case(name: str, scene: str) -> dict:
     seen = _record_estimates()
     fn = {"carving": _carving, "sgm": _sgm, "tsdf": _tsdf}[name]
     fn(scene, False)
-    base = _peak()
+    base = _current()
     seen.clear()
     fn(scene, True)
     grown = _peak() - base

@@ -232,7 +232,7 @@ def test_voxel_grid_exports(tmp_path, small_sphere):
 def test_memory_guard_refuses_huge_grid(small_sphere, monkeypatch):
     ds, _ = small_sphere
     monkeypatch.setenv("MVRECON_MEMORY_LIMIT", str(50 << 20))
-    with pytest.raises(mv.MemoryLimitError, match=r"voxel grid 2048x2048x\d+ needs an estimated [0-9.]+ GiB"):
+    with pytest.raises(mv.MemoryLimitError, match=r"visual hull 2048x2048x\d+ needs an estimated [0-9.]+ GiB"):
         mv.visual_hull(ds, 2048)
 
 

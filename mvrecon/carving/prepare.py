@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import binary_fill_holes
 
+from ..bounds import ensure_bbox
 from ..dataset import Dataset
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
@@ -91,7 +92,7 @@ def photo_setup(
 
 def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> tuple[VoxelGrid, bool]:
     """The visual hull when reliable masks exist (or ``use_hull``), else a full grid; and whether masks are used."""
-    box = bbox if bbox is not None else ds.bbox
+    box = bbox if bbox is not None else ensure_bbox(ds)
     if box is None:
         raise InputError("no bounding box: give --bbox (x0 y0 z0 x1 y1 z1) or masks to estimate one")
     have_masks = len(ds.silhouette_views()) >= 2

@@ -25,9 +25,11 @@ import time
 import numpy as np
 from numba import njit, prange
 
+from ..bounds import ensure_bbox
 from ..dataset import Dataset
 from ..errors import ConfigurationError, InputError
-from ..volume import VoxelGrid
+from ..memory import check_memory
+from ..volume import VoxelGrid, grid_bytes, grid_shape
 from .options import CarveOptions
 from .views import image_stack, projection_stack
 
@@ -328,13 +330,21 @@ def visual_hull(
             f"visual hull needs at least {min_views} views with reliable masks; this dataset has {len(views)} "
             "(give --masks DIR)"
         )
-    box = bbox if bbox is not None else ds.bbox
+    box = bbox if bbox is not None else ensure_bbox(ds)
     if box is None:
         raise InputError("no bounding box: give --bbox or masks to estimate one")
     if block is None:
         block = 8 if resolution <= 128 else 16
     if block < 1 or block & (block - 1):
         raise InputError(f"block must be a power of two (got {block})")
+    shape, _ = grid_shape(box, resolution)
+    # Beside the grid, the hierarchy's finest level lists the children of the cells near the surface:
+    # up to about 36 n^2 of them for a closed surface in an n^3 grid, 24 bytes each (scripts/check_memory.py).
+    check_memory(
+        grid_bytes(shape, colors=False, sdf=True) + 864 * max(shape) ** 2,
+        f"visual hull {shape[0]}x{shape[1]}x{shape[2]}",
+        "use a lower --resolution",
+    )
     grid = VoxelGrid.empty(box, resolution, sdf=True, fill=False, zero=False)
     P, f, wh = projection_stack(views)
     H, W = int(wh[:, 1].max()), int(wh[:, 0].max())
@@ -349,7 +359,7 @@ def visual_hull(
         sdf = hull_sdf_dense(grid.origin, grid.size, grid.shape, P, f, wh, sdts)
         evaluated = sdf.size
     grid.sdf = sdf
-    grid.occupancy = sdf < 0
+    np.less(sdf, 0, out=grid.occupancy)  # in place: no second grid-sized array at the peak
     grid.info.update(
         method="silhouette",
         views=len(views),

@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit, prange
 from tqdm import tqdm
 
+from ..bounds import ensure_bbox
 from ..dataset import Dataset
 from ..errors import ConfigurationError
 from ..volume import VoxelGrid
@@ -174,7 +175,7 @@ def voxel_coloring(
     """
     CarveOptions.validate_arguments(locals())
     t0 = time.perf_counter()
-    box = bbox if bbox is not None else ds.bbox
+    box = bbox if bbox is not None else ensure_bbox(ds)
     if box is None:
         from ..errors import InputError
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..bounds import ensure_bbox
 from ..dataset import Dataset
 from ..errors import InputError
 
@@ -22,7 +23,7 @@ def select_neighbors(
     degrees from the reference are ranked by closeness to ``best_angle``; views with
     nearly no baseline give no depth and views at wide angles see other surfaces.
     """
-    box = ds.bbox
+    box = ensure_bbox(ds)
     target = (box[0] + box[1]) / 2 if box is not None else ds.views[ref].camera.center + ds.views[ref].camera.axis
     c0 = ds.views[ref].camera.center
     a0 = target - c0
@@ -53,7 +54,7 @@ def select_neighbors(
 def depth_bounds(ds: Dataset, ref: int, margin: float = 0.05) -> tuple[float, float]:
     """Near and far depth of the working volume (box corners, or sparse points) seen from view ``ref``."""
     cam = ds.views[ref].camera
-    box = ds.bbox
+    box = ensure_bbox(ds)
     if box is None:
         raise InputError("plane sweep needs depth bounds: give a bounding box (--bbox) or sparse points")
     lo, hi = box

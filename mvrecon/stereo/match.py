@@ -38,8 +38,9 @@ DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census"}
 DEFAULT_WINDOW = {"bm": 9, "dp": 3, "sgm": 3}
 #: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
 COST_SCALE = {"ad-census": 1.0, "census": 24.0, "sad": 0.1, "bt": 0.1, "ssd": 0.02, "rank": 6.0, "zncc": 0.5}
-#: bytes per pixel and disparity of each method's integer volumes (uint8 costs, uint16 sums and paths)
-_BYTES_PER_VOXEL = {"bm": 2, "dp": 4, "sgm": 8}
+#: Bytes per pixel and disparity beside the uint8 costs: uint16 window sums; DP float32 costs; SGM uint16
+#: window sums and its two uint16 path passes (measured: scripts/check_memory.py).
+_BYTES_PER_VOXEL = {"bm": 2, "dp": 4, "sgm": 6}
 
 
 @dataclass(kw_only=True)
