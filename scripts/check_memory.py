@@ -56,7 +56,8 @@ SCENES = {
 def _carving(scene: str, big: bool) -> None:
     import mvrecon as mv
 
-    mv.visual_hull(mv.load(scene), resolution=400 if big else 32)
+    # the warm-up uses the same coarse-to-fine block size (16 above 128 voxels): no compilation later
+    mv.visual_hull(mv.load(scene), resolution=400 if big else 144)
 
 
 def _sgm(scene: str, big: bool) -> None:

@@ -89,6 +89,7 @@ def _commands(d: Path, out: Path) -> dict[str, list[str]]:
             str(out / "p.ply"),
         ],
         "depth": ["depth", scene, "--planes", "8", "-o", str(out / "depth")],
+        "patchmatch": ["depth", scene, "--method", "patchmatch", "--iterations", "1", "-o", str(out / "pm")],
         "reconstruct": ["reconstruct", scene, "--method", "silhouette", "--resolution", "12", "-o", str(out / "r")],
     }
 
