@@ -127,18 +127,19 @@ def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_re
             c0 = (Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]) * d - t[0]
             c1 = (Kinv[1, 1] * y + Kinv[1, 2]) * d - t[1]
             c2 = d - t[2]
-            X = np.empty(3)
-            for i in range(3):
-                X[i] = R[0, i] * c0 + R[1, i] * c1 + R[2, i] * c2
+            # scalars, not small arrays: nothing is allocated per pixel inside the parallel loop
+            X0 = R[0, 0] * c0 + R[1, 0] * c1 + R[2, 0] * c2
+            X1 = R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2
+            X2 = R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2
             n_ok = 0
             for n in range(N):
-                q = np.empty(3)
-                for i in range(3):
-                    q[i] = Rn[n, i, 0] * X[0] + Rn[n, i, 1] * X[1] + Rn[n, i, 2] * X[2] + tn[n, i]
-                if q[2] <= 0:
+                q0 = Rn[n, 0, 0] * X0 + Rn[n, 0, 1] * X1 + Rn[n, 0, 2] * X2 + tn[n, 0]
+                q1 = Rn[n, 1, 0] * X0 + Rn[n, 1, 1] * X1 + Rn[n, 1, 2] * X2 + tn[n, 1]
+                q2 = Rn[n, 2, 0] * X0 + Rn[n, 2, 1] * X1 + Rn[n, 2, 2] * X2 + tn[n, 2]
+                if q2 <= 0:
                     continue
-                u = (Kn[n, 0, 0] * q[0] + Kn[n, 0, 1] * q[1]) / q[2] + Kn[n, 0, 2]
-                v = Kn[n, 1, 1] * q[1] / q[2] + Kn[n, 1, 2]
+                u = (Kn[n, 0, 0] * q0 + Kn[n, 0, 1] * q1) / q2 + Kn[n, 0, 2]
+                v = Kn[n, 1, 1] * q1 / q2 + Kn[n, 1, 2]
                 ui = int(np.floor(u + 0.5))
                 vi = int(np.floor(v + 0.5))
                 if ui < 0 or vi < 0 or ui >= nbr_wh[n, 0] or vi >= nbr_wh[n, 1]:
@@ -150,14 +151,14 @@ def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_re
                 e0 = (Knv[n, 0, 0] * ui + Knv[n, 0, 1] * vi + Knv[n, 0, 2]) * dn - tn[n, 0]
                 e1 = (Knv[n, 1, 1] * vi + Knv[n, 1, 2]) * dn - tn[n, 1]
                 e2 = dn - tn[n, 2]
-                Y = np.empty(3)
-                for i in range(3):
-                    Y[i] = Rn[n, 0, i] * e0 + Rn[n, 1, i] * e1 + Rn[n, 2, i] * e2
-                z = R[2, 0] * Y[0] + R[2, 1] * Y[1] + R[2, 2] * Y[2] + t[2]
+                Y0 = Rn[n, 0, 0] * e0 + Rn[n, 1, 0] * e1 + Rn[n, 2, 0] * e2
+                Y1 = Rn[n, 0, 1] * e0 + Rn[n, 1, 1] * e1 + Rn[n, 2, 1] * e2
+                Y2 = Rn[n, 0, 2] * e0 + Rn[n, 1, 2] * e1 + Rn[n, 2, 2] * e2
+                z = R[2, 0] * Y0 + R[2, 1] * Y1 + R[2, 2] * Y2 + t[2]
                 if z <= 0:
                     continue
-                a0 = R[0, 0] * Y[0] + R[0, 1] * Y[1] + R[0, 2] * Y[2] + t[0]
-                a1 = R[1, 0] * Y[0] + R[1, 1] * Y[1] + R[1, 2] * Y[2] + t[1]
+                a0 = R[0, 0] * Y0 + R[0, 1] * Y1 + R[0, 2] * Y2 + t[0]
+                a1 = R[1, 0] * Y0 + R[1, 1] * Y1 + R[1, 2] * Y2 + t[1]
                 bu = (K[0, 0] * a0 + K[0, 1] * a1) / z + K[0, 2]
                 bv = K[1, 1] * a1 / z + K[1, 2]
                 if (bu - x) ** 2 + (bv - y) ** 2 <= max_reproj**2 and abs(z - d) <= rel_depth * d:
