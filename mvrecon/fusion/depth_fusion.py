@@ -1,8 +1,8 @@
 """Depth maps to a mesh: consistency filtering, TSDF integration of every view, marching cubes.
 
 Sensor depth (RGB-D) is fused as it is; computed depth (plane sweep) is first filtered by
-confidence and cross-view agreement (:func:`mvrecon.mvs.filtering.filter_depths`) and
-weighted by its confidence.
+confidence and cross-view agreement (the rule of :func:`mvrecon.mvs.filtering.filter_depths`,
+applied one view at a time) and weighted by its confidence.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from ..bounds import ensure_bbox
 from ..dataset import Dataset
 from ..errors import InputError
 from ..mvs.depthmaps import DepthResult
-from ..mvs.filtering import filter_depths
+from ..mvs.filtering import consistency_count
 from .tsdf import TSDFVolume
 
 
@@ -67,10 +67,48 @@ def default_voxel_size(ds: Dataset, voxels: int = 256) -> float:
     return float(np.max(box[1] - box[0])) / voxels
 
 
+def filtered_view(depths: DepthResult, cameras: list, i: int, min_conf: float, min_agree: int) -> np.ndarray:
+    """View ``i``'s depth after the confidence and agreement rules (0 where rejected).
+
+    The same arithmetic as :func:`mvrecon.mvs.filtering.filter_depths` for one view, reading only
+    that view's maps and its neighbours' (so fusion holds a few maps at a time, not every view's).
+    """
+    d = np.array(depths.depths[i], dtype=np.float32, copy=True)
+    d[depths.confs[i] < min_conf] = 0
+    nb = [(depths.depths[j], cameras[j]) for j in depths.neighbors[i] if j != i]
+    if nb and min_agree > 0:
+        cnt = consistency_count(d, cameras[i], nb)
+        d[cnt < min(min_agree, len(nb))] = 0
+    return d
+
+
+def fusion_frame(ds: Dataset, depths: DepthResult | None, o: FuseOptions, i: int):
+    """Depth map and weight map (or None) of view ``i`` as the TSDF integrates them."""
+    if depths is None:
+        d = ds.views[i].depth
+        if d is None:
+            raise InputError("some views have no depth: run `mvrecon depth` first, or use --method with carving")
+        return d, None
+    return filtered_view(depths, ds.cameras, i, o.min_conf, o.min_agree), np.maximum(depths.confs[i], 0.05)
+
+
+def fusion_grid(ds: Dataset, o: FuseOptions) -> tuple[tuple[np.ndarray, np.ndarray], float]:
+    """The box and the voxel size fusion uses (one-line error without a box)."""
+    vs = o.voxel_size or default_voxel_size(ds)
+    box = ensure_bbox(ds)
+    if box is None:
+        raise InputError("no bounding box for the TSDF: give --bbox")
+    return box, vs
+
+
 def fuse_depths(
     ds: Dataset, depths: DepthResult | None = None, options: FuseOptions | None = None, *, progress: bool = True
 ) -> tuple[trimesh.Trimesh, dict]:
     """TSDF fusion of computed depth (filtered) or, with ``depths=None``, of the views' own sensor depth.
+
+    Views are filtered and integrated one at a time (:func:`fusion_frame`): with a streamed
+    :class:`~mvrecon.mvs.depthmaps.DepthResult` only a view's maps and its neighbours' are in
+    memory at once.
 
     Returns
     -------
@@ -80,29 +118,20 @@ def fuse_depths(
         (``time_filter_s``, ``time_integrate_s``, ``time_extract_s``).
     """
     o = options or FuseOptions()
-    vs = o.voxel_size or default_voxel_size(ds)
-    box = ensure_bbox(ds)
-    if box is None:
-        raise InputError("no bounding box for the TSDF: give --bbox")
-    t = time.perf_counter()
-    if depths is None:
-        maps = [v.depth for v in ds.views]
-        if any(m is None for m in maps):
-            raise InputError("some views have no depth: run `mvrecon depth` first, or use --method with carving")
-        weights = [None] * len(maps)
-    else:
-        maps = filter_depths(
-            depths.depths, depths.confs, ds.cameras, depths.neighbors, min_conf=o.min_conf, min_agree=o.min_agree
-        )
-        weights = [np.maximum(c, 0.05) for c in depths.confs]
-    t_filter = time.perf_counter() - t
+    box, vs = fusion_grid(ds, o)
+    if depths is None and any(not v.has_depth for v in ds.views):
+        raise InputError("some views have no depth: run `mvrecon depth` first, or use --method with carving")
     vol = TSDFVolume(box, vs, o.truncation)
-    t = time.perf_counter()
-    frames = list(zip(ds.views, maps, weights, strict=True))
-    for v, d, w in tqdm(frames, desc="TSDF", unit="view", disable=not progress):
+    t_filter = t_int = 0.0
+    for i in tqdm(range(len(ds)), desc="TSDF", unit="view", disable=not progress):
+        t = time.perf_counter()
+        d, w = fusion_frame(ds, depths, o, i)
+        t_filter += time.perf_counter() - t
+        t = time.perf_counter()
+        v = ds.views[i]
         vol.integrate(d, v.camera, v.image, weight=w)
         v.release()
-    t_int = time.perf_counter() - t
+        t_int += time.perf_counter() - t
     t = time.perf_counter()
     mesh = vol.extract_mesh(min_component=o.min_component)
     info = dict(

@@ -3,19 +3,27 @@
 A depth folder holds ``<view stem>.pfm`` (depth in scene units, 0 / non-finite = none),
 ``<view stem>.conf.pfm`` (confidence in [0, 1]) and ``depth.json`` (the dataset, each view's
 files, size and neighbours, the options and the versions).
+
+Maps are streamed: :func:`compute_depths` writes each view's maps to a folder as soon as they are
+computed, and :class:`DepthMaps` reads them back one at a time on access, so the memory of the
+depth stage (and of the fusion that reads its folder) does not grow with the number of views.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
+import tempfile
 import time
+from collections import OrderedDict
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from ..dataset import Dataset
+from ..dataset import Dataset, View
 from ..errors import DatasetError, InputError
 from ..io.atomic import atomic_dir
 from ..io.images import read_depth, read_pfm, write_pfm
@@ -23,18 +31,158 @@ from ..versions import versions
 from .neighbors import select_neighbors
 from .plane_sweep import SweepOptions, plane_sweep
 
-__all__ = ["DepthResult", "compute_depths", "read_depths", "write_depths"]
+__all__ = [
+    "DepthMaps",
+    "DepthResult",
+    "compute_depths",
+    "depth_manifest",
+    "read_depths",
+    "sweep_view",
+    "write_depths",
+    "write_view_maps",
+]
+
+#: Maps a :class:`DepthMaps` keeps after reading (the consistency filter reads a view's
+#: neighbours, which on a ring are the views just before and after it).
+CACHE_MAPS = 8
+
+
+class DepthMaps(Sequence):
+    """Depth or confidence maps of a folder, read from disk on access (a read-only-list look-alike).
+
+    Parameters
+    ----------
+    folder : path
+    files : list of str
+        One file name per view (``None``: no file, e.g. a confidence the folder lacks: ones).
+    shapes : list of (H, W)
+        Each view's size (checked on read).
+    kind : {"depth", "confidence"}
+        Depth maps are sanitised (:func:`mvrecon.io.images.read_depth`); confidences have NaN set to 0.
+
+    Assigning ``maps[i] = array`` writes that file (atomically), so code that edits a result's
+    maps keeps working.
+    """
+
+    def __init__(self, folder: str | Path, files: list[str | None], shapes: list[tuple[int, int]], kind: str) -> None:
+        self.folder = Path(folder)
+        self.files = list(files)
+        self.shapes = [tuple(int(s) for s in sh) for sh in shapes]
+        self.kind = kind
+        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def _read(self, i: int) -> np.ndarray:
+        name = self.files[i]
+        if name is None:
+            return np.ones(self.shapes[i], np.float32)
+        p = self.folder / name
+        if self.kind == "depth":
+            a = read_depth(p)
+        else:
+            a = np.nan_to_num(read_pfm(p), nan=0.0).astype(np.float32, copy=False)
+        if a.shape != self.shapes[i]:
+            h, w = self.shapes[i]
+            raise DatasetError(f"{p}: {self.kind} map is {a.shape[1]}x{a.shape[0]}, its view is {w}x{h}")
+        return a
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        i = range(len(self))[i]  # negative indices and the IndexError of a list
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return self._cache[i]
+        a = self._read(i)
+        a.setflags(write=False)  # a cached map is shared between readers: edit a copy
+        self._cache[i] = a
+        while len(self._cache) > CACHE_MAPS:
+            self._cache.popitem(last=False)
+        return a
+
+    def __setitem__(self, i: int, value: np.ndarray) -> None:
+        i = range(len(self))[i]
+        name = self.files[i]
+        if name is None:
+            raise InputError(f"{self.folder}: view {i} has no {self.kind} file to replace")
+        write_pfm(self.folder / name, np.asarray(value, np.float32))
+        self._cache.pop(i, None)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        for i in range(len(self)):
+            yield self[i]
 
 
 @dataclass
 class DepthResult:
-    """Per-view depth and confidence maps, with the neighbours used for consistency checks."""
+    """Per-view depth and confidence maps, with the neighbours used for consistency checks.
 
-    depths: list[np.ndarray]
-    confs: list[np.ndarray]
+    ``depths`` and ``confs`` are lists of arrays or, for streamed results (:func:`compute_depths`,
+    :func:`read_depths`), :class:`DepthMaps` that read each map from ``folder`` on access.
+    """
+
+    depths: Sequence[np.ndarray]
+    confs: Sequence[np.ndarray]
     neighbors: list[list[int]]
     options: dict = field(default_factory=dict)
     seconds: float = 0.0
+    folder: Path | None = None
+    #: Keeps a private temporary folder alive as long as the result (removed with it).
+    _scratch: object = field(default=None, repr=False, compare=False)
+
+
+def _shapes(ds: Dataset) -> list[tuple[int, int]]:
+    return [(v.camera.height, v.camera.width) for v in ds.views]
+
+
+def streamed(ds: Dataset, folder: str | Path, neighbors: list[list[int]], options: dict, seconds: float) -> DepthResult:
+    """A :class:`DepthResult` over the ``<stem>.pfm`` / ``<stem>.conf.pfm`` files of ``folder``."""
+    depths = DepthMaps(folder, [f"{v.stem}.pfm" for v in ds.views], _shapes(ds), "depth")
+    confs = DepthMaps(folder, [f"{v.stem}.conf.pfm" for v in ds.views], _shapes(ds), "confidence")
+    return DepthResult(depths, confs, neighbors, options, seconds, Path(folder))
+
+
+def write_view_maps(folder: str | Path, view: View, depth: np.ndarray, conf: np.ndarray) -> None:
+    """Write one view's ``<stem>.pfm`` and ``<stem>.conf.pfm`` into ``folder``, each atomically.
+
+    The confidence is written first: a depth file that exists always has its confidence beside it.
+    """
+    folder = Path(folder)
+    write_pfm(folder / f"{view.stem}.conf.pfm", conf)
+    write_pfm(folder / f"{view.stem}.pfm", depth)
+
+
+def sweep_options(options: SweepOptions | None, planes=None, neighbors=None, cost=None, window=None) -> SweepOptions:
+    """``options`` with the given fields replaced (defaults 128 planes, 4 neighbours, "sad", 5)."""
+    given = {k: v for k, v in (("planes", planes), ("neighbors", neighbors), ("cost", cost), ("window", window)) if v}
+    o = replace(options, **given) if options is not None else SweepOptions(**given)
+    if not isinstance(o.neighbors, int):
+        raise InputError("compute_depths: neighbors must be a number of views (each view picks its own)")
+    return o
+
+
+def sweep_view(ds: Dataset, i: int, o: SweepOptions) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Plane-sweep depth and confidence of view ``i`` and the neighbours to check it against.
+
+    A view without neighbours gets zeros (no depth). The in-process and the distributed depth
+    stages both call this, so they compute the same maps.
+    """
+    nb = select_neighbors(ds, i, o.neighbors)
+    if not nb:
+        v = ds.views[i]
+        z = np.zeros((v.camera.height, v.camera.width), np.float32)
+        return z, z.copy(), []
+    d, c = plane_sweep(ds, i, options=replace(o, neighbors=nb), return_confidence=True)
+    return d, c, select_neighbors(ds, i, max(6, o.neighbors))
+
+
+def sweep_record(o: SweepOptions) -> dict:
+    """The options as a depth folder's ``depth.json`` records them."""
+    opts = dict(planes=o.planes, neighbors=o.neighbors, cost=o.cost, window=o.window)
+    opts.update((k, v) for k, v in asdict(o).items() if k not in opts)
+    return opts
 
 
 def compute_depths(
@@ -46,35 +194,71 @@ def compute_depths(
     window: int | None = None,
     progress: bool = True,
     options: SweepOptions | None = None,
+    folder: str | Path | None = None,
 ) -> DepthResult:
     """Plane-sweep depth and confidence for every view (:func:`mvrecon.mvs.plane_sweep.plane_sweep`).
 
     ``options`` (:class:`~mvrecon.mvs.plane_sweep.SweepOptions`) gives every sweep option;
     ``planes``, ``neighbors``, ``cost`` and ``window`` replace its fields (defaults 128, 4, "sad", 5).
     ``neighbors`` must be a count here: each view picks its own.
+
+    Each view's maps are written to ``folder`` (``<stem>.pfm``, ``<stem>.conf.pfm``) as soon as
+    they are computed and not kept: the result reads them back on access (:class:`DepthMaps`).
+    Without ``folder`` a private temporary folder is used, removed with the result.
     """
-    given = {k: v for k, v in (("planes", planes), ("neighbors", neighbors), ("cost", cost), ("window", window)) if v}
-    o = replace(options, **given) if options is not None else SweepOptions(**given)
-    if not isinstance(o.neighbors, int):
-        raise InputError("compute_depths: neighbors must be a number of views (each view picks its own)")
+    o = sweep_options(options, planes, neighbors, cost, window)
+    scratch = None
+    if folder is None:
+        scratch = tempfile.TemporaryDirectory(prefix="mvrecon-depth-")
+        folder = scratch.name
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    depths, confs, nbrs = [], [], []
+    nbrs = []
     for i in tqdm(range(len(ds)), desc="plane sweep", unit="view", disable=not progress):
-        nb = select_neighbors(ds, i, o.neighbors)
-        if not nb:
-            v = ds.views[i]
-            depths.append(np.zeros((v.camera.height, v.camera.width), np.float32))
-            confs.append(np.zeros_like(depths[-1]))
-            nbrs.append([])
-            continue
-        d, c = plane_sweep(ds, i, options=replace(o, neighbors=nb), return_confidence=True)
-        depths.append(d)
-        confs.append(c)
-        nbrs.append(select_neighbors(ds, i, max(6, o.neighbors)))
+        d, c, nb = sweep_view(ds, i, o)
+        write_view_maps(folder, ds.views[i], d, c)
+        nbrs.append(nb)
         ds.views[i].release()
-    opts = dict(planes=o.planes, neighbors=o.neighbors, cost=o.cost, window=o.window)
-    opts.update((k, v) for k, v in asdict(o).items() if k not in opts)
-    return DepthResult(depths, confs, nbrs, opts, time.perf_counter() - t)
+        del d, c
+    res = streamed(ds, folder, nbrs, sweep_record(o), time.perf_counter() - t)
+    res._scratch = scratch
+    return res
+
+
+def depth_manifest(ds: Dataset, res: DepthResult) -> dict:
+    """The content of ``depth.json`` for ``res`` (its maps named ``<stem>.pfm`` / ``<stem>.conf.pfm``)."""
+    entries = [
+        {
+            "view": v.name,
+            "depth": f"{v.stem}.pfm",
+            "confidence": f"{v.stem}.conf.pfm",
+            "width": v.camera.width,
+            "height": v.camera.height,
+            "neighbors": nb,
+        }
+        for v, nb in zip(ds.views, res.neighbors, strict=True)
+    ]
+    return {
+        "dataset": str(ds.root) if ds.root else None,
+        "views": entries,
+        "options": res.options,
+        "seconds": res.seconds,
+        "versions": versions(),
+    }
+
+
+def _copy_maps(ds: Dataset, res: DepthResult, tmp: Path) -> None:
+    """Put every view's two maps into ``tmp``, one view at a time (copied from a streamed result's folder)."""
+    src = Path(res.folder) if res.folder is not None else None
+    for i, v in enumerate(ds.views):
+        for name, maps in ((f"{v.stem}.pfm", res.depths), (f"{v.stem}.conf.pfm", res.confs)):
+            if src is not None and src.resolve() == tmp.resolve():
+                continue  # computed in place
+            if src is not None and isinstance(maps, DepthMaps) and maps.files[i] == name and (src / name).is_file():
+                shutil.copyfile(src / name, tmp / name)
+            else:
+                write_pfm(tmp / name, maps[i])
 
 
 def write_depths(
@@ -83,39 +267,26 @@ def write_depths(
     """Write a depth folder (``<stem>.pfm``, ``<stem>.conf.pfm``, ``depth.json``), atomically.
 
     ``extra`` maps further file names to their text (``run.json``): written inside the folder
-    before it is swapped in, so the folder appears complete or not at all.
+    before it is swapped in, so the folder appears complete or not at all. A streamed result's
+    files are copied one by one (no map is held in memory).
     """
     out = Path(out)
+    if len(res.depths) != len(ds) or len(res.confs) != len(ds):
+        raise InputError(f"write_depths: {len(res.depths)} depth maps for a dataset of {len(ds)} views")
     with atomic_dir(out, overwrite) as tmp:
-        entries = []
-        for v, d, c, nb in zip(ds.views, res.depths, res.confs, res.neighbors, strict=True):
-            write_pfm(tmp / f"{v.stem}.pfm", d)
-            write_pfm(tmp / f"{v.stem}.conf.pfm", c)
-            entries.append(
-                {
-                    "view": v.name,
-                    "depth": f"{v.stem}.pfm",
-                    "confidence": f"{v.stem}.conf.pfm",
-                    "width": v.camera.width,
-                    "height": v.camera.height,
-                    "neighbors": nb,
-                }
-            )
-        meta = {
-            "dataset": str(ds.root) if ds.root else None,
-            "views": entries,
-            "options": res.options,
-            "seconds": res.seconds,
-            "versions": versions(),
-        }
-        (tmp / "depth.json").write_text(json.dumps(meta, indent=1))
+        _copy_maps(ds, res, tmp)
+        (tmp / "depth.json").write_text(json.dumps(depth_manifest(ds, res), indent=1))
         for name, text in (extra or {}).items():
             (tmp / name).write_text(text)
     return out
 
 
 def read_depths(ds: Dataset, folder: str | Path) -> DepthResult:
-    """Read a depth folder written by ``mvrecon depth``; refuse one that does not match the dataset's views."""
+    """Read a depth folder written by ``mvrecon depth``; refuse one that does not match the dataset's views.
+
+    Every map is checked (size, readable) here, one at a time; the result then reads them again
+    on access (:class:`DepthMaps`), so memory does not grow with the number of views.
+    """
     folder = Path(folder)
     meta_p = folder / "depth.json"
     if not meta_p.is_file():
@@ -132,18 +303,15 @@ def read_depths(ds: Dataset, folder: str | Path) -> DepthResult:
             f"{folder}: no depth map for {len(missing)} of the dataset's {len(ds)} views "
             f"(e.g. {missing[0]!r}); was it made from this dataset?"
         )
-    depths, confs, nbrs = [], [], []
+    dfiles, cfiles, nbrs = [], [], []
     for v in ds.views:
         e = by_name[v.name]
-        d = read_depth(folder / Path(e["depth"]).name)
-        if d.shape != (v.camera.height, v.camera.width):
-            raise DatasetError(
-                f"{folder / e['depth']}: depth map is {d.shape[1]}x{d.shape[0]}, view {v.name} is "
-                f"{v.camera.width}x{v.camera.height}"
-            )
-        c_p = folder / Path(e.get("confidence", "")).name
-        c = read_pfm(c_p) if e.get("confidence") and c_p.is_file() else np.ones_like(d)
-        depths.append(d)
-        confs.append(np.nan_to_num(c, nan=0.0))
+        dfiles.append(Path(e["depth"]).name)
+        c_name = Path(e.get("confidence") or "").name
+        cfiles.append(c_name if c_name and (folder / c_name).is_file() else None)
         nbrs.append([int(i) for i in e.get("neighbors", []) if 0 <= int(i) < len(ds)])
-    return DepthResult(depths, confs, nbrs, meta.get("options", {}))
+    depths = DepthMaps(folder, dfiles, _shapes(ds), "depth")
+    confs = DepthMaps(folder, cfiles, _shapes(ds), "confidence")
+    for i in range(len(ds)):
+        depths._read(i)  # size check now, without keeping the map
+    return DepthResult(depths, confs, nbrs, meta.get("options", {}), float(meta.get("seconds", 0.0)), folder)
