@@ -1,4 +1,4 @@
-"""Two-view stereo on a rectified pair: ``match(left, right, max_disp, method="bm" | "dp" | "sgm")``.
+"""Two-view stereo on a rectified pair: ``match(left, right, max_disp, method="bm" | "dp" | "sgm" | ...)``.
 
 The special case of the plane sweep: two views, fronto-parallel planes that are horizontal
 shifts. It shares the sweep family's kernels (:mod:`mvrecon.kernels`: cost vocabulary, census,
@@ -6,6 +6,11 @@ window sums, winner-take-all + parabola + confidence) and runs in stages: valida
 (:class:`MatchOptions`) -> plan the memory -> costs (``mvrecon.stereo.cost``) -> aggregation (box,
 shiftable or guided windows) -> optimisation (winner-take-all, SGM paths or scanline DP) ->
 refinement (left-right check, uniqueness, speckle removal, optional background fill and median).
+
+The global optimisers (``bp``: loopy belief propagation, ``graphcut``: alpha-expansion, ``cooperative``:
+Zitnick & Kanade) take the same window sums as SGM and hand their labels to the same refinement;
+the right image's disparities for the left-right check are the left labels' claims (per right
+pixel, the left pixel with the lowest belief, cost or match score that lands there).
 """
 
 from __future__ import annotations
@@ -19,28 +24,59 @@ from ..kernels.checks import check_choice, check_odd_window, check_positive_int,
 from ..memory import array_bytes, check_memory
 from .aggregate import box_volume_into, guided_windows, shiftable_windows
 from .block import block_match, block_match_census
+from .bp import bp_optimise, edge_truncations
+from .cooperative import cooperative_optimise
 from .cost import census_transform, dob_prefilter, quantization_steps, quantized_cost_volume, resolve_cost, to_gray
 from .dp import scanline_dp
-from .refine import fill_background, lr_check, median3, remove_speckles, subpixel_disparity, wta_sum
+from .graphcut import graphcut_optimise
+from .refine import (
+    fill_background,
+    lr_check,
+    median3,
+    remove_speckles,
+    right_claims,
+    subpixel_disparity,
+    wta_sum,
+)
 from .sgm import sgm_aggregate
 
-__all__ = ["AGGREGATIONS", "COST_SCALE", "DEFAULT_COST", "METHODS", "PATHS", "MatchOptions", "StereoMatcher", "match"]
+__all__ = [
+    "AGGREGATIONS",
+    "COST_SCALE",
+    "DEFAULT_COST",
+    "GLOBAL_METHODS",
+    "METHODS",
+    "PATHS",
+    "MatchOptions",
+    "StereoMatcher",
+    "match",
+]
 
-#: ``method=``: box-window block matching, scanline dynamic programming, semi-global matching
-METHODS = ("bm", "dp", "sgm")
+#: ``method=``: box-window block matching, scanline dynamic programming, semi-global matching,
+#: loopy belief propagation, graph cuts (alpha-expansion), cooperative stereo
+METHODS = ("bm", "dp", "sgm", "bp", "graphcut", "cooperative")
+#: the optimisers over the whole grid, whose labels the right view's claims check
+GLOBAL_METHODS = ("bp", "graphcut", "cooperative")
 #: ``aggregation=``: centred boxes, shiftable windows, guided-filter (edge-aware) windows
 AGGREGATIONS = ("box", "shiftable", "guided")
 #: ``paths=`` of SGM
 PATHS = (8, 16)
 #: the cost each method uses when ``cost`` is not given
-DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census"}
+DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census", **dict.fromkeys(GLOBAL_METHODS, "ad-census")}
 #: the window each method uses when ``window`` is not given (sgm and dp pre-aggregate)
-DEFAULT_WINDOW = {"bm": 9, "dp": 3, "sgm": 3}
+DEFAULT_WINDOW = {"bm": 9, "dp": 3, "sgm": 3, "bp": 3, "graphcut": 3, "cooperative": 3}
+#: ``iterations`` when not given: BP rounds per pyramid level, expansion cycles, cooperative rounds
+DEFAULT_ITERATIONS = {"bp": 8, "graphcut": 2, "cooperative": 8}
 #: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
 COST_SCALE = {"ad-census": 1.0, "census": 24.0, "sad": 0.1, "bt": 0.1, "ssd": 0.02, "rank": 6.0, "zncc": 0.5}
 #: Bytes per pixel and disparity beside the uint8 costs: uint16 window sums; DP float32 costs; SGM uint16
-#: window sums and its two uint16 path passes (measured: scripts/check_memory.py).
-_BYTES_PER_VOXEL = {"bm": 2, "dp": 4, "sgm": 6}
+#: window sums and its two uint16 path passes (measured: scripts/check_memory.py). BP: float32 costs and
+#: four float32 message volumes, a third more for the pyramid; graph cuts: float64 costs and one
+#: float64 slice per expansion; cooperative: float32 costs, initial and current match values, support
+#: sums and their scratch.
+_BYTES_PER_VOXEL = {"bm": 2, "dp": 4, "sgm": 6, "bp": 30, "graphcut": 12, "cooperative": 26}
+#: bytes per pixel beside the volume: the max-flow graph of an expansion (nodes, 4 arcs, terminal arcs)
+_BYTES_PER_PIXEL = {"graphcut": 400}
 
 
 @dataclass(kw_only=True)
@@ -52,14 +88,23 @@ class MatchOptions:
     """
 
     max_disp: int = option(64, "disparities searched: 0 .. max_disp - 1 (pixels, < image width, <= 32767)")
-    method: str = option("sgm", "bm (box windows), dp (scanline DP) or sgm (semi-global)", choices=METHODS)
+    method: str = option(
+        "sgm",
+        "bm (box windows), dp (scanline DP), sgm (semi-global), bp (belief propagation), graphcut or cooperative",
+        choices=METHODS,
+    )
     cost: str | None = option(
         None, "matching cost (default census for bm, ad-census for dp and sgm); ad/sd are aliases of sad/ssd"
     )
     window: int | None = option(None, "aggregation window side, odd, at most 15 pixels (default bm 9, dp and sgm 3)")
     aggregation: str = option("box", "box, shiftable (best box containing the pixel) or guided", choices=AGGREGATIONS)
-    P1: float | None = option(None, "SGM penalty of a disparity change of one (cost units; default 0.6 x cost scale)")
-    P2: float | None = option(None, "SGM penalty of a larger change (default 3.0 x cost scale; lower across edges)")
+    P1: float | None = option(
+        None, "SGM penalty of a disparity change of one; bp/graphcut: slope per unit (cost units, default per method)"
+    )
+    P2: float | None = option(
+        None, "SGM penalty of a larger change; bp/graphcut: truncation (default per method; lower across edges)"
+    )
+    iterations: int | None = option(None, "bp: rounds per pyramid level (8), graphcut: cycles (2), cooperative: 8")
     paths: int = option(8, "SGM paths (8 or 16)", choices=PATHS)
     lr_tol: float = option(1.0, "left-right consistency tolerance in pixels (0 disables)")
     uniqueness: float = option(0.97, "reject pixels whose best cost exceeds this share of the runner-up (1 disables)")
@@ -89,6 +134,8 @@ class MatchOptions:
         check_positive_int("speckle_size", self.speckle_size, 0)
         check_range("occlusion", self.occlusion, 0)
         check_range("curvature", self.curvature, 0)
+        if self.iterations is not None:
+            check_positive_int("iterations", self.iterations)
 
     @property
     def cost_name(self) -> str:
@@ -139,7 +186,7 @@ def _plan_memory(o: MatchOptions, H: int, W: int) -> None:
     per_voxel = 1 + (0 if o.cost_name in ("census", "ad-census") else 4) + _BYTES_PER_VOXEL[o.method]
     per_voxel += 4 * (o.aggregation == "shiftable")
     check_memory(
-        per_voxel * array_bytes((H * W * int(o.max_disp),), np.uint8),
+        per_voxel * array_bytes((H * W * int(o.max_disp),), np.uint8) + _BYTES_PER_PIXEL.get(o.method, 0) * H * W,
         f"stereo cost volume {W}x{H}x{o.max_disp}",
         "lower --max-disp or process smaller images",
     )
@@ -192,6 +239,32 @@ def _sgm(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: floa
     return wta_sum(S, o.uniqueness, min_curv=o.curvature * o.paths * scale / 2**shift)
 
 
+#: default slope and truncation of bp / graphcut, and cooperative's sigma, as shares of the cost scale
+#: (chosen on teddy only; cones and the 2001 sets are held out, see docs/stereo.md)
+_SMOOTHNESS = {"bp": (0.3, 1.2), "graphcut": (0.3, 1.2)}
+_COOP_SIGMA = 0.5
+
+
+def _global(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: float):
+    """BP, graph cuts or cooperative stereo on the window sums: left disparities and the right view's claims."""
+    it = DEFAULT_ITERATIONS[o.method] if o.iterations is None else int(o.iterations)
+    if o.method == "cooperative":
+        lab, score, off = cooperative_optimise(C, _COOP_SIGMA * scale, iterations=it)
+    else:
+        ds, dk = _SMOOTHNESS[o.method]
+        s = ds * scale if o.P1 is None else float(o.P1) * step
+        K = max(dk * scale if o.P2 is None else float(o.P2) * step, s)
+        if o.method == "bp":
+            lab, score, off = bp_optimise(C, L, s, K, iterations=it)
+        else:
+            Kh, Kv = edge_truncations(L, s, K)
+            lab = graphcut_optimise(C.astype(np.float32), Kh, Kv, s, cycles=it)
+            score = np.take_along_axis(C, lab[..., None], axis=2)[..., 0].astype(np.float32)
+            off = subpixel_disparity(C, lab) - lab
+    dl = (lab + off).astype(np.float32)
+    return dl, right_claims(lab, score, off.astype(np.float32))
+
+
 def _optimise(L: np.ndarray, R: np.ndarray, o: MatchOptions, alloc) -> tuple[np.ndarray, np.ndarray]:
     """Costs -> aggregation -> optimisation: the left and right disparities (H, W) float32 before refinement."""
     cost, D, r = o.cost_name, int(o.max_disp), o.window_size // 2
@@ -209,6 +282,8 @@ def _optimise(L: np.ndarray, R: np.ndarray, o: MatchOptions, alloc) -> tuple[np.
         return wta_sum(C[None], o.uniqueness, min_curv=o.curvature * scale)
     if o.method == "sgm":
         return _sgm(C, L, o, step, scale, alloc)
+    if o.method in GLOBAL_METHODS:
+        return _global(C, L, o, step, scale)
     d_int = scanline_dp(C, np.float32(o.occlusion * scale))
     # sub-pixel: the shared parabola through the window costs around the DP disparity
     return subpixel_disparity(C, d_int), wta_sum(C[None], 1.0)[1]
@@ -244,9 +319,12 @@ def match(
         Rectified pair; a left pixel ``(x, y)`` matches the right pixel ``(x - d, y)``.
     max_disp : int
         Disparities searched: ``0 .. max_disp - 1`` (default 64, or ``options.max_disp``).
-    method : {"bm", "dp", "sgm"}
-        Box-window block matching, scanline dynamic programming with occlusion costs, or
-        semi-global matching (default "sgm", or ``options.method``).
+    method : {"bm", "dp", "sgm", "bp", "graphcut", "cooperative"}
+        Box-window block matching, scanline dynamic programming with occlusion costs,
+        semi-global matching (default "sgm", or ``options.method``), coarse-to-fine loopy belief
+        propagation, alpha-expansion graph cuts (:mod:`mvrecon.stereo.bp`,
+        :mod:`mvrecon.stereo.graphcut`: truncated-linear smoothness, slope ``P1``, truncation ``P2``
+        lowered across edges) or cooperative stereo (:mod:`mvrecon.stereo.cooperative`).
     options : MatchOptions, optional
         All options at once; keyword arguments replace its fields.
     **kwargs
@@ -261,7 +339,9 @@ def match(
         ``occlusion`` (DP), ``prefilter`` (difference-of-boxes band-pass, cancels brightness
         differences for sad / ssd / bt), ``curvature`` (bm and sgm: reject pixels whose cost curve
         at the minimum, ``c(d - 1) + c(d + 1) - 2 c(d)``, is below this share of a typical
-        wrong-match cost; flat minima come from textureless regions).
+        wrong-match cost; flat minima come from textureless regions), ``iterations`` (bp, graphcut,
+        cooperative). ``uniqueness`` and ``curvature`` test winner-take-all costs: the optimisers
+        that choose labels themselves (dp and the global ones) skip them.
     return_right : bool
         Also return the right image's disparity.
     buffers : dict, optional
@@ -277,6 +357,10 @@ def match(
     References
     ----------
     H. Hirschmüller, "Stereo Processing by Semiglobal Matching and Mutual Information", PAMI 30(2), 2008.
+    P. F. Felzenszwalb and D. P. Huttenlocher, "Efficient Belief Propagation for Early Vision", IJCV 70(1), 2006.
+    Y. Boykov, O. Veksler and R. Zabih, "Fast Approximate Energy Minimization via Graph Cuts", PAMI 23(11), 2001.
+    C. L. Zitnick and T. Kanade, "A Cooperative Algorithm for Stereo Matching and Occlusion Detection",
+    PAMI 22(7), 2000.
     A. F. Bobick and S. S. Intille, "Large Occlusion Stereo", IJCV 33(3), 1999.
     R. Zabih and J. Woodfill, "Non-parametric Local Transforms for Computing Visual Correspondence", ECCV 1994.
     """

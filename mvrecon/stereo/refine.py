@@ -21,6 +21,7 @@ __all__ = [
     "lr_check",
     "median3",
     "remove_speckles",
+    "right_claims",
     "WtaParams",
     "subpixel_disparity",
     "wta_params",
@@ -132,6 +133,27 @@ def subpixel_disparity(C, d_int):
             b = d_int[y, x]
             out[y, x] = b + subpixel_at(C[y, x], b)
     return out
+
+
+@njit(cache=True, parallel=True)
+def right_claims(labels, score, offset):
+    """The right image's disparities (H, W) float32 from left labels (H, W) int: per right pixel, the claim
+    of the left pixel ``x`` with ``x - labels = x_r`` whose ``score`` (belief, cost) is lowest, plus that
+    pixel's sub-pixel ``offset``; ``inf`` where no left pixel lands (occluded in the left view).
+
+    The right view of the global optimisers, which label only the left image: a left pixel that
+    loses its right pixel to a better claim fails the left-right check (uniqueness of matches).
+    """
+    H, W = labels.shape
+    dr = np.full((H, W), np.inf, np.float32)
+    for y in prange(H):
+        best = np.full(W, np.inf, np.float32)
+        for x in range(W):
+            t = x - labels[y, x]
+            if 0 <= t < W and score[y, x] < best[t]:
+                best[t] = score[y, x]
+                dr[y, t] = labels[y, x] + offset[y, x]
+    return dr
 
 
 @njit(cache=True, parallel=True)

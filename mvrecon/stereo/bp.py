@@ -1,0 +1,238 @@
+"""Loopy belief propagation for stereo (Felzenszwalb & Huttenlocher 2006): min-sum, coarse to fine.
+
+The energy over the 4-connected grid is ``E(f) = sum_p C(p, f_p) + sum_pq V_pq(f_p - f_q)`` with the
+truncated-linear discontinuity cost ``V_pq(t) = min(s |t|, K_pq)``: slope ``s`` per unit of disparity
+change and truncation ``K_pq``, lowered across intensity edges (as SGM's ``P2``), never below ``s``.
+
+Each message ``m_pq(f_q) = min_fp (h(f_p) + V_pq(f_p - f_q))``, ``h = C(p, .) + sum`` of the messages
+into ``p`` from its other neighbours, takes O(D) instead of O(D^2): a two-pass distance transform
+(``h(d) = min(h(d), h(d -+ 1) + s)``) then ``min(., min h + K)``. Messages are normalised (their
+minimum subtracted) so that they stay bounded on loopy graphs.
+
+Pixels are updated in a checkerboard: one colour per iteration reads only the other colour's
+messages, so the update is in place and parallel over rows (FH's bipartite speed-up). The
+coarse-to-fine scheme runs the same iterations on a pyramid whose data costs are the sums over
+2x2 blocks; each level's messages start from its parent's, so a few iterations per level carry
+information across the whole image.
+
+On a tree (a single scanline) min-sum BP is exact: the beliefs are the min-marginals of the energy,
+and their argmin the minimum (tests/test_stereo_global.py checks this against dynamic programming).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ..errors import InputError
+
+__all__ = ["bp_energy", "bp_optimise", "edge_truncations"]
+
+# neighbour offsets (dy, dx) of the four message directions; messages are stored at the receiver:
+# ``M[k, y, x]`` is the message pixel (y, x) receives from (y - DY[k], x - DX[k])
+#   k = 0: from above, 1: from below, 2: from the left, 3: from the right
+
+
+@njit(cache=True, inline="always")
+def _send(h, s, K, out):
+    """``out = min_t h(t) + min(s |t - d|, K)``, normalised to min 0: the linear-time message (FH 2006, sec. 3)."""
+    D = h.shape[0]
+    for d in range(D):
+        out[d] = h[d]
+    for d in range(1, D):
+        out[d] = min(out[d], out[d - 1] + s)
+    for d in range(D - 2, -1, -1):
+        out[d] = min(out[d], out[d + 1] + s)
+    m = h[0]
+    for d in range(1, D):
+        m = min(m, h[d])
+    cap = m + K
+    lo = out[0]
+    for d in range(D):
+        out[d] = min(out[d], cap)
+        lo = min(lo, out[d])
+    for d in range(D):
+        out[d] -= lo
+
+
+@njit(cache=True, parallel=True)
+def _bp_iterations(C, M, Kh, Kv, s, iterations):
+    """Checkerboard min-sum updates of the messages ``M`` (4, H, W, D) in place.
+
+    ``Kh`` (H, W): truncation of the edge between (y, x) and (y, x + 1); ``Kv`` (H, W): between (y, x)
+    and (y + 1, x). A pixel sends to each neighbour the distance transform of its data cost plus the
+    messages from its three other neighbours.
+    """
+    H, W, D = C.shape
+    for t in range(iterations):
+        for y in prange(H):
+            h = np.empty(D, np.float32)
+            tot = np.empty(D, np.float32)
+            out = np.empty(D, np.float32)
+            for x in range((y + t) % 2, W, 2):
+                for d in range(D):
+                    tot[d] = C[y, x, d] + M[0, y, x, d] + M[1, y, x, d] + M[2, y, x, d] + M[3, y, x, d]
+                # to the pixel below: it receives "from above" (k = 0); leave out what it sent (k = 1)
+                if y + 1 < H:
+                    for d in range(D):
+                        h[d] = tot[d] - M[1, y, x, d]
+                    _send(h, s, Kv[y, x], out)
+                    M[0, y + 1, x, :] = out
+                if y > 0:
+                    for d in range(D):
+                        h[d] = tot[d] - M[0, y, x, d]
+                    _send(h, s, Kv[y - 1, x], out)
+                    M[1, y - 1, x, :] = out
+                if x + 1 < W:
+                    for d in range(D):
+                        h[d] = tot[d] - M[3, y, x, d]
+                    _send(h, s, Kh[y, x], out)
+                    M[2, y, x + 1, :] = out
+                if x > 0:
+                    for d in range(D):
+                        h[d] = tot[d] - M[2, y, x, d]
+                    _send(h, s, Kh[y, x - 1], out)
+                    M[3, y, x - 1, :] = out
+
+
+@njit(cache=True, parallel=True)
+def _downsample_costs(C):
+    """Data costs of the next coarser level: sums over 2x2 blocks (odd sizes: the last block is smaller)."""
+    H, W, D = C.shape
+    h, w = (H + 1) // 2, (W + 1) // 2
+    out = np.zeros((h, w, D), np.float32)
+    for y in prange(h):
+        for x in range(w):
+            for yy in range(2 * y, min(2 * y + 2, H)):
+                for xx in range(2 * x, min(2 * x + 2, W)):
+                    for d in range(D):
+                        out[y, x, d] += C[yy, xx, d]
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _upsample_messages(Mc, H, W):
+    """Messages of a finer level (4, H, W, D) initialised from the parents' (FH 2006, sec. 4)."""
+    D = Mc.shape[3]
+    M = np.empty((4, H, W, D), np.float32)
+    for y in prange(H):
+        for x in range(W):
+            for k in range(4):
+                M[k, y, x, :] = Mc[k, y // 2, x // 2, :]
+    return M
+
+
+@njit(cache=True, parallel=True)
+def _beliefs_argmin(C, M):
+    """Label (H, W) int32 minimising each pixel's belief, the belief there, and the parabola offset."""
+    H, W, D = C.shape
+    lab = np.empty((H, W), np.int32)
+    best = np.empty((H, W), np.float32)
+    off = np.zeros((H, W), np.float32)
+    for y in prange(H):
+        b = np.empty(D, np.float32)
+        for x in range(W):
+            for d in range(D):
+                b[d] = C[y, x, d] + M[0, y, x, d] + M[1, y, x, d] + M[2, y, x, d] + M[3, y, x, d]
+            k = 0
+            for d in range(1, D):
+                if b[d] < b[k]:
+                    k = d
+            lab[y, x] = k
+            best[y, x] = b[k]
+            if 0 < k < D - 1:
+                den = b[k - 1] - 2 * b[k] + b[k + 1]
+                if den > 0:
+                    off[y, x] = 0.5 * (b[k - 1] - b[k + 1]) / den
+    return lab, best, off
+
+
+def edge_truncations(guide: np.ndarray, s: float, K: float, edge: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Truncations ``K_pq`` (H, W) float32 of the horizontal and the vertical edges of the grid.
+
+    ``K / (1 + |I_p - I_q| / edge)``, at least ``s``: the large-jump penalty drops across intensity
+    steps of ``edge`` (grey in [0, 1]), where depth discontinuities are likely, as SGM's ``P2``.
+    The last column's horizontal and the last row's vertical entries are unused.
+    """
+    g = np.asarray(guide, np.float32)
+    Kh = np.full(g.shape, K, np.float32)
+    Kv = np.full(g.shape, K, np.float32)
+    Kh[:, :-1] = K / (1.0 + np.abs(np.diff(g, axis=1)) / edge)
+    Kv[:-1, :] = K / (1.0 + np.abs(np.diff(g, axis=0)) / edge)
+    return np.maximum(Kh, s), np.maximum(Kv, s)
+
+
+def _guide_down(g: np.ndarray) -> np.ndarray:
+    """2x2 block means of a grey image (odd sizes: the last block is smaller)."""
+    H, W = g.shape
+    p = np.pad(g, ((0, H % 2), (0, W % 2)), mode="edge")
+    return 0.25 * (p[0::2, 0::2] + p[1::2, 0::2] + p[0::2, 1::2] + p[1::2, 1::2])
+
+
+def bp_optimise(
+    C: np.ndarray,
+    guide: np.ndarray,
+    s: float,
+    K: float,
+    *,
+    iterations: int = 8,
+    levels: int = 5,
+    edge: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Coarse-to-fine min-sum belief propagation on a cost volume (Felzenszwalb & Huttenlocher 2006).
+
+    Parameters
+    ----------
+    C : (H, W, D) array
+        Data costs (converted to float32).
+    guide : (H, W) array
+        Grey image in [0, 1] where the truncation drops at edges (:func:`edge_truncations`).
+    s, K : float
+        Slope and truncation of the truncated-linear discontinuity cost, in the units of ``C``.
+    iterations : int
+        Checkerboard iterations per pyramid level.
+    levels : int
+        Pyramid levels (1: plain loopy BP on the full grid); capped where a level would be one pixel.
+    edge : float
+        Grey step that halves the truncation.
+
+    Returns
+    -------
+    labels : (H, W) int32
+        The disparity minimising each pixel's belief.
+    belief : (H, W) float32
+        That belief (lower: more certain); the right view's claims use it.
+    offset : (H, W) float32
+        Sub-pixel offset in (-0.5, 0.5) from the parabola through the beliefs (0 at the range ends).
+
+    References
+    ----------
+    P. F. Felzenszwalb and D. P. Huttenlocher, "Efficient Belief Propagation for Early Vision", IJCV 70(1), 2006.
+    """
+    C = np.ascontiguousarray(C, np.float32)
+    if C.ndim != 3:
+        raise InputError(f"belief propagation needs a (H, W, D) cost volume (got shape {C.shape})")
+    if s < 0 or K < s:
+        raise InputError(f"BP needs 0 <= slope <= truncation (got {s}, {K})")
+    H, W, _ = C.shape
+    pyramid, guides = [C], [np.asarray(guide, np.float32)]
+    while len(pyramid) < levels and min(pyramid[-1].shape[:2]) > 1:
+        pyramid.append(_downsample_costs(pyramid[-1]))
+        guides.append(_guide_down(guides[-1]))
+    M = None
+    for Cl, gl in zip(pyramid[::-1], guides[::-1], strict=True):
+        h, w, D = Cl.shape
+        M = np.zeros((4, h, w, D), np.float32) if M is None else _upsample_messages(M, h, w)
+        Kh, Kv = edge_truncations(gl, s, K, edge)
+        _bp_iterations(Cl, M, Kh, Kv, np.float32(s), int(iterations))
+    return _beliefs_argmin(C, M)
+
+
+def bp_energy(C: np.ndarray, labels: np.ndarray, Kh: np.ndarray, Kv: np.ndarray, s: float) -> float:
+    """The energy ``sum C(p, f_p) + sum min(s |f_p - f_q|, K_pq)`` of a labelling (H, W) on the 4-grid."""
+    f = np.asarray(labels, np.int64)
+    H, W = f.shape
+    data = np.take_along_axis(np.asarray(C, np.float64), f[..., None], axis=2).sum()
+    dh = np.minimum(s * np.abs(np.diff(f, axis=1)), Kh[:, :-1]).sum()
+    dv = np.minimum(s * np.abs(np.diff(f, axis=0)), Kv[:-1, :]).sum()
+    return float(data + dh + dv)
