@@ -26,11 +26,14 @@ BLOCK = 8
 
 
 @njit(cache=True, parallel=True)
-def _mark_touched(depth, Kinv, Rt, C, origin, block_len, nb, trunc, stride, touched):
+def _mark_touched(depth, Kinv, Rt, C, origin, block_len, lo, nb, trunc, stride, touched):
     """Flag, in the block grid, the blocks within ``trunc`` of the back-projected depth pixels.
 
     Samples each pixel's ray every half block between ``d - trunc`` and ``d + trunc``.
     Rows run in parallel; every write stores True, so the result does not depend on timing.
+    ``touched`` covers blocks ``lo .. lo + nb`` of the volume's block grid (a chunk's range): block
+    indices are found from the volume's origin, then shifted, so a chunk flags exactly the blocks
+    the whole volume would flag there.
     """
     h, w = depth.shape
     step = 0.5 * block_len
@@ -50,17 +53,19 @@ def _mark_touched(depth, Kinv, Rt, C, origin, block_len, nb, trunc, stride, touc
             n_steps = int(np.ceil(2 * trunc * norm / step)) + 1
             for s in range(n_steps):
                 t = max(d - trunc + s * (2 * trunc) / max(n_steps - 1, 1), 1e-6)
-                bi = int(np.floor((C[0] + dx * t - origin[0]) / block_len))
-                bj = int(np.floor((C[1] + dy * t - origin[1]) / block_len))
-                bk = int(np.floor((C[2] + dz * t - origin[2]) / block_len))
+                bi = int(np.floor((C[0] + dx * t - origin[0]) / block_len)) - lo[0]
+                bj = int(np.floor((C[1] + dy * t - origin[1]) / block_len)) - lo[1]
+                bk = int(np.floor((C[2] + dz * t - origin[2]) / block_len)) - lo[2]
                 if bi < 0 or bj < 0 or bk < 0 or bi >= nb[0] or bj >= nb[1] or bk >= nb[2]:
                     continue
                 touched[bi, bj, bk] = True
 
 
 @njit(cache=True)
-def _allocate(touched, block_ids, order, n_alloc, flag):
+def _allocate(touched, block_ids, lo, order, n_alloc, flag):
     """Give touched blocks ids (in grid order, so runs are reproducible) and flag them active.
+
+    ``touched`` and ``block_ids`` cover blocks ``lo ..``; ``order`` holds the volume's block indices.
 
     Returns the new number of allocated blocks, or -1 when ``order`` is full (nothing changed then
     for the blocks not yet reached; the caller grows the arrays and calls again).
@@ -77,7 +82,7 @@ def _allocate(touched, block_ids, order, n_alloc, flag):
                         return -1
                     b = n_alloc
                     block_ids[i, j, k] = b
-                    order[b, 0], order[b, 1], order[b, 2] = i, j, k
+                    order[b, 0], order[b, 1], order[b, 2] = lo[0] + i, lo[1] + j, lo[2] + k
                     n_alloc += 1
                 flag[b] = True
     return n_alloc
@@ -195,6 +200,7 @@ class TSDFVolume:
         max_weight: float = 1e4,
         max_blocks: int | None = None,
         pad: float | None = None,
+        blocks: tuple | None = None,
     ) -> None:
         from ..dataset import as_bbox
 
@@ -212,17 +218,18 @@ class TSDFVolume:
         self.origin = lo - self.pad
         self.block_len = BLOCK * self.voxel_size
         self.nb = np.maximum(np.ceil((hi - lo + 2 * self.pad) / self.block_len).astype(np.int64), 1)
+        self.lo, self.span = self._block_range(blocks)
         check_memory(
-            array_bytes(tuple(self.nb), np.int32),
-            f"TSDF block index {tuple(self.nb)}",
+            array_bytes(tuple(self.span), np.int32),
+            f"TSDF block index {tuple(self.span)}",
             "use a larger voxel size or a smaller box",
         )
-        self.block_ids = np.full(tuple(self.nb), -1, np.int32)
+        self.block_ids = np.full(tuple(self.span), -1, np.int32)
         per_block = BLOCK**3 * (4 + 4 + 12)
         if max_blocks is None:
             from ..memory import memory_limit
 
-            max_blocks = int(min(np.prod(self.nb), memory_limit()[0] // per_block))
+            max_blocks = int(min(np.prod(self.span), memory_limit()[0] // per_block))
         self.max_blocks = int(max_blocks)
         self.max_weight = float(max_weight)
         self.n_blocks = 0
@@ -232,6 +239,16 @@ class TSDFVolume:
         self.weight = np.zeros((cap, BLOCK, BLOCK, BLOCK), np.float32)
         self.color = np.zeros((cap, BLOCK, BLOCK, BLOCK, 3), np.float32)
         self.frames = 0
+
+    def _block_range(self, blocks) -> tuple[np.ndarray, np.ndarray]:
+        """First block and number of blocks per axis of the part of the block grid this volume holds."""
+        if blocks is None:
+            return np.zeros(3, np.int64), self.nb.copy()
+        b_lo, b_hi = (np.asarray(b, np.int64).reshape(3) for b in blocks)
+        b_lo, b_hi = np.maximum(b_lo, 0), np.minimum(b_hi, self.nb)
+        if not (b_hi > b_lo).all():
+            raise InputError(f"TSDF block range {blocks} holds no block of the {tuple(self.nb)} grid")
+        return b_lo, b_hi - b_lo
 
     @property
     def nbytes(self) -> int:
@@ -254,6 +271,23 @@ class TSDFVolume:
         self.weight = np.concatenate([self.weight, np.zeros((new - cap, BLOCK, BLOCK, BLOCK), np.float32)])
         self.color = np.concatenate([self.color, np.zeros((new - cap, BLOCK, BLOCK, BLOCK, 3), np.float32)])
 
+    def touched_blocks(self, depth: np.ndarray, camera: Camera, stride: int = 1) -> np.ndarray:
+        """bool per block of this volume's range: within the truncation of a back-projected depth pixel.
+
+        :meth:`integrate` updates exactly these blocks; a chunk calls this first to skip (without
+        loading its image) a view that sees nothing of it.
+        """
+        depth = np.asarray(depth, dtype=np.float32)
+        if depth.shape != (camera.height, camera.width):
+            raise InputError(
+                f"depth map is {depth.shape[1]}x{depth.shape[0]}, the camera {camera.width}x{camera.height}"
+            )
+        touched = np.zeros(tuple(self.span), np.bool_)
+        Kinv = np.linalg.inv(camera.K)
+        args = (Kinv, camera.R.T.copy(), camera.center, self.origin, self.block_len, self.lo, self.span)
+        _mark_touched(depth, *args, self.truncation, stride, touched)
+        return touched
+
     def integrate(
         self,
         depth: np.ndarray,
@@ -262,6 +296,7 @@ class TSDFVolume:
         weight: np.ndarray | float | None = None,
         *,
         stride: int = 1,
+        touched: np.ndarray | None = None,
     ) -> None:
         """Fuse one depth map.
 
@@ -276,12 +311,10 @@ class TSDFVolume:
             Per-pixel weight of this frame's samples (e.g. confidence); default 1.
         stride : int
             Pixel stride for block allocation (1 is exact; 2 is faster for dense maps).
+        touched : bool array, optional
+            :meth:`touched_blocks` of this depth map, when already computed.
         """
         depth = np.asarray(depth, dtype=np.float32)
-        if depth.shape != (camera.height, camera.width):
-            raise InputError(
-                f"depth map is {depth.shape[1]}x{depth.shape[0]}, the camera {camera.width}x{camera.height}"
-            )
         if image is not None and np.asarray(image).shape[:2] != depth.shape:
             raise InputError("image and depth map sizes differ")
         if weight is None:
@@ -292,21 +325,9 @@ class TSDFVolume:
             wmap = np.asarray(weight, np.float32)
             if wmap.shape != depth.shape:
                 raise InputError("weight map and depth map sizes differ")
-        Kinv = np.linalg.inv(camera.K)
-        Rt = camera.R.T.copy()
-        C = camera.center
-        touched = np.zeros(tuple(self.nb), np.bool_)
-        _mark_touched(depth, Kinv, Rt, C, self.origin, self.block_len, self.nb, self.truncation, stride, touched)
-        while True:
-            flag = np.zeros(self.order.shape[0], np.bool_)
-            n = _allocate(touched, self.block_ids, self.order, self.n_blocks, flag)
-            self.n_blocks = int((self.block_ids >= 0).sum())
-            if n >= 0:
-                break
-            if self.order.shape[0] >= self.max_blocks:
-                raise InputError(f"TSDF needs more than {self.max_blocks} blocks; use a larger voxel size")
-            self._grow(2 * self.order.shape[0])
-        active = np.flatnonzero(flag[: self.n_blocks]).astype(np.int64)
+        if touched is None:
+            touched = self.touched_blocks(depth, camera, stride)
+        active = self._activate(touched)
         img = np.zeros((1, 1, 3), np.float32) if image is None else np.ascontiguousarray(image, np.float32)
         _integrate(
             active,
@@ -326,6 +347,59 @@ class TSDFVolume:
         )
         self.frames += 1
 
+    def _activate(self, touched: np.ndarray) -> np.ndarray:
+        """Allocate the touched blocks (growing the arrays as needed); their ids, in grid order."""
+        while True:
+            flag = np.zeros(self.order.shape[0], np.bool_)
+            n = _allocate(touched, self.block_ids, self.lo, self.order, self.n_blocks, flag)
+            self.n_blocks = int((self.block_ids >= 0).sum())
+            if n >= 0:
+                break
+            if self.order.shape[0] >= self.max_blocks:
+                raise InputError(f"TSDF needs more than {self.max_blocks} blocks; use a larger voxel size")
+            self._grow(2 * self.order.shape[0])
+        return np.flatnonzero(flag[: self.n_blocks]).astype(np.int64)
+
+    def surface(self, lo_b, hi_b, min_weight: float = 0.0):
+        """Marching cubes of blocks ``lo_b .. hi_b`` (volume block indices, allocated ones only).
+
+        Returns vertices in voxel-index units relative to voxel ``lo_b * 8`` (float32, as scikit-image
+        gives them), faces of cubes whose eight corners were observed, and vertex colours (uint8, or
+        None without colour); None when these blocks hold no zero crossing.
+        """
+        from skimage.measure import marching_cubes
+
+        lo_b, hi_b = np.asarray(lo_b, np.int64), np.asarray(hi_b, np.int64)
+        order = self.order[: self.n_blocks]
+        inside = np.all((order >= lo_b) & (order < hi_b), axis=1)
+        shape = tuple(int(s) for s in (hi_b - lo_b) * BLOCK)
+        check_memory(array_bytes(shape, np.float32) * 3, f"TSDF extraction grid {shape}", "use a larger voxel size")
+        D = np.ones(shape, np.float32)
+        observed = np.zeros(shape, np.bool_)
+        if inside.all():  # the whole volume: no copy of the blocks
+            _scatter(self.tsdf, self.weight, order - lo_b, float(min_weight), D, observed)
+        else:
+            ids = np.flatnonzero(inside)
+            _scatter(self.tsdf[ids], self.weight[ids], order[ids] - lo_b, float(min_weight), D, observed)
+        if not (observed & (D < 0)).any() or not (observed & (D > 0)).any():
+            return None
+        # Exact zeros make degenerate triangles: nudge them to the front side.
+        D[D == 0] = 1e-6
+        verts, faces, _, _ = marching_cubes(D, 0.0, gradient_direction="descent", allow_degenerate=False)
+        # Keep triangles of cubes whose eight corners were all observed: unobserved voxels
+        # (behind the truncation band, or never seen) would make false crossings.
+        faces = faces[_faces_observed(verts, faces, observed)]
+        keep = np.unique(faces)
+        remap = np.full(len(verts), -1, np.int64)
+        remap[keep] = np.arange(len(keep))
+        verts, faces = verts[keep], remap[faces]
+        rgb = None
+        if self.frames and self.color.any():
+            rgb = np.zeros((len(verts), 3), np.float32)
+            _vertex_colors(verts, lo_b - self.lo, self.block_ids, self.color, rgb)
+            rgb = np.clip(rgb * 255, 0, 255).astype(np.uint8)
+        return verts, faces, rgb
+
     def extract_mesh(
         self, *, min_weight: float = 0.0, min_component: float = 0.0, keep_share: float = 0.0
     ) -> trimesh.Trimesh:
@@ -344,38 +418,23 @@ class TSDFVolume:
         keep_share : float
             Also drop components with fewer than this share of the largest component's faces.
         """
-        from skimage.measure import marching_cubes
-
-        from .meshing import keep_components
-
         if self.n_blocks == 0:
             raise InputError("TSDF volume is empty: no depth was integrated inside the box")
         order = self.order[: self.n_blocks]
         lo_b = order.min(axis=0)
-        hi_b = order.max(axis=0) + 1
-        shape = tuple(int(s) for s in (hi_b - lo_b) * BLOCK)
-        check_memory(array_bytes(shape, np.float32) * 3, f"TSDF extraction grid {shape}", "use a larger voxel size")
-        D = np.ones(shape, np.float32)
-        observed = np.zeros(shape, np.bool_)
-        _scatter(self.tsdf, self.weight, order - lo_b, float(min_weight), D, observed)
-        if not (observed & (D < 0)).any() or not (observed & (D > 0)).any():
+        got = self.surface(lo_b, order.max(axis=0) + 1, min_weight)
+        if got is None:
             raise InputError("TSDF volume holds no surface (no zero crossing among observed voxels)")
-        # Exact zeros make degenerate triangles: nudge them to the front side.
-        D[D == 0] = 1e-6
-        verts, faces, _, _ = marching_cubes(D, 0.0, gradient_direction="descent", allow_degenerate=False)
-        # Keep triangles of cubes whose eight corners were all observed: unobserved voxels
-        # (behind the truncation band, or never seen) would make false crossings.
-        faces = faces[_faces_observed(verts, faces, observed)]
-        keep = np.unique(faces)
-        remap = np.full(len(verts), -1, np.int64)
-        remap[keep] = np.arange(len(keep))
-        verts, faces = verts[keep], remap[faces]
-        origin = self.origin + (lo_b * BLOCK + 0.5) * self.voxel_size
+        verts, faces, rgb = got
+        return self.to_mesh(verts, faces, rgb, lo_b, min_component=min_component, keep_share=keep_share)
+
+    def to_mesh(self, verts, faces, rgb, lo_b, *, min_component: float = 0.0, keep_share: float = 0.0):
+        """Mesh in scene units from :meth:`surface`'s output (vertices relative to block ``lo_b``), cleaned."""
+        from .meshing import keep_components
+
+        origin = self.origin + (np.asarray(lo_b) * BLOCK + 0.5) * self.voxel_size
         mesh = trimesh.Trimesh(verts * self.voxel_size + origin, faces, process=False)
-        if self.frames and self.color.any():
-            rgb = np.zeros((len(verts), 3), np.float32)
-            _vertex_colors(verts, lo_b, self.block_ids, self.color, rgb)
-            rgb = np.clip(rgb * 255, 0, 255).astype(np.uint8)
+        if rgb is not None:
             mesh.visual.vertex_colors = np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
         mesh = clean_mesh(mesh, 0)
         return keep_components(mesh, min_share=min_component, share_of_largest=keep_share)
