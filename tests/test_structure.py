@@ -35,6 +35,7 @@ LAYERS = [
         "mvrecon.scenes",
         "mvrecon.sfm",
     ),
+    ("mvrecon.distributed",),  # the depth and fusion stages as Dask tasks (methods and commands use it)
     ("mvrecon.methods",),
     ("mvrecon.report", "mvrecon.provenance"),
     ("mvrecon.pipeline",),

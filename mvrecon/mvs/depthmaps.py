@@ -74,6 +74,10 @@ class DepthMaps(Sequence):
     def __len__(self) -> int:
         return len(self.files)
 
+    def __getstate__(self) -> dict:
+        # sent to workers as file names: they read the maps themselves, no cached array travels
+        return {**self.__dict__, "_cache": OrderedDict()}
+
     def _read(self, i: int) -> np.ndarray:
         name = self.files[i]
         if name is None:

@@ -1,0 +1,138 @@
+"""The functions Dask workers run: one task per view (depth, filter) or per chunk (fusion).
+
+Every task receives the dataset (scattered once to every worker: cameras and file paths, the views'
+arrays released, so each worker loads its own images from the dataset's folder), reads what it
+needs from the shared file system, writes its outputs there atomically (a task killed half-way
+leaves no file that counts) and returns a small summary. Results are those of the in-process code:
+the tasks call the same per-view functions.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..dataset import Dataset
+from ..fusion.chunked import ChunkPiece, FrameFiles, FusionGrid, chunks_touched, fuse_chunk, write_frame
+from ..fusion.depth_fusion import FuseOptions, fusion_frame
+from ..mvs.depthmaps import DepthResult, sweep_view, write_view_maps
+from ..mvs.plane_sweep import SweepOptions
+
+
+def worker_name() -> str:
+    """The address of the Dask worker running this task (``"local"`` outside a worker)."""
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except ValueError:
+        return "local"
+
+
+def summary(view: int, t0: float, **extra) -> dict:
+    """What a task returns: its view or chunk, the worker, its process and the seconds it took."""
+    return {"task": view, "worker": worker_name(), "pid": os.getpid(), "seconds": time.perf_counter() - t0, **extra}
+
+
+def sweep_task(ds: Dataset, i: int, options: SweepOptions, folder: str) -> dict:
+    """Plane sweep of view ``i``: writes ``<stem>.pfm`` / ``<stem>.conf.pfm`` into ``folder``."""
+    t0 = time.perf_counter()
+    d, c, nb = sweep_view(ds, i, options)
+    write_view_maps(folder, ds.views[i], d, c)
+    ds.views[i].release()
+    return summary(i, t0, neighbors=nb, valid=int((d > 0).sum()))
+
+
+def _pm_views(ds: Dataset, i: int, srcs: list[int], o, hull):
+    """PatchMatch's reference view (hull-limited when masks are used) and its plain sources."""
+    from ..mvs import patchmatch as pm
+
+    view = pm._prepare(ds, i, o, hull)
+    plain = [pm._prepare(ds, s, replace(o, use_mask=False)) for s in srcs]
+    return view, plain
+
+
+def patchmatch_photometric_task(ds: Dataset, i: int, srcs: list[int], options, hull, work: str) -> dict:
+    """PatchMatch's photometric pass of view ``i``: its planes and costs to ``work/<stem>.state.npz``.
+
+    ``hull`` is the visual hull the main process computed once (as :func:`~mvrecon.mvs.patchmatch.patchmatch_all`
+    does), or None.
+    """
+    from ..io.atomic import atomic_path
+    from ..mvs import patchmatch as pm
+
+    t0 = time.perf_counter()
+    view, plain = _pm_views(ds, i, srcs, options, hull)
+    st, hist = pm._solve(pm._problem(view, plain, options), view, options)
+    with atomic_path(Path(work) / f"{ds.views[i].stem}.state.npz") as tmp:
+        np.savez(tmp, depth=st.depth, normal=st.normal, cost=st.cost, history=np.asarray(hist, np.float64))
+    ds.views[i].release()
+    return summary(i, t0)
+
+
+def _state(work: str, stem: str):
+    from ..mvs import patchmatch as pm
+
+    with np.load(Path(work) / f"{stem}.state.npz") as z:
+        return pm._State(z["depth"], z["normal"], z["cost"]), [float(h) for h in z["history"]]
+
+
+def patchmatch_geometric_task(
+    ds: Dataset, i: int, srcs: list[list[int]], options, hull, work: str, folder: str
+) -> dict:
+    """PatchMatch's geometric pass of view ``i`` (reading its sources' photometric depth from ``work``);
+    writes its depth and confidence maps into ``folder`` and its normals to ``work/<stem>.normal.npy``.
+
+    ``srcs`` holds every view's sources (a view without any gets no depth, as in the plane sweep).
+    """
+    from ..io.atomic import atomic_path
+    from ..mvs import patchmatch as pm
+
+    t0 = time.perf_counter()
+    v, mine, hist = ds.views[i], srcs[i], []
+    if not mine:
+        h, w = v.camera.height, v.camera.width
+        d, n, c = np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32)
+    else:
+        state, hist = _state(work, v.stem)
+        geom = options.geom_iterations > 0
+        view, plain = _pm_views(ds, i, mine if geom else [], options, hull)
+        if geom:
+            geo = [_state(work, ds.views[s].stem)[0].depth for s in mine]
+            pb = pm._problem(view, plain, options)
+            state, more = pm._solve(pb, view, options, init=state, geo=geo, iterations=options.geom_iterations)
+            hist += more
+        d, n, c = pm._full_size(state, view, v.camera)
+    write_view_maps(folder, v, d, c)
+    with atomic_path(Path(work) / f"{v.stem}.normal.npy") as tmp:
+        np.save(tmp, n)
+    v.release()
+    return summary(i, t0, history=hist, valid=int((d > 0).sum()))
+
+
+def filter_task(ds: Dataset, i: int, maps: tuple | None, o: FuseOptions, grid: FusionGrid, work: str) -> dict:
+    """The fusion's first wave: view ``i``'s depth after the consistency rule, written to ``work``, and the
+    chunks it touches. ``maps`` is ``(depths, confs, neighbors)`` of a depth folder (its
+    :class:`~mvrecon.mvs.depthmaps.DepthMaps`: the task reads its own and its neighbours' maps from
+    disk); None fuses the view's sensor depth."""
+    t0 = time.perf_counter()
+    res = None if maps is None else DepthResult(*maps)
+    d, w = fusion_frame(ds, res, o, i)
+    v = ds.views[i]
+    write_frame(work, v.stem, d, w)
+    chunks = chunks_touched(grid, d, v.camera)
+    v.release()
+    return summary(i, t0, chunks=chunks)
+
+
+def chunk_task(
+    ds: Dataset, c: int, grid: FusionGrid, rng, views: list[int], frames: FrameFiles
+) -> tuple[ChunkPiece | None, dict]:
+    """The fusion's second wave: chunk ``c`` integrated from ``views`` and meshed (its owned faces)."""
+    t0 = time.perf_counter()
+    piece = fuse_chunk(grid, rng, views, frames, ds)
+    return piece, summary(c, t0, faces=0 if piece is None else len(piece.faces))

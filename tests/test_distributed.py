@@ -1,0 +1,120 @@
+"""Dask stages: per-view depth tasks, per-chunk fusion, a worker killed mid-run, reconstruct on a cluster.
+
+One LocalCluster of two single-threaded worker processes serves the module (starting one costs a few
+seconds); results are compared with the in-process code on the same inputs.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+from test_chunked_tsdf import assert_same_mesh
+
+from mvrecon import distributed as D
+from mvrecon.fusion.depth_fusion import FuseOptions, fuse_depths
+from mvrecon.mvs import SweepOptions, compute_depths, read_depths, write_depths
+from mvrecon.scenes import build_scene
+
+OPTS = SweepOptions(planes=16, neighbors=2)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with D.connect("local:2") as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def ring():
+    ds, _ = build_scene("sphere", {"rig.views": 8, "rig.second_ring_views": 0, "rig.width": 96, "rig.height": 72})
+    return ds, compute_depths(ds, options=OPTS, progress=False)
+
+
+def test_workers_are_single_threaded_with_one_numba_thread(client):
+    def probe():
+        import numba
+
+        return numba.config.NUMBA_NUM_THREADS, os.environ.get("NUMBA_NUM_THREADS")
+
+    got = client.run(probe)
+    assert len(got) == 2 and all(v == (1, "1") for v in got.values()), got
+    assert sorted(D.check_workers(client).values()) == [1, 1]
+
+
+def test_sweep_tasks_equal_in_process_and_log_workers(client, ring, tmp_path):
+    ds, ref = ring
+    log = D.new_log(client, "local:2")
+    res = D.sweep_depths(ds, client, OPTS, tmp_path / "d", progress=False, log=log)
+    assert res.neighbors == ref.neighbors
+    assert all(np.array_equal(a, b) for a, b in zip(ref.depths, res.depths, strict=True))
+    assert all(np.array_equal(a, b) for a, b in zip(ref.confs, res.confs, strict=True))
+    rec = log.record()
+    assert sum(rec["tasks_per_worker"].values()) == len(ds) and set(rec["tasks_per_worker"]) <= set(rec["workers"])
+    assert not list((tmp_path / "d").glob(".*part*"))  # atomic writes leave no temporary file
+
+
+def test_distributed_fusion_equals_single_volume(client, ring, tmp_path):
+    ds, ref = ring
+    folder = write_depths(ds, ref, tmp_path / "dep")
+    o = FuseOptions(voxel_size=0.015)
+    single, _ = fuse_depths(ds, ref, o, progress=False)
+    merged, info = D.fuse(ds, read_depths(ds, folder), o, client, chunk_blocks=3, progress=False)
+    assert info["chunks"] >= 8
+    assert_same_mesh(single, merged)
+
+
+def test_patchmatch_tasks_equal_patchmatch_all(client, tmp_path):
+    from mvrecon.mvs.patchmatch import PatchMatchOptions, patchmatch_all
+
+    ds, _ = build_scene("sphere", {"rig.views": 6, "rig.second_ring_views": 0, "rig.width": 64, "rig.height": 48})
+    o = PatchMatchOptions(scale=1.0, iterations=2, geom_iterations=1, hull_range=False)
+    ref = patchmatch_all(ds, o, progress=False)
+    got = D.patchmatch_depths(ds, client, o, tmp_path / "pm", progress=False)
+    assert got.neighbors == ref.neighbors and got.cost_history == ref.cost_history
+    for i in range(len(ds)):
+        assert np.array_equal(ref.depths[i], got.depths[i]) and np.array_equal(ref.confs[i], got.confs[i])
+        assert np.array_equal(ref.normals[i], got.normals[i])
+    assert (ref.depths[0] > 0).mean() > 0.2
+
+
+def _kill_one_worker_when(client, ready):
+    """In a thread: wait until ``ready()``, then SIGKILL one worker process (its nanny starts a new one).
+
+    Returns the list the kill's time is appended to, and the thread.
+    """
+    pids = list(client.run(os.getpid).values())
+    killed: list[float] = []
+
+    def go():
+        deadline = time.monotonic() + 60
+        while not ready() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.kill(pids[0], signal.SIGKILL)
+        killed.append(time.monotonic())
+
+    t = threading.Thread(target=go, daemon=True)
+    t.start()
+    return killed, t
+
+
+def test_worker_killed_mid_depth_stage_still_completes_with_the_same_mesh(client, tmp_path):
+    ds, _ = build_scene("sphere", {"rig.views": 16, "rig.second_ring_views": 0, "rig.width": 96, "rig.height": 72})
+    o = SweepOptions(planes=48, neighbors=2)
+    ref = compute_depths(ds, options=o, progress=False)
+    out = tmp_path / "d"
+    killed, t = _kill_one_worker_when(client, lambda: len(list(out.glob("*.conf.pfm"))) >= 2)
+    log = D.new_log(client)
+    res = D.sweep_depths(ds, client, o, out, progress=False, log=log)
+    done = time.monotonic()
+    t.join(5)
+    assert killed and killed[0] < done, "the worker was not killed during the depth stage"
+    assert len(list(out.glob("*.conf.pfm"))) == len(ds) and not list(out.glob(".*part*"))
+    assert all(np.array_equal(a, b) for a, b in zip(ref.depths, res.depths, strict=True))
+    client.wait_for_workers(2, timeout=60)  # the nanny's new worker
+    fo = FuseOptions(voxel_size=0.02)
+    assert_same_mesh(fuse_depths(ds, ref, fo, progress=False)[0], D.fuse(ds, res, fo, client, progress=False)[0])
