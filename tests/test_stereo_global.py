@@ -160,3 +160,30 @@ def test_same_options_and_memory_guard(method, monkeypatch):
     monkeypatch.setenv("MVRECON_MEMORY_LIMIT", "1000000")
     with pytest.raises(MemoryLimitError, match="stereo cost volume"):
         match(np.zeros((400, 400), np.float32), np.zeros((400, 400), np.float32), 64, method)
+
+
+def test_cli_stereo_global_methods(tmp_path, dots):
+    import subprocess
+    import sys
+
+    from mvrecon.io.images import read_pfm
+
+    left, right, gt = dots
+    paths = []
+    for name, img in (("l.png", left), ("r.png", right)):
+        p = tmp_path / name
+        from PIL import Image
+
+        Image.fromarray((img * 255).astype(np.uint8)).save(p)
+        paths.append(str(p))
+    run = [sys.executable, "-m", "mvrecon.cli", "stereo", *paths, "--max-disp", "20"]
+    out = tmp_path / "d.pfm"
+    r = subprocess.run([*run, "--method", "bp", "--iterations", "4", "--P2", "2", "-o", str(out)], capture_output=True)
+    assert r.returncode == 0, r.stderr.decode()
+    d = read_pfm(out)
+    assert (np.abs(d - gt)[np.isfinite(d)] <= 1).mean() > 0.95
+    # an option of another method: one line, exit 2
+    bad = [*run, "--method", "cooperative", "--P1", "1", "-o", str(tmp_path / "e.pfm")]
+    r = subprocess.run(bad, capture_output=True)
+    err = r.stderr.decode().strip()
+    assert r.returncode == 2 and "--P1 does not apply to method cooperative" in err and "\n" not in err

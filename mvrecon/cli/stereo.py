@@ -17,10 +17,18 @@ EPILOG_STEREO = """examples:
   mvrecon stereo teddy/im2.png teddy/im6.png --max-disp 64 --method sgm --fill-holes -o teddy.pfm
       # also writes teddy.png (colour map)
   mvrecon stereo im0.png im1.png --max-disp 128 --calib calib.txt -o d.pfm --depth z.pfm --points cloud.ply
+  mvrecon stereo cones/im2.png cones/im6.png --max-disp 64 --method bp --fill-holes -o cones.pfm
+      # global optimisers: bp (belief propagation), graphcut (alpha-expansion), cooperative
 """
 
 #: ``stereo`` flags and the methods that use them (typed for another method: refused).
-STEREO_OPTION_USERS = {"paths": ("sgm",), "curvature": ("bm", "sgm")}
+STEREO_OPTION_USERS = {
+    "paths": ("sgm",),
+    "curvature": ("bm", "sgm"),
+    "iterations": ("bp", "graphcut", "cooperative"),
+    "P1": ("sgm", "bp", "graphcut"),
+    "P2": ("sgm", "bp", "graphcut"),
+}
 
 
 def _match_options(args) -> dict:
@@ -197,8 +205,17 @@ def _stereo_options(s) -> None:
     s.add_argument("--method", choices=METHODS, default="sgm", help=f"{', '.join(METHODS)} (default sgm)")
     s.add_argument("--cost", choices=COSTS, help="matching cost (default per method)")
     s.add_argument("--fill-holes", action="store_true", help="dense output (background-favouring fill)")
-    s.add_argument("--window", type=positive_int, help="aggregation window side, odd, <= 15 (bm 9, dp/sgm 3)")
+    s.add_argument(
+        "--window",
+        type=positive_int,
+        help="aggregation window side, odd, <= 15 (bm 9; dp, sgm, cooperative 3; bp, graphcut 1)",
+    )
     s.add_argument("--paths", type=int, choices=(8, 16), default=8, help="SGM paths (default 8)")
+    s.add_argument(
+        "--iterations", type=positive_int, help="bp: rounds per pyramid level (8); graphcut: cycles (2); cooperative: 8"
+    )
+    s.add_argument("--P1", type=positive_float, help="sgm: small-change penalty; bp, graphcut: slope (cost units)")
+    s.add_argument("--P2", type=positive_float, help="sgm: large-change penalty; bp, graphcut: truncation (cost units)")
     s.add_argument(
         "--aggregation",
         choices=AGGREGATIONS,

@@ -64,7 +64,7 @@ PATHS = (8, 16)
 #: the cost each method uses when ``cost`` is not given
 DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census", **dict.fromkeys(GLOBAL_METHODS, "ad-census")}
 #: the window each method uses when ``window`` is not given (sgm and dp pre-aggregate)
-DEFAULT_WINDOW = {"bm": 9, "dp": 3, "sgm": 3, "bp": 3, "graphcut": 3, "cooperative": 3}
+DEFAULT_WINDOW = {"bm": 9, "dp": 3, "sgm": 3, "bp": 1, "graphcut": 1, "cooperative": 3}
 #: ``iterations`` when not given: BP rounds per pyramid level, expansion cycles, cooperative rounds
 DEFAULT_ITERATIONS = {"bp": 8, "graphcut": 2, "cooperative": 8}
 #: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
@@ -96,7 +96,9 @@ class MatchOptions:
     cost: str | None = option(
         None, "matching cost (default census for bm, ad-census for dp and sgm); ad/sd are aliases of sad/ssd"
     )
-    window: int | None = option(None, "aggregation window side, odd, at most 15 pixels (default bm 9, dp and sgm 3)")
+    window: int | None = option(
+        None, "aggregation window side, odd, at most 15 pixels (default bm 9, dp, sgm, cooperative 3, bp, graphcut 1)"
+    )
     aggregation: str = option("box", "box, shiftable (best box containing the pixel) or guided", choices=AGGREGATIONS)
     P1: float | None = option(
         None, "SGM penalty of a disparity change of one; bp/graphcut: slope per unit (cost units, default per method)"
@@ -241,8 +243,8 @@ def _sgm(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: floa
 
 #: default slope and truncation of bp / graphcut, and cooperative's sigma, as shares of the cost scale
 #: (chosen on teddy only; cones and the 2001 sets are held out, see docs/stereo.md)
-_SMOOTHNESS = {"bp": (0.3, 1.2), "graphcut": (0.3, 1.2)}
-_COOP_SIGMA = 0.5
+_SMOOTHNESS = {"bp": (0.3, 3.0), "graphcut": (0.3, 1.2)}
+_COOP_SIGMA = 0.2
 
 
 def _global(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: float):
