@@ -17,13 +17,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from pathlib import Path
 
 import trimesh
 
 from .bounds import ensure_bbox
 from .carving import CarveOptions, carve
 from .dataset import Dataset
+from .distributed import fuse as distributed_fuse
+from .distributed import new_log, patchmatch_depths, sweep_depths
+from .distributed.stages import work_folder
 from .errors import InputError
 from .evaluate.reconstruction import mesh_metrics
 from .fusion.consistent import ConsistentFuseOptions, fuse_consistent
@@ -63,6 +66,9 @@ class Result:
         Seconds per stage, and ``total``.
     params : dict
         The parameters the method ran with (options, and what it chose itself).
+    distributed : dict
+        With a Dask client: the scheduler, its workers and how many tasks each ran
+        (:meth:`mvrecon.distributed.TaskLog.record`); empty in-process.
     """
 
     method: Method
@@ -72,6 +78,7 @@ class Result:
     metrics: dict = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     params: dict = field(default_factory=dict)
+    distributed: dict = field(default_factory=dict)
 
     @property
     def title(self) -> str:
@@ -81,23 +88,31 @@ class Result:
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """A registered method: its name, display title, options type, runner and what it needs."""
+    """A registered method: its name, display title, options type, runner and what it needs.
+
+    ``scales_out``: the runner takes ``client=`` and ``work=`` and runs its stages on a Dask cluster.
+    """
 
     name: Method
     title: str
     options: type
-    run: Callable[[Dataset, Any, bool], Result]
+    run: Callable[..., Result]
     needs: str
+    scales_out: bool = False
 
 
 REGISTRY: dict[Method, MethodSpec] = {}
 
 
-def register(name: Method, title: str, options: type, needs: str):
-    """Decorator: register ``run(dataset, options, progress) -> Result`` as method ``name``."""
+def register(name: Method, title: str, options: type, needs: str, *, scales_out: bool = False):
+    """Decorator: register ``run(dataset, options, progress) -> Result`` as method ``name``.
 
-    def deco(fn: Callable[[Dataset, Any, bool], Result]):
-        REGISTRY[Method(name)] = MethodSpec(Method(name), title, options, fn, needs)
+    With ``scales_out`` the runner also takes ``client`` (a :class:`distributed.Client` or None) and
+    ``work`` (a folder the workers can reach, or None).
+    """
+
+    def deco(fn: Callable[..., Result]):
+        REGISTRY[Method(name)] = MethodSpec(Method(name), title, options, fn, needs, scales_out)
         return fn
 
     return deco
@@ -112,12 +127,23 @@ def get(method: str | Method) -> MethodSpec:
 
 
 def run(
-    method: str | Method, ds: Dataset, options=None, *, progress: bool = True, evaluate: bool = True
+    method: str | Method,
+    ds: Dataset,
+    options=None,
+    *,
+    progress: bool = True,
+    evaluate: bool = True,
+    client=None,
+    work: str | Path | None = None,
 ) -> Result:
     """Run one registered method on ``ds``; with ``evaluate``, score the mesh (``Result.metrics``).
 
     ``options`` is an instance of the method's options type (``get(method).options``); default
     its defaults. The box is estimated first when the dataset has none (:func:`~mvrecon.bounds.ensure_bbox`).
+    ``client`` (a :class:`distributed.Client`) runs the depth and fusion stages of the methods that
+    scale out (``tsdf``, ``patchmatch``) as Dask tasks, with temporary files in ``work`` (a folder the
+    workers share; default the system's temporary folder); the carving methods run in this process
+    (``Result.distributed`` then says so).
     """
     spec = get(method)
     options = spec.options() if options is None else options
@@ -125,7 +151,12 @@ def run(
         raise InputError(f"{spec.name} takes {spec.options.__name__}, not {type(options).__name__}")
     ensure_bbox(ds)
     t0 = time.perf_counter()
-    res = spec.run(ds, options, progress)
+    if client is not None and spec.scales_out:
+        res = spec.run(ds, options, progress, client=client, work=work)
+    else:
+        res = spec.run(ds, options, progress)
+        if client is not None:
+            res.distributed = {"scheduler": None, "note": f"{spec.name} runs in one process"}
     res.timings["total"] = time.perf_counter() - t0
     if evaluate:
         t = time.perf_counter()
@@ -186,22 +217,35 @@ class DepthFusionOptions:
             raise InputError("DepthFusionOptions: sweep.neighbors must be a number of views (each view picks its own)")
 
 
-@register(Method.TSDF, "plane sweep + TSDF", DepthFusionOptions, "texture and calibration, or sensor depth")
-def _depth_fusion(ds: Dataset, options: DepthFusionOptions, progress: bool) -> Result:
+@register(
+    Method.TSDF, "plane sweep + TSDF", DepthFusionOptions, "texture and calibration, or sensor depth", scales_out=True
+)
+def _depth_fusion(ds: Dataset, options: DepthFusionOptions, progress: bool, client=None, work=None) -> Result:
     sensor = options.sensor
     if sensor is None:
         sensor = ds.format == "rgbd" and all(v.has_depth for v in ds.views)
     timings, params, depths = {}, {"sensor depth": bool(sensor)}, None
+    log = None if client is None else new_log(client)
     if not sensor:
-        depths = compute_depths(ds, options=options.sweep, progress=progress)
+        if client is None:
+            depths = compute_depths(ds, options=options.sweep, progress=progress)
+        else:
+            scratch = work_folder(work, ".mvrecon-depth-")
+            depths = sweep_depths(ds, client, options.sweep, scratch.name, progress=progress, log=log)
+            depths._scratch = scratch  # removed with the result
         timings["plane sweep"] = depths.seconds
         params.update(depths.options)
-    mesh, info = fuse_depths(ds, depths, options.fuse, progress=progress)
+    if client is None:
+        mesh, info = fuse_depths(ds, depths, options.fuse, progress=progress)
+    else:
+        mesh, info = distributed_fuse(ds, depths, options.fuse, client, work=work, progress=progress, log=log)
     timings["filter"] = info.pop("time_filter_s")
     timings["TSDF integration"] = info.pop("time_integrate_s")
     timings["mesh extraction"] = info.pop("time_extract_s")
     params.update(info)
-    return Result(method=Method.TSDF, mesh=mesh, depths=depths, timings=timings, params=params)
+    res = Result(method=Method.TSDF, mesh=mesh, depths=depths, timings=timings, params=params)
+    res.distributed = log.record() if log is not None else {}
+    return res
 
 
 @dataclass(kw_only=True)
@@ -227,9 +271,13 @@ class PatchMatchFusionOptions:
             )
 
 
-@register(Method.PATCHMATCH, "PatchMatch + fusion", PatchMatchFusionOptions, "texture and calibration")
-def _patchmatch(ds: Dataset, options: PatchMatchFusionOptions, progress: bool) -> Result:
-    depths = patchmatch_all(ds, options.patchmatch, progress=progress)
+@register(Method.PATCHMATCH, "PatchMatch + fusion", PatchMatchFusionOptions, "texture and calibration", scales_out=True)
+def _patchmatch(ds: Dataset, options: PatchMatchFusionOptions, progress: bool, client=None, work=None) -> Result:
+    log = None if client is None else new_log(client)
+    if client is None:
+        depths = patchmatch_all(ds, options.patchmatch, progress=progress)
+    else:  # the depth stage on the cluster; the consistent fusion here (it needs every view's maps at once)
+        depths = patchmatch_depths(ds, client, options.patchmatch, work=work, progress=progress, log=log)
     mesh, info = fuse_consistent(ds, depths, options.fuse, progress=progress)
     timings = {"PatchMatch": depths.seconds}
     timings["filter"] = info.pop("time_filter_s")
@@ -237,7 +285,9 @@ def _patchmatch(ds: Dataset, options: PatchMatchFusionOptions, progress: bool) -
     timings["mesh extraction"] = info.pop("time_extract_s")
     params = {k: v for k, v in depths.options.items() if not isinstance(v, list | tuple | dict)}
     params.update(info)
-    return Result(method=Method.PATCHMATCH, mesh=mesh, depths=depths, timings=timings, params=params)
+    res = Result(method=Method.PATCHMATCH, mesh=mesh, depths=depths, timings=timings, params=params)
+    res.distributed = log.record() if log is not None else {}
+    return res
 
 
 __all__ = [

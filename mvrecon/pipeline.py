@@ -15,7 +15,7 @@ from .dataset import Dataset
 from .io.atomic import atomic_dir, refuse_existing
 from .io.mesh import decimate, save_mesh
 from .methods import Method, Result, get, run
-from .provenance import run_record, write_run
+from .provenance import distributed_record, run_record, write_run
 from .report import write_report
 
 #: Faces of the mesh that ``reconstruct --texture`` textures (the UV atlas's time grows fast with faces).
@@ -95,6 +95,7 @@ def reconstruct(
     recenter: bool = False,
     dataset_label: str | None = None,
     texture: bool = False,
+    client=None,
 ) -> tuple[Result, str]:
     """The full pipeline: writes ``mesh.ply``, ``mesh.glb``, ``report.html`` and ``run.json`` in ``out``.
 
@@ -113,6 +114,11 @@ def reconstruct(
     texture : bool
         Also write ``mesh_textured.glb``: the mesh (decimated to :data:`TEXTURE_FACES` faces unless
         ``decimate_to`` is smaller) with a texture atlas from the views (:func:`mvrecon.fusion.texture.texture_mesh`).
+    client : distributed.Client or str, optional
+        Run the depth and fusion stages on a Dask cluster: a Client, or a scheduler string
+        (``"local:N"``, ``"tcp://HOST:PORT"``; :func:`mvrecon.distributed.connect`). Temporary files
+        go beside ``out`` (the workers must share that file system). run.json records the scheduler,
+        the workers and the tasks each ran.
 
     Returns
     -------
@@ -125,7 +131,15 @@ def reconstruct(
     if method is None:
         method, reason = choose_method(ds)
     spec = get(method)
-    res = run(spec.name, ds, options, progress=progress)
+    if client is None:
+        res = run(spec.name, ds, options, progress=progress)
+    else:
+        from .distributed import connect
+
+        with connect(client) as c:
+            res = run(spec.name, ds, options, progress=progress, client=c, work=Path(out).parent)
+        if res.distributed.get("scheduler") and not hasattr(client, "submit"):
+            res.distributed["scheduler"] = str(client)  # as the user named it (local:N), not its address
     res.params.update(method=str(spec.name), reason=reason)
     if decimate_to:
         t = time.perf_counter()
@@ -150,6 +164,7 @@ def reconstruct(
         timings_s=res.timings,
         metrics=res.metrics,
         faces=int(len(res.mesh.faces)),
+        distributed=distributed_record(res.distributed),
     )
     with atomic_dir(out, overwrite) as tmp:
         write_result_meshes(res, tmp, ds, up=up, recenter=recenter)

@@ -39,6 +39,16 @@ def run_record(command: list[str] | None = None, options=None, **info) -> dict:
     }
 
 
+def distributed_record(info: dict | None) -> dict:
+    """run.json's ``distributed`` entry: the scheduler (None: in this process), its workers and how many
+    tasks each ran, in total and per wave (:meth:`mvrecon.distributed.TaskLog.record`)."""
+    info = dict(info or {})
+    out = {"scheduler": info.pop("scheduler", None), "workers": info.pop("workers", [])}
+    out["tasks_per_worker"] = info.pop("tasks_per_worker", {})
+    out.update(info)
+    return out
+
+
 def write_run(path: str | Path, record: dict, overwrite: bool = True) -> Path:
     """Write ``record`` as JSON to ``path``, atomically."""
     return write_text(path, json.dumps(record, indent=1, default=float), overwrite=overwrite)

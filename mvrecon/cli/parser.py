@@ -48,6 +48,46 @@ def positive_float(s: str) -> float:
     return v
 
 
+def scheduler_type(s: str):
+    """argparse type: ``local:N`` or ``tcp://HOST:PORT`` (:func:`mvrecon.distributed.parse_scheduler`)."""
+    from ..distributed.scheduler import parse_scheduler
+
+    try:
+        return parse_scheduler(s)
+    except InputError as e:
+        why = str(e).removeprefix(f"--scheduler {s.strip()!r}: ")
+        raise argparse.ArgumentTypeError(f"{why} (got {s!r})") from None
+
+
+def scheduler_args(p: argparse.ArgumentParser) -> None:
+    """``--scheduler``: run the command's depth and fusion stages as Dask tasks."""
+    p.add_argument(
+        "--scheduler",
+        type=scheduler_type,
+        metavar="local:N|tcp://HOST:PORT",
+        help="run on Dask: N local worker processes, or a running `dask scheduler` (default: in this process)",
+    )
+
+
+def cluster(args: argparse.Namespace):
+    """Context: a Dask client for ``--scheduler`` (None without it)."""
+    if getattr(args, "scheduler", None) is None:
+        return contextlib.nullcontext(None)
+    from ..distributed import connect
+
+    return connect(args.scheduler)
+
+
+def print_distributed(info: dict) -> None:
+    """One line: the scheduler, its workers and the tasks each ran (nothing in-process)."""
+    if not info or not info.get("scheduler"):
+        if info and info.get("note"):
+            print(f"scheduler: not used ({info['note']})")
+        return
+    counts = ", ".join(f"{w.rsplit(':', 1)[-1]}: {n}" for w, n in info.get("tasks_per_worker", {}).items())
+    print(f"scheduler {info['scheduler']}: {len(info.get('workers', []))} workers, tasks per worker (port: n) {counts}")
+
+
 def dataset_args(p: argparse.ArgumentParser) -> None:
     """The dataset positional and the options of every command that reads a dataset."""
     p.add_argument("dataset", help="dataset folder (Middlebury, NeRF, COLMAP, 7-Scenes RGB-D, native scene.json)")

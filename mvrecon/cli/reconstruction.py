@@ -15,15 +15,18 @@ from ..io.atomic import atomic_paths, check_writable, refuse_existing
 from ..io.mesh import MESH_FORMATS, decimate, mesh_files
 from ..methods import REGISTRY, DepthFusionOptions, Method, PatchMatchFusionOptions
 from ..mvs.plane_sweep import COSTS, SweepOptions
-from ..provenance import command_line, run_record, sidecar, write_run
+from ..provenance import command_line, distributed_record, run_record, sidecar, write_run
 from .parser import (
+    cluster,
     command,
     load_dataset,
     output_args,
     parse_set,
     positive_float,
     positive_int,
+    print_distributed,
     refuse_unused,
+    scheduler_args,
 )
 
 EPILOG_CARVE = """examples:
@@ -125,23 +128,47 @@ def depth_options(args, method: str):
     return SweepOptions(**{k: v for k, v in given.items() if v is not None})
 
 
-def cmd_depth(args) -> int:
-    from ..mvs.depthmaps import compute_depths, write_depths
+def _depth_stage(ds, args, options, client, folder: Path):
+    """Depth of every view into ``folder`` (in this process, or one Dask task per view); the result and its task log."""
+    from .. import distributed as dist
+    from ..mvs.depthmaps import compute_depths
     from ..mvs.patchmatch import patchmatch_all
+
+    progress = not args.quiet
+    if client is None:
+        if args.method == "patchmatch":
+            return patchmatch_all(ds, options, progress=progress), None
+        return compute_depths(ds, options=options, progress=progress, folder=folder), None
+    log = dist.new_log(client, str(args.scheduler))
+    if args.method == "patchmatch":
+        res = dist.patchmatch_depths(ds, client, options, folder, work=folder.parent, progress=progress, log=log)
+    else:
+        res = dist.sweep_depths(ds, client, options, folder, progress=progress, log=log)
+    return res, log.record()
+
+
+def cmd_depth(args) -> int:
+    from ..io.atomic import atomic_dir
+    from ..mvs.depthmaps import fill_depth_folder
 
     refuse_unused(args, args.typed, DEPTH_OPTION_USERS, args.method)
     refuse_existing(args.output, args.overwrite)
     options = depth_options(args, args.method)
     ds = load_dataset(args)
-    if args.method == "patchmatch":
-        res = patchmatch_all(ds, options, progress=not args.quiet)
-    else:
-        res = compute_depths(ds, options=options, progress=not args.quiet)
-    record = run_record(None, options, method=args.method, timings_s={args.method: res.seconds})
-    run_json = json.dumps(record, indent=1, default=float)
-    out = write_depths(ds, res, args.output, overwrite=args.overwrite, extra={"run.json": run_json})
+    # maps are written straight into the output's temporary folder as they are computed
+    with cluster(args) as client, atomic_dir(args.output, args.overwrite) as tmp:
+        res, tasks = _depth_stage(ds, args, options, client, tmp)
+        record = run_record(
+            None,
+            options,
+            method=args.method,
+            timings_s={args.method: res.seconds},
+            distributed=distributed_record(tasks),
+        )
+        fill_depth_folder(ds, res, tmp, extra={"run.json": json.dumps(record, indent=1, default=float)})
     print(f"{args.method}: {len(ds)} views, {res.seconds:.1f} s")
-    print(f"wrote {out}/ ({len(ds)} depth maps, confidences, depth.json, run.json)")
+    print_distributed(tasks)
+    print(f"wrote {args.output}/ ({len(ds)} depth maps, confidences, depth.json, run.json)")
     return 0
 
 
@@ -155,6 +182,7 @@ def _fuse_options(args) -> FuseOptions:
 
 
 def cmd_fuse(args) -> int:
+    from .. import distributed as dist
     from ..fusion.depth_fusion import fuse_depths
     from ..mvs.depthmaps import read_depths
 
@@ -162,9 +190,18 @@ def cmd_fuse(args) -> int:
     options = _fuse_options(args)
     ds = load_dataset(args)
     depths = read_depths(ds, args.depth_dir)
-    mesh, info = fuse_depths(ds, depths, options, progress=not args.quiet)
-    write_outputs(mesh_outputs(mesh, out, args, ds), run_record(None, options, info=info, faces=len(mesh.faces)), out)
+    tasks = None
+    with cluster(args) as client:
+        if client is None:
+            mesh, info = fuse_depths(ds, depths, options, progress=not args.quiet)
+        else:
+            log = dist.new_log(client, str(args.scheduler))
+            mesh, info = dist.fuse(ds, depths, options, client, work=out.parent, progress=not args.quiet, log=log)
+            tasks = log.record()
+    record = run_record(None, options, info=info, faces=len(mesh.faces), distributed=distributed_record(tasks))
+    write_outputs(mesh_outputs(mesh, out, args, ds), record, out)
     print(f"TSDF: voxel {info['voxel_size']:.4g}, {info['blocks']} blocks, {info['time_integrate_s']:.1f} s")
+    print_distributed(tasks)
     print(f"wrote {out} ({len(mesh.faces)} faces) and {sidecar(out)}")
     return 0
 
@@ -200,7 +237,9 @@ def cmd_reconstruct(args) -> int:
         decimate_to=args.decimate,
         recenter=args.recenter,
         dataset_label=str(args.dataset),
+        client=args.scheduler,
     )
+    print_distributed(res.distributed)
     m = res.metrics
     bits = [f"{method.value:16s}", f"{res.timings.get('total', 0):6.1f} s"]
     if "accuracy" in m:
@@ -254,6 +293,7 @@ def _depth_parser(sub) -> None:
         s.add_argument("--cost", choices=tuple(COSTS), help="sweep: matching cost (sad)")
         s.add_argument("--window", type=positive_int, help="matching window, odd pixels (sweep 5, patchmatch 11)")
         s.add_argument("--iterations", type=positive_int, help="patchmatch: propagation iterations (3)")
+        scheduler_args(s)
 
 
 def _fuse_parser(sub) -> None:
@@ -265,6 +305,7 @@ def _fuse_parser(sub) -> None:
         s.add_argument("--truncation", type=positive_float, help="truncation in scene units (default 4 voxels)")
         s.add_argument("--min-conf", type=float, default=0.1, help="drop depths with lower confidence (0.1)")
         s.add_argument("--min-agree", type=int, default=2, help="neighbour maps that must agree (2)")
+        scheduler_args(s)
 
 
 def _reconstruct_parser(sub) -> None:
@@ -277,6 +318,7 @@ def _reconstruct_parser(sub) -> None:
         s.add_argument("--planes", type=positive_int, default=128, help="plane-sweep planes (128)")
         s.add_argument("--mesher", choices=MESHERS, default="tsdf", help="patchmatch: TSDF (default) or Poisson")
         s.add_argument("--texture", action="store_true", help="also write mesh_textured.glb (a texture atlas)")
+        scheduler_args(s)
 
 
 def _carve_parser(sub) -> None:

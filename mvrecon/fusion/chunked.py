@@ -47,8 +47,9 @@ __all__ = [
     "write_frame",
 ]
 
-#: Default chunk side, in blocks of 8 voxels (64 voxels: a few MB of dense grid per chunk).
-CHUNK_BLOCKS = 8
+#: Default chunk side, in blocks of 8 voxels (128 voxels: at most ~80 MB of blocks and dense grid per chunk;
+#: smaller chunks mean more tasks, each reading every view that touches it).
+CHUNK_BLOCKS = 16
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,7 @@ __all__ = [
     "DepthResult",
     "compute_depths",
     "depth_manifest",
+    "fill_depth_folder",
     "read_depths",
     "sweep_view",
     "write_depths",
@@ -278,11 +279,20 @@ def write_depths(
     if len(res.depths) != len(ds) or len(res.confs) != len(ds):
         raise InputError(f"write_depths: {len(res.depths)} depth maps for a dataset of {len(ds)} views")
     with atomic_dir(out, overwrite) as tmp:
-        _copy_maps(ds, res, tmp)
-        (tmp / "depth.json").write_text(json.dumps(depth_manifest(ds, res), indent=1))
-        for name, text in (extra or {}).items():
-            (tmp / name).write_text(text)
+        fill_depth_folder(ds, res, tmp, extra)
     return out
+
+
+def fill_depth_folder(ds: Dataset, res: DepthResult, folder: str | Path, extra: dict[str, str] | None = None) -> None:
+    """Complete a (temporary) depth folder: the maps not computed in it already, ``depth.json``, ``extra``.
+
+    For commands that compute straight into the temporary folder of :func:`~mvrecon.io.atomic.atomic_dir`.
+    """
+    folder = Path(folder)
+    _copy_maps(ds, res, folder)
+    (folder / "depth.json").write_text(json.dumps(depth_manifest(ds, res), indent=1))
+    for name, text in (extra or {}).items():
+        (folder / name).write_text(text)
 
 
 def read_depths(ds: Dataset, folder: str | Path) -> DepthResult:
