@@ -33,66 +33,52 @@ __all__ = ["bp_energy", "bp_optimise", "edge_truncations"]
 #   k = 0: from above, 1: from below, 2: from the left, 3: from the right
 
 
-@njit(cache=True, inline="always")
-def _send(h, s, K, out):
-    """``out = min_t h(t) + min(s |t - d|, K)``, normalised to min 0: the linear-time message (FH 2006, sec. 3)."""
-    D = h.shape[0]
-    for d in range(D):
-        out[d] = h[d]
-    for d in range(1, D):
-        out[d] = min(out[d], out[d - 1] + s)
-    for d in range(D - 2, -1, -1):
-        out[d] = min(out[d], out[d + 1] + s)
-    m = h[0]
-    for d in range(1, D):
-        m = min(m, h[d])
-    cap = m + K
-    lo = out[0]
-    for d in range(D):
-        out[d] = min(out[d], cap)
-        lo = min(lo, out[d])
-    for d in range(D):
-        out[d] -= lo
-
-
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True)
 def _bp_iterations(C, M, Kh, Kv, s, iterations):
     """Checkerboard min-sum updates of the messages ``M`` (4, H, W, D) in place.
 
     ``Kh`` (H, W): truncation of the edge between (y, x) and (y, x + 1); ``Kv`` (H, W): between (y, x)
-    and (y + 1, x). A pixel sends to each neighbour the distance transform of its data cost plus the
-    messages from its three other neighbours.
+    and (y + 1, x). A pixel sends to each neighbour ``min_t h(t) + min(s |t - d|, K)``, ``h`` = its data
+    cost plus the messages from its three other neighbours: the two-pass distance transform, then the
+    truncation at ``min h + K`` (FH 2006, sec. 3); the minimum of the result is ``min h``, which the
+    normalisation subtracts. The four messages' recurrences run interleaved in one loop over ``d``:
+    four independent dependency chains, which the CPU overlaps, on one pixel's costs in L1 cache.
     """
     H, W, D = C.shape
     for t in range(iterations):
         for y in prange(H):
-            h = np.empty(D, np.float32)
-            tot = np.empty(D, np.float32)
-            out = np.empty(D, np.float32)
+            o = np.empty((4, D), np.float32)  # to the pixel below, above, right, left
             for x in range((y + t) % 2, W, 2):
+                m0 = m1 = m2 = m3 = np.float32(np.inf)
+                a0 = a1 = a2 = a3 = np.float32(np.inf)
+                c, up, dn, lf, rt = C[y, x], M[0, y, x], M[1, y, x], M[2, y, x], M[3, y, x]
                 for d in range(D):
-                    tot[d] = C[y, x, d] + M[0, y, x, d] + M[1, y, x, d] + M[2, y, x, d] + M[3, y, x, d]
-                # to the pixel below: it receives "from above" (k = 0); leave out what it sent (k = 1)
+                    tot = np.float32(c[d]) + up[d] + dn[d] + lf[d] + rt[d]
+                    # leave out what the receiver sent: below sent dn, above up, right rt, left lf
+                    h0, h1, h2, h3 = tot - dn[d], tot - up[d], tot - rt[d], tot - lf[d]
+                    m0, m1, m2, m3 = min(m0, h0), min(m1, h1), min(m2, h2), min(m3, h3)
+                    a0, a1, a2, a3 = min(h0, a0 + s), min(h1, a1 + s), min(h2, a2 + s), min(h3, a3 + s)
+                    o[0, d], o[1, d], o[2, d], o[3, d] = a0, a1, a2, a3
+                # the caps min h + K (a missing neighbour's K is unused)
+                c0 = m0 + (Kv[y, x] if y + 1 < H else s)
+                c1 = m1 + (Kv[y - 1, x] if y > 0 else s)
+                c2 = m2 + (Kh[y, x] if x + 1 < W else s)
+                c3 = m3 + (Kh[y, x - 1] if x > 0 else s)
+                a0 = a1 = a2 = a3 = np.float32(np.inf)
+                for d in range(D - 1, -1, -1):
+                    a0, a1 = min(o[0, d], a0 + s), min(o[1, d], a1 + s)
+                    a2, a3 = min(o[2, d], a2 + s), min(o[3, d], a3 + s)
+                    o[0, d], o[1, d] = min(a0, c0) - m0, min(a1, c1) - m1
+                    o[2, d], o[3, d] = min(a2, c2) - m2, min(a3, c3) - m3
+                # the receiver stores it: from above (k = 0), from below (1), from the left (2), the right (3)
                 if y + 1 < H:
-                    for d in range(D):
-                        h[d] = tot[d] - M[1, y, x, d]
-                    _send(h, s, Kv[y, x], out)
-                    M[0, y + 1, x, :] = out
+                    M[0, y + 1, x, :] = o[0]
                 if y > 0:
-                    for d in range(D):
-                        h[d] = tot[d] - M[0, y, x, d]
-                    _send(h, s, Kv[y - 1, x], out)
-                    M[1, y - 1, x, :] = out
+                    M[1, y - 1, x, :] = o[1]
                 if x + 1 < W:
-                    for d in range(D):
-                        h[d] = tot[d] - M[3, y, x, d]
-                    _send(h, s, Kh[y, x], out)
-                    M[2, y, x + 1, :] = out
+                    M[2, y, x + 1, :] = o[2]
                 if x > 0:
-                    for d in range(D):
-                        h[d] = tot[d] - M[2, y, x, d]
-                    _send(h, s, Kh[y, x - 1], out)
-                    M[3, y, x - 1, :] = out
+                    M[3, y, x - 1, :] = o[3]
 
 
 @njit(cache=True, parallel=True)
