@@ -1,9 +1,14 @@
 """The memory guard's estimates against measured peak resident memory, for carving, SGM and TSDF.
 
-Each case runs in a fresh process: it warms up (numba compiles, libraries load) on a small input,
-records its resident set size, runs the large input, and reports how far the peak rose above it, next
-to the largest estimate the guard was asked to check (``mvrecon.memory.check_memory``).
-``tracemalloc`` would not see numba's allocations; ``ru_maxrss`` does.
+Each case runs in a fresh process: it warms up on a small input and then on the large one (numba
+compiles, libraries load, first-touch page faults settle), resets the kernel's peak-RSS counter
+(``/proc/self/clear_refs``), records its resident set size, runs the large input again and reports how
+far the peak (``VmHWM``) rose above it, next to the largest estimate the guard was asked to check
+(``mvrecon.memory.check_memory``). ``tracemalloc`` would not see numba's allocations; ``VmHWM`` does.
+A single measured run was not enough: a compilation triggered only by the large input (a numba
+cache entry invalidated by an earlier process) added LLVM's memory to the peak. glibc's malloc is
+pinned to mmap anything above 64 KiB, so memory freed by the warm-up run is returned to the system
+and the measured run cannot reuse it unseen.
 
     .venv/bin/python scripts/check_memory.py            # all cases, a table
     .venv/bin/python scripts/check_memory.py sgm --json # one case, JSON (the tests use this)
@@ -11,7 +16,9 @@ to the largest estimate the guard was asked to check (``mvrecon.memory.check_mem
 
 from __future__ import annotations
 
+import gc
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -22,7 +29,18 @@ CASES = ("carving", "sgm", "tsdf")
 
 
 def _peak() -> int:
+    """Peak resident set size since the last :func:`_reset_peak` (bytes)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _reset_peak() -> None:
+    """Reset the kernel's high-water mark of this process's resident set (Linux >= 4.0)."""
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
 
 
 def _current() -> int:
@@ -86,6 +104,9 @@ def run_case(name: str, scene: str) -> dict:
     seen = _record_estimates()
     fn = {"carving": _carving, "sgm": _sgm, "tsdf": _tsdf}[name]
     fn(scene, False)
+    fn(scene, True)
+    gc.collect()
+    _reset_peak()
     base = _current()
     seen.clear()
     fn(scene, True)
@@ -103,7 +124,8 @@ def measure(name: str) -> dict:
             argv = [sys.executable, "-m", "mvrecon.cli", "scene", "sphere", "-o", scene, "--quiet", *sets]
             subprocess.run(argv, check=True, capture_output=True)
         argv = [sys.executable, __file__, name, scene, "--json"]
-        r = subprocess.run(argv, capture_output=True, text=True, check=True)
+        env = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "65536", "MALLOC_TRIM_THRESHOLD_": "65536"}
+        r = subprocess.run(argv, capture_output=True, text=True, check=True, env=env)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 

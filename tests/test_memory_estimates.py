@@ -1,12 +1,12 @@
 """The memory guard's estimates hold: measured peak resident memory within 25 % of the estimate.
 
-Measured in fresh processes by ``scripts/check_memory.py`` (``ru_maxrss``: it sees numba's
-allocations, which ``tracemalloc`` does not), after a warm-up, for a 400^3 visual hull, SGM on a
+Measured in fresh processes by ``scripts/check_memory.py`` (``VmHWM``: it sees numba's
+allocations, which ``tracemalloc`` does not), after a warm-up on the small and the large input and a
+reset of the peak counter, for a 400^3 visual hull, SGM on a
 1200x900 pair with 160 disparities, and a TSDF of 8 views at 2 mm voxels.
 """
 
 import importlib.util
-import os
 from pathlib import Path
 
 import pytest
@@ -22,11 +22,6 @@ def _script():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(
-    not os.environ.get("MVRECON_MEMORY_CHECK"),
-    reason="opt-in (MVRECON_MEMORY_CHECK=1): run alone it holds (0.90 / 1.02 / 1.10), but after the rest of "
-    "the suite the hull's case measured 1.5-2.4x its estimate in two runs, cause not yet found",
-)
 @pytest.mark.parametrize("case", ["carving", "sgm", "tsdf"])
 def test_estimate_within_25_percent_of_measured_peak(case):
     m = _script().measure(case)
