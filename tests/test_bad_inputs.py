@@ -268,3 +268,26 @@ def test_mask_size_mismatch_and_pgm_bomb(tmp_path, monkeypatch):
     monkeypatch.setattr(images, "MAX_PIXELS", 10**8)
     with pytest.raises(mv.DatasetError, match="over the limit"):
         read_image(tmp_path / "big.pgm")
+
+
+#: ``--scheduler`` values refused at parse time: (command, value, part of the message).
+SCHEDULER_CASES = [
+    ("depth", "local:0", "N in local:N must be a whole number"),
+    ("depth", "local:two", "N in local:N must be a whole number"),
+    ("fuse", "dask", "expected local:N"),
+    ("reconstruct", "tcp://host-without-port", "expected local:N"),
+    ("reconstruct", "tcp://127.0.0.1:70000", "port must be 1-65535"),
+    ("reconstruct", "local:100000", "from 1 to 256"),
+]
+
+
+@pytest.mark.parametrize("command,value,message", SCHEDULER_CASES, ids=[f"{c}-{v}" for c, v, _ in SCHEDULER_CASES])
+def test_bad_scheduler_exit_2_one_line(tmp_path, command, value, message):
+    extra = [str(tmp_path / "depth")] if command == "fuse" else []
+    out = str(tmp_path / ("out.ply" if command == "fuse" else "out"))
+    argv = [sys.executable, "-m", "mvrecon.cli", command, str(tmp_path), *extra, "-o", out, "--scheduler", value]
+    r = subprocess.run(argv, capture_output=True, text=True)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert lines[0].startswith(f"mvrecon {command}: error:") and message in lines[0], lines[0]
+    assert not (tmp_path / "out").exists()

@@ -20,19 +20,31 @@ def ring():
 
 
 def assert_same_mesh(a, b, rel_tol=1e-6):
-    """Same vertices (to ``rel_tol`` of the object size, one to one), same faces, same colours."""
+    """Same vertices (to ``rel_tol`` of the object size), same faces (with their orientation), same colours.
+
+    Vertices closer than the tolerance within ``a`` (marching cubes can put two, on different grid
+    edges, at one float32 position) form one class; faces are compared as multisets of class triples.
+    """
+    from collections import Counter
+
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     assert len(a.faces) == len(b.faces) and len(a.vertices) == len(b.vertices)
-    size = float(np.ptp(a.vertices, axis=0).max())
-    dist, match = cKDTree(a.vertices).query(b.vertices)
-    assert dist.max() <= rel_tol * size, dist.max() / size
-    assert len(np.unique(match)) == len(match)  # one to one
+    tol = rel_tol * float(np.ptp(a.vertices, axis=0).max())
+    tree = cKDTree(a.vertices)
+    pairs = tree.query_pairs(tol, output_type="ndarray")
+    n = len(a.vertices)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    cls = connected_components(graph, directed=False)[1]
+    dist, match = tree.query(b.vertices)
+    assert dist.max() <= tol, dist.max() / tol * rel_tol
+    assert Counter(cls) == Counter(cls[match])  # one to one, up to coincident vertices
 
-    # faces as sets of (rotation-normalised, so orientation counts) vertex triples
-    def canon(f):
-        r = np.argmin(f, axis=1)
-        return {tuple(np.roll(row, -k)) for row, k in zip(f, r, strict=True)}
+    def canon(f):  # the least of a face's three rotations: orientation counts
+        return Counter(min(tuple(np.roll(row, -k)) for k in range(3)) for row in f.tolist())
 
-    assert canon(a.faces) == canon(match[b.faces])
+    assert canon(cls[a.faces]) == canon(cls[match][b.faces])
     assert np.array_equal(a.visual.vertex_colors[match], b.visual.vertex_colors)
 
 

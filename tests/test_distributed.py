@@ -118,3 +118,55 @@ def test_worker_killed_mid_depth_stage_still_completes_with_the_same_mesh(client
     client.wait_for_workers(2, timeout=60)  # the nanny's new worker
     fo = FuseOptions(voxel_size=0.02)
     assert_same_mesh(fuse_depths(ds, ref, fo, progress=False)[0], D.fuse(ds, res, fo, client, progress=False)[0])
+
+
+def test_unreachable_scheduler_is_one_line_error():
+    from mvrecon.errors import InputError
+
+    with pytest.raises(InputError, match=r"cannot connect .*dask scheduler"), D.connect("tcp://127.0.0.1:9", timeout=1):
+        pass
+
+
+def test_reconstruct_cli_on_local_cluster_equals_in_process(tmp_path):
+    """``reconstruct --scheduler local:2`` (its own cluster) writes the in-process mesh and records the tasks."""
+    import json
+    import subprocess
+    import sys
+
+    import trimesh
+    from conftest import TINY_CLI, render_scene
+
+    import mvrecon as mv
+    from mvrecon.methods import DepthFusionOptions
+    from mvrecon.pipeline import reconstruct
+
+    scene = render_scene(tmp_path / "scene", TINY_CLI, name="sphere")
+    opts = DepthFusionOptions(sweep=SweepOptions(planes=16), fuse=FuseOptions(voxel_size=0.02))
+    reconstruct(mv.load(scene), tmp_path / "here", method="tsdf", options=opts, progress=False)
+    argv = [sys.executable, "-m", "mvrecon.cli", "reconstruct", str(scene), "-o", str(tmp_path / "dask")]
+    argv += ["--method", "tsdf", "--planes", "16", "--voxel-size", "0.02", "--scheduler", "local:2", "--quiet"]
+    r = subprocess.run(argv, capture_output=True, text=True, env={**os.environ, "NUMBA_NUM_THREADS": "1"})
+    assert r.returncode == 0, r.stderr
+    here, there = (trimesh.load(tmp_path / d / "mesh.ply", process=False) for d in ("here", "dask"))
+    assert len(here.faces) > 3000
+    assert_same_mesh(here, there)
+    rec = json.loads((tmp_path / "dask" / "run.json").read_text())["distributed"]
+    assert rec["scheduler"] == "local:2" and len(rec["workers"]) == 2
+    assert sum(rec["tasks"]["plane sweep"].values()) == 12 and sum(rec["tasks"]["filter"].values()) == 12
+    assert json.loads((tmp_path / "here" / "run.json").read_text())["distributed"]["scheduler"] is None
+
+
+def test_patchmatch_method_with_client_equals_in_process(client):
+    from mvrecon.fusion.consistent import ConsistentFuseOptions
+    from mvrecon.methods import PatchMatchFusionOptions, run
+    from mvrecon.mvs.patchmatch import PatchMatchOptions
+
+    ds, _ = build_scene("sphere", {"rig.views": 6, "rig.second_ring_views": 0, "rig.width": 64, "rig.height": 48})
+    pm = PatchMatchOptions(scale=1.0, iterations=2, geom_iterations=1, hull_range=False)
+    o = PatchMatchFusionOptions(patchmatch=pm, fuse=ConsistentFuseOptions(voxel_size=0.03))
+    here = run("patchmatch", ds, o, progress=False, evaluate=False)
+    there = run("patchmatch", ds, o, progress=False, evaluate=False, client=client)
+    assert np.array_equal(here.mesh.faces, there.mesh.faces) and np.array_equal(here.mesh.vertices, there.mesh.vertices)
+    assert sum(there.distributed["tasks"]["geometric pass"].values()) == len(ds)
+    carve = run("silhouette", ds, progress=False, evaluate=False, client=client)
+    assert carve.distributed["scheduler"] is None  # carving runs in one process, and says so

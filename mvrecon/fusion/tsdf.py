@@ -385,7 +385,10 @@ class TSDFVolume:
             return None
         # Exact zeros make degenerate triangles: nudge them to the front side.
         D[D == 0] = 1e-6
-        verts, faces, _, _ = marching_cubes(D, 0.0, gradient_direction="descent", allow_degenerate=False)
+        # Degenerate triangles are kept (clean_mesh drops those repeating a vertex index): which are
+        # degenerate in scikit-image's float32 coordinates depends on where the grid starts, so
+        # removing them would make a chunk's faces differ from the whole volume's (mvrecon.fusion.chunked).
+        verts, faces, _, _ = marching_cubes(D, 0.0, gradient_direction="descent", allow_degenerate=True)
         # Keep triangles of cubes whose eight corners were all observed: unobserved voxels
         # (behind the truncation band, or never seen) would make false crossings.
         faces = faces[_faces_observed(verts, faces, observed)]
