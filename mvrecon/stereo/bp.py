@@ -164,6 +164,7 @@ def bp_optimise(
     iterations: int = 8,
     levels: int = 5,
     edge: float = 0.05,
+    fine_iterations: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Coarse-to-fine min-sum belief propagation on a cost volume (Felzenszwalb & Huttenlocher 2006).
 
@@ -177,6 +178,11 @@ def bp_optimise(
         Slope and truncation of the truncated-linear discontinuity cost, in the units of ``C``.
     iterations : int
         Checkerboard iterations per pyramid level.
+    fine_iterations : int, optional
+        Iterations at full resolution when there are coarser levels (default a quarter of
+        ``iterations``, at least 1): the coarse levels, which cost a third of it together, have
+        already spread the information, and the full-resolution level costs three quarters of the
+        time per iteration (on teddy 2 rounds there give the error of 8).
     levels : int
         Pyramid levels (1: plain loopy BP on the full grid); capped where a level would be one pixel.
     edge : float
@@ -206,11 +212,13 @@ def bp_optimise(
         pyramid.append(_downsample_costs(pyramid[-1]))
         guides.append(_guide_down(guides[-1]))
     M = None
-    for Cl, gl in zip(pyramid[::-1], guides[::-1], strict=True):
+    if fine_iterations is None:
+        fine_iterations = max(1, iterations // 4) if len(pyramid) > 1 else iterations
+    for lv, Cl, gl in zip(range(len(pyramid) - 1, -1, -1), pyramid[::-1], guides[::-1], strict=True):
         h, w, D = Cl.shape
         M = np.zeros((4, h, w, D), np.float32) if M is None else _upsample_messages(M, h, w)
         Kh, Kv = edge_truncations(gl, s, K, edge)
-        _bp_iterations(Cl, M, Kh, Kv, np.float32(s), int(iterations))
+        _bp_iterations(Cl, M, Kh, Kv, np.float32(s), int(iterations if lv else fine_iterations))
     return _beliefs_argmin(C, M)
 
 
