@@ -187,3 +187,7 @@ def test_cli_stereo_global_methods(tmp_path, dots):
     r = subprocess.run(bad, capture_output=True)
     err = r.stderr.decode().strip()
     assert r.returncode == 2 and "--P1 does not apply to method cooperative" in err and "\n" not in err
+    zero = [*run, "--method", "bp", "--iterations", "0", "-o", str(tmp_path / "f.pfm")]
+    r = subprocess.run(zero, capture_output=True)
+    err = r.stderr.decode().strip()
+    assert r.returncode == 2 and "Traceback" not in err and "iterations" in err.splitlines()[-1]

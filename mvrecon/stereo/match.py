@@ -106,7 +106,9 @@ class MatchOptions:
     P2: float | None = option(
         None, "SGM penalty of a larger change; bp/graphcut: truncation (default per method; lower across edges)"
     )
-    iterations: int | None = option(None, "bp: rounds per pyramid level (8), graphcut: cycles (2), cooperative: 8")
+    iterations: int | None = option(
+        None, "bp: rounds per coarse pyramid level (8; a quarter at full size), graphcut: cycles (2), cooperative: 8"
+    )
     paths: int = option(8, "SGM paths (8 or 16)", choices=PATHS)
     lr_tol: float = option(1.0, "left-right consistency tolerance in pixels (0 disables)")
     uniqueness: float = option(0.97, "reject pixels whose best cost exceeds this share of the runner-up (1 disables)")
