@@ -183,6 +183,29 @@ def zncc_cost(s1, s2, s11, s22, s12, n):
 
 
 @njit(cache=True)
+def _best_two_mean(per, kk, out):
+    """:func:`best_k_mean` for ``kk`` 1 or 2 (the sweeps' usual 2 of 4) with the two smallest costs in
+    scalars: the same sums, without the scratch array's loads and stores per view."""
+    N, H, W = per.shape
+    for y in range(H):
+        for x in range(W):
+            b0 = INVALID
+            b1 = INVALID
+            for n in range(N):
+                v = per[n, y, x]
+                if v < b1:
+                    if v < b0:
+                        b1 = b0
+                        b0 = v
+                    else:
+                        b1 = v
+            if kk == 2 and b1 < INVALID:
+                out[y, x] = (np.float64(b0) + b1) / 2
+            else:
+                out[y, x] = b0
+
+
+@njit(cache=True)
 def best_k_mean(per, k, best, out):
     """Per pixel, the mean of the ``k`` smallest valid costs of ``per`` (N, H, W) into ``out`` (H, W).
 
@@ -193,6 +216,9 @@ def best_k_mean(per, k, best, out):
     """
     N, H, W = per.shape
     kk = min(k, N)
+    if kk <= 2:
+        _best_two_mean(per, kk, out)
+        return
     for y in range(H):
         for x in range(W):
             for t in range(kk):

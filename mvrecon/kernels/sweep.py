@@ -73,23 +73,34 @@ def _sample(img, wh, hom, margin, x, y, row):
 
 
 @njit(cache=True, inline="always")
-def _difference(img, wh, hom, margin, x, y, ref, sad):
-    """Channel-mean absolute (``sad``) or squared difference between ``ref[y, x]`` and its sample in
-    ``img``, computed from the bilinear taps without storing the sample; -1 when invalid."""
-    zz = hom[2, 0] * x + hom[2, 1] * y + hom[2, 2]
-    xn = (hom[0, 0] * x + hom[0, 1] * y + hom[0, 2]) / zz
-    yn = (hom[1, 0] * x + hom[1, 1] * y + hom[1, 2]) / zz
-    if not (zz > 0 and inside(wh[0], wh[1], xn, yn, margin)):
-        return -1.0
-    x0, x1, y0, y1, fx, fy = bilinear_taps(wh[0], wh[1], xn, yn)
-    C = img.shape[2]
-    e = 0.0
-    for c in range(C):
-        top = img[y0, x0, c] * (1 - fx) + img[y0, x1, c] * fx
-        bot = img[y1, x0, c] * (1 - fx) + img[y1, x1, c] * fx
-        diff = ref[y, x, c] - (top * (1 - fy) + bot * fy)
-        e += abs(diff) if sad else diff * diff
-    return e / C
+def _difference_row(img, w, h, hom, margin, y, ref_row, sad, t, v, c_row):
+    """Row ``y``: channel-mean absolute (``sad``) or squared differences between the reference row and
+    its samples in ``img``, truncated at ``t``, into ``c_row``, validity into ``v`` (0 and 0 where
+    invalid), computed from the bilinear taps without storing the samples. The homography's
+    coefficients are held in scalars: LLVM cannot tell that the rows written here do not alias
+    ``hom``, and would reload it at every pixel."""
+    W, C = ref_row.shape
+    h00, h01, h02 = hom[0, 0], hom[0, 1], hom[0, 2]
+    h10, h11, h12 = hom[1, 0], hom[1, 1], hom[1, 2]
+    h20, h21, h22 = hom[2, 0], hom[2, 1], hom[2, 2]
+    nx, ny, nz = h01 * y + h02, h11 * y + h12, h21 * y + h22
+    for x in range(W):
+        zz = h20 * x + nz
+        xn = (h00 * x + nx) / zz
+        yn = (h10 * x + ny) / zz
+        if not (zz > 0 and inside(w, h, xn, yn, margin)):
+            v[x] = 0.0
+            c_row[x] = 0.0
+            continue
+        x0, x1, y0, y1, fx, fy = bilinear_taps(w, h, xn, yn)
+        e = 0.0
+        for ch in range(C):
+            top = img[y0, x0, ch] * (1 - fx) + img[y0, x1, ch] * fx
+            bot = img[y1, x0, ch] * (1 - fx) + img[y1, x1, ch] * fx
+            diff = ref_row[x, ch] - (top * (1 - fy) + bot * fy)
+            e += abs(diff) if sad else diff * diff
+        v[x] = 1.0
+        c_row[x] = min(e / C, t)
 
 
 @njit(cache=True, inline="always")
@@ -125,10 +136,7 @@ def _row_terms(ref, img, wh, hom, margin, y, p, scratch):
     else:
         sad = p.cost == SAD
         t = p.trunc if sad else p.trunc * p.trunc
-        for x in range(W):
-            e = _difference(img, wh, hom, margin, x, y, ref, sad)
-            v[x] = 1.0 if e >= 0 else 0.0
-            c[y, x] = min(e, t) if e >= 0 else 0.0
+        _difference_row(img, wh[0], wh[1], hom, margin, y, ref[y], sad, t, v, c[y])
 
 
 @njit(cache=True)

@@ -46,13 +46,26 @@ def _running_sum(src, r, dst):
 def box_sum(a, r, out, tmp):
     """Sum of ``a`` (H, W) over (2r+1)^2 windows, clipped at the borders, into ``out`` (may be ``a``).
 
-    Two passes of running sums (rows into ``tmp``, then its columns): O(H W) whatever ``r``.
+    Two passes of running sums (rows into ``tmp``, then its columns): O(H W) whatever ``r``. The
+    column pass runs row by row, one running sum per column held in a float64 row: the same
+    additions in the same order as a running sum down each column, but over contiguous rows.
     """
     h, w = a.shape
     for y in range(h):
         _running_sum(a[y], r, tmp[y])
-    for x in range(w):
-        _running_sum(tmp[:, x], r, out[:, x])
+    acc = np.zeros(w, np.float64)
+    for y in range(min(r, h - 1) + 1):
+        for x in range(w):
+            acc[x] += tmp[y, x]
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = acc[x]
+        if y + r + 1 < h:
+            for x in range(w):
+                acc[x] += tmp[y + r + 1, x]
+        if y - r >= 0:
+            for x in range(w):
+                acc[x] -= tmp[y - r, x]
 
 
 def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
