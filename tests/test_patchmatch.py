@@ -9,11 +9,12 @@ import trimesh
 import mvrecon as mv
 from mvrecon.errors import InputError
 from mvrecon.evaluate.surface import surface_metrics
-from mvrecon.fusion.consistent import ConsistentFuseOptions, agreement_count, consistent_depths, hull_trim
+from mvrecon.fusion.consistent import ConsistentFuseOptions, consistent_depths, hull_trim
 from mvrecon.fusion.meshing import face_components, keep_components, largest_share, poisson_mesh
 from mvrecon.fusion.tsdf import TSDFVolume
 from mvrecon.mvs import patchmatch as P
 from mvrecon.mvs import pm_kernels as K
+from mvrecon.mvs.filtering import agreement_count
 from mvrecon.scenes import Renderer, Surface, build_scene, line
 from mvrecon.scenes.shapes import plane_mesh
 

@@ -28,6 +28,7 @@ from numba import njit, prange
 from ..bounds import ensure_bbox
 from ..dataset import Dataset
 from ..errors import ConfigurationError, InputError
+from ..kernels.sampling import bilinear_taps
 from ..memory import check_memory
 from ..volume import VoxelGrid, grid_bytes, grid_shape
 from .options import CarveOptions
@@ -160,14 +161,7 @@ def silhouette_sdt(mask: np.ndarray) -> np.ndarray:
 @njit(cache=True, inline="always")
 def _bilinear_k(imgs, k, w, h, u, v):
     """Bilinear sample of image k of a stack at (u, v), clamped to its w x h extent (no slicing in the hot loop)."""
-    x0 = int(np.floor(u))
-    y0 = int(np.floor(v))
-    fx = u - x0
-    fy = v - y0
-    x1 = min(max(x0 + 1, 0), w - 1)
-    y1 = min(max(y0 + 1, 0), h - 1)
-    x0 = min(max(x0, 0), w - 1)
-    y0 = min(max(y0, 0), h - 1)
+    x0, x1, y0, y1, fx, fy = bilinear_taps(w, h, u, v)
     top = imgs[k, y0, x0] * (1 - fx) + imgs[k, y0, x1] * fx
     bot = imgs[k, y1, x0] * (1 - fx) + imgs[k, y1, x1] * fx
     return top * (1 - fy) + bot * fy

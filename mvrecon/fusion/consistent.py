@@ -29,15 +29,15 @@ from scipy.ndimage import binary_dilation
 from tqdm import tqdm
 
 from ..bounds import ensure_bbox
-from ..camera import Camera
 from ..dataset import Dataset
 from ..errors import InputError
 from ..kernels.checks import check_choice, check_positive_int, check_range
 from ..mvs.depthmaps import DepthResult
+from ..mvs.filtering import agreement_count
 from .meshing import keep_components, poisson_mesh
 from .tsdf import TSDFVolume
 
-__all__ = ["MESHERS", "ConsistentFuseOptions", "agreement_count", "fuse_consistent", "hull_trim"]
+__all__ = ["MESHERS", "ConsistentFuseOptions", "fuse_consistent", "hull_trim"]
 
 MESHERS = ("tsdf", "poisson")
 
@@ -110,102 +110,6 @@ class ConsistentFuseOptions:
         check_positive_int("poisson_depth", self.poisson_depth, 4)
         check_range("poisson_spacing", self.poisson_spacing, 0, None)
         check_range("density_quantile", self.density_quantile, 0, 0.99)
-
-
-@njit(cache=True, parallel=True)
-def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_reproj, rel_depth, out):
-    """Per pixel, the neighbours whose depth maps agree (forward-backward reprojection and relative depth)."""
-    H, W = depth.shape
-    N = Kn.shape[0]
-    for y in prange(H):
-        for x in range(W):
-            d = depth[y, x]
-            out[y, x] = 0
-            if not (d > 0):
-                continue
-            # world point of this pixel
-            c0 = (Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]) * d - t[0]
-            c1 = (Kinv[1, 1] * y + Kinv[1, 2]) * d - t[1]
-            c2 = d - t[2]
-            # scalars, not small arrays: nothing is allocated per pixel inside the parallel loop
-            X0 = R[0, 0] * c0 + R[1, 0] * c1 + R[2, 0] * c2
-            X1 = R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2
-            X2 = R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2
-            n_ok = 0
-            for n in range(N):
-                q0 = Rn[n, 0, 0] * X0 + Rn[n, 0, 1] * X1 + Rn[n, 0, 2] * X2 + tn[n, 0]
-                q1 = Rn[n, 1, 0] * X0 + Rn[n, 1, 1] * X1 + Rn[n, 1, 2] * X2 + tn[n, 1]
-                q2 = Rn[n, 2, 0] * X0 + Rn[n, 2, 1] * X1 + Rn[n, 2, 2] * X2 + tn[n, 2]
-                if q2 <= 0:
-                    continue
-                u = (Kn[n, 0, 0] * q0 + Kn[n, 0, 1] * q1) / q2 + Kn[n, 0, 2]
-                v = Kn[n, 1, 1] * q1 / q2 + Kn[n, 1, 2]
-                ui = int(np.floor(u + 0.5))
-                vi = int(np.floor(v + 0.5))
-                if ui < 0 or vi < 0 or ui >= nbr_wh[n, 0] or vi >= nbr_wh[n, 1]:
-                    continue
-                dn = nbr_depths[n, vi, ui]
-                if not (dn > 0):
-                    continue
-                # the neighbour's own point at that pixel, back into this view
-                e0 = (Knv[n, 0, 0] * ui + Knv[n, 0, 1] * vi + Knv[n, 0, 2]) * dn - tn[n, 0]
-                e1 = (Knv[n, 1, 1] * vi + Knv[n, 1, 2]) * dn - tn[n, 1]
-                e2 = dn - tn[n, 2]
-                Y0 = Rn[n, 0, 0] * e0 + Rn[n, 1, 0] * e1 + Rn[n, 2, 0] * e2
-                Y1 = Rn[n, 0, 1] * e0 + Rn[n, 1, 1] * e1 + Rn[n, 2, 1] * e2
-                Y2 = Rn[n, 0, 2] * e0 + Rn[n, 1, 2] * e1 + Rn[n, 2, 2] * e2
-                z = R[2, 0] * Y0 + R[2, 1] * Y1 + R[2, 2] * Y2 + t[2]
-                if z <= 0:
-                    continue
-                a0 = R[0, 0] * Y0 + R[0, 1] * Y1 + R[0, 2] * Y2 + t[0]
-                a1 = R[1, 0] * Y0 + R[1, 1] * Y1 + R[1, 2] * Y2 + t[1]
-                bu = (K[0, 0] * a0 + K[0, 1] * a1) / z + K[0, 2]
-                bv = K[1, 1] * a1 / z + K[1, 2]
-                if (bu - x) ** 2 + (bv - y) ** 2 <= max_reproj**2 and abs(z - d) <= rel_depth * d:
-                    n_ok += 1
-            out[y, x] = n_ok
-
-
-def agreement_count(
-    depth: np.ndarray,
-    camera: Camera,
-    neighbors: list[tuple[np.ndarray, Camera]],
-    max_reproj: float = 2.0,
-    rel_depth: float = 0.01,
-) -> np.ndarray:
-    """Per pixel, how many neighbour depth maps agree with this one (int32 (H, W)).
-
-    A neighbour agrees when the pixel's point, projected into it, lands on a pixel whose point comes
-    back within ``max_reproj`` pixels and ``rel_depth`` (relative) of the original depth.
-    """
-    out = np.zeros(depth.shape, np.int32)
-    if not neighbors:
-        return out
-    H = max(c.height for _, c in neighbors)
-    W = max(c.width for _, c in neighbors)
-    nd = np.zeros((len(neighbors), H, W), np.float32)
-    wh = np.zeros((len(neighbors), 2), np.int64)
-    for i, (d, c) in enumerate(neighbors):
-        nd[i, : c.height, : c.width] = d
-        wh[i] = (c.width, c.height)
-    cams = [c for _, c in neighbors]
-    _agreement(
-        np.ascontiguousarray(depth, np.float32),
-        np.linalg.inv(camera.K),
-        camera.R,
-        camera.t,
-        camera.K,
-        np.stack([c.K for c in cams]),
-        np.stack([c.R for c in cams]),
-        np.stack([c.t for c in cams]),
-        np.stack([np.linalg.inv(c.K) for c in cams]),
-        nd,
-        wh,
-        float(max_reproj),
-        float(rel_depth),
-        out,
-    )
-    return out
 
 
 def consistent_depths(ds: Dataset, res: DepthResult, o: ConsistentFuseOptions) -> list[np.ndarray]:

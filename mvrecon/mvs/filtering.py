@@ -16,40 +16,83 @@ from ..camera import Camera
 
 
 @njit(cache=True, parallel=True)
-def _consistency_count(depth, Kinv, Rt, C, Ps, nbr_depths, nbr_wh, rel_tol, out):
+def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_reproj, rel_depth, out):
+    """Per pixel, the neighbours whose depth maps agree: forward-backward reprojection within ``max_reproj``
+    pixels and relative depth, or (``max_reproj < 0``) the forward depth test alone."""
     H, W = depth.shape
-    N = Ps.shape[0]
+    N = Kn.shape[0]
     for y in prange(H):
         for x in range(W):
             d = depth[y, x]
             out[y, x] = 0
             if not (d > 0):
                 continue
-            rx = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
-            ry = Kinv[1, 1] * y + Kinv[1, 2]
-            X0 = C[0] + d * (Rt[0, 0] * rx + Rt[0, 1] * ry + Rt[0, 2])
-            X1 = C[1] + d * (Rt[1, 0] * rx + Rt[1, 1] * ry + Rt[1, 2])
-            X2 = C[2] + d * (Rt[2, 0] * rx + Rt[2, 1] * ry + Rt[2, 2])
+            # world point of this pixel
+            c0 = (Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]) * d - t[0]
+            c1 = (Kinv[1, 1] * y + Kinv[1, 2]) * d - t[1]
+            c2 = d - t[2]
+            # scalars, not small arrays: nothing is allocated per pixel inside the parallel loop
+            X0 = R[0, 0] * c0 + R[1, 0] * c1 + R[2, 0] * c2
+            X1 = R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2
+            X2 = R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2
             n_ok = 0
             for n in range(N):
-                P = Ps[n]
-                z = P[2, 0] * X0 + P[2, 1] * X1 + P[2, 2] * X2 + P[2, 3]
+                q0 = Rn[n, 0, 0] * X0 + Rn[n, 0, 1] * X1 + Rn[n, 0, 2] * X2 + tn[n, 0]
+                q1 = Rn[n, 1, 0] * X0 + Rn[n, 1, 1] * X1 + Rn[n, 1, 2] * X2 + tn[n, 1]
+                q2 = Rn[n, 2, 0] * X0 + Rn[n, 2, 1] * X1 + Rn[n, 2, 2] * X2 + tn[n, 2]
+                if q2 <= 0:
+                    continue
+                u = (Kn[n, 0, 0] * q0 + Kn[n, 0, 1] * q1) / q2 + Kn[n, 0, 2]
+                v = Kn[n, 1, 1] * q1 / q2 + Kn[n, 1, 2]
+                ui = int(np.floor(u + 0.5))
+                vi = int(np.floor(v + 0.5))
+                if ui < 0 or vi < 0 or ui >= nbr_wh[n, 0] or vi >= nbr_wh[n, 1]:
+                    continue
+                dn = nbr_depths[n, vi, ui]
+                if not (dn > 0):
+                    continue
+                if max_reproj < 0:
+                    # forward test only: the neighbour's depth at the pixel against the point's depth there
+                    if abs(dn - q2) <= rel_depth * q2:
+                        n_ok += 1
+                    continue
+                # the neighbour's own point at that pixel, back into this view
+                e0 = (Knv[n, 0, 0] * ui + Knv[n, 0, 1] * vi + Knv[n, 0, 2]) * dn - tn[n, 0]
+                e1 = (Knv[n, 1, 1] * vi + Knv[n, 1, 2]) * dn - tn[n, 1]
+                e2 = dn - tn[n, 2]
+                Y0 = Rn[n, 0, 0] * e0 + Rn[n, 1, 0] * e1 + Rn[n, 2, 0] * e2
+                Y1 = Rn[n, 0, 1] * e0 + Rn[n, 1, 1] * e1 + Rn[n, 2, 1] * e2
+                Y2 = Rn[n, 0, 2] * e0 + Rn[n, 1, 2] * e1 + Rn[n, 2, 2] * e2
+                z = R[2, 0] * Y0 + R[2, 1] * Y1 + R[2, 2] * Y2 + t[2]
                 if z <= 0:
                     continue
-                u = int(np.floor((P[0, 0] * X0 + P[0, 1] * X1 + P[0, 2] * X2 + P[0, 3]) / z + 0.5))
-                v = int(np.floor((P[1, 0] * X0 + P[1, 1] * X1 + P[1, 2] * X2 + P[1, 3]) / z + 0.5))
-                if u < 0 or v < 0 or u >= nbr_wh[n, 0] or v >= nbr_wh[n, 1]:
-                    continue
-                dn = nbr_depths[n, v, u]
-                if dn > 0 and abs(dn - z) <= rel_tol * z:
+                a0 = R[0, 0] * Y0 + R[0, 1] * Y1 + R[0, 2] * Y2 + t[0]
+                a1 = R[1, 0] * Y0 + R[1, 1] * Y1 + R[1, 2] * Y2 + t[1]
+                bu = (K[0, 0] * a0 + K[0, 1] * a1) / z + K[0, 2]
+                bv = K[1, 1] * a1 / z + K[1, 2]
+                if (bu - x) ** 2 + (bv - y) ** 2 <= max_reproj**2 and abs(z - d) <= rel_depth * d:
                     n_ok += 1
             out[y, x] = n_ok
 
 
-def consistency_count(
-    depth: np.ndarray, camera: Camera, neighbors: Sequence[tuple[np.ndarray, Camera]], rel_tol: float = 0.01
+def agreement_count(
+    depth: np.ndarray,
+    camera: Camera,
+    neighbors: Sequence[tuple[np.ndarray, Camera]],
+    max_reproj: float | None = 2.0,
+    rel_depth: float = 0.01,
 ) -> np.ndarray:
-    """Per pixel, how many neighbour depth maps agree with this one (int32 (H, W))."""
+    """Per pixel, how many neighbour depth maps agree with this one (int32 (H, W)).
+
+    A neighbour agrees when the pixel's point, projected into it, lands on a pixel whose point comes
+    back within ``max_reproj`` pixels and ``rel_depth`` (relative) of the original depth (the
+    forward-backward test of Schoenberger et al. 2016 and Xu & Tao 2019). ``max_reproj=None``: the
+    forward test alone, the neighbour's depth at that pixel within ``rel_depth`` of the point's depth
+    in the neighbour (:func:`consistency_count`).
+    """
+    out = np.zeros(depth.shape, np.int32)
+    if not neighbors:
+        return out
     H = max(c.height for _, c in neighbors)
     W = max(c.width for _, c in neighbors)
     nd = np.zeros((len(neighbors), H, W), np.float32)
@@ -57,20 +100,32 @@ def consistency_count(
     for i, (d, c) in enumerate(neighbors):
         nd[i, : c.height, : c.width] = d
         wh[i] = (c.width, c.height)
-    Ps = np.stack([c.P for _, c in neighbors])
-    out = np.zeros(depth.shape, np.int32)
-    _consistency_count(
+    cams = [c for _, c in neighbors]
+    _agreement(
         np.ascontiguousarray(depth, np.float32),
         np.linalg.inv(camera.K),
-        camera.R.T.copy(),
-        camera.center,
-        Ps,
+        camera.R,
+        camera.t,
+        camera.K,
+        np.stack([c.K for c in cams]),
+        np.stack([c.R for c in cams]),
+        np.stack([c.t for c in cams]),
+        np.stack([np.linalg.inv(c.K) for c in cams]),
         nd,
         wh,
-        float(rel_tol),
+        -1.0 if max_reproj is None else float(max_reproj),
+        float(rel_depth),
         out,
     )
     return out
+
+
+def consistency_count(
+    depth: np.ndarray, camera: Camera, neighbors: Sequence[tuple[np.ndarray, Camera]], rel_tol: float = 0.01
+) -> np.ndarray:
+    """Per pixel, how many neighbour depth maps agree with this one by the forward depth test (int32 (H, W)):
+    :func:`agreement_count` without the reprojection check."""
+    return agreement_count(depth, camera, neighbors, None, rel_tol)
 
 
 def filter_depths(
