@@ -221,6 +221,7 @@ def fuse(
         min_conf=o.min_conf,
         min_agree=o.min_agree,
         chunks=len(args),
+        chunk_views=sum(len(u) for u in users),  # (chunk, view) pairs integrated: the chunk wave's work
         chunk_blocks=chunk_blocks,
         time_filter_s=t_filter,
         time_integrate_s=t_int,
