@@ -83,7 +83,8 @@ def test_rendered_colour_is_photo_consistent(small_sphere):
 def test_catalogue_lists_scenes_and_each_renders_and_loads(tmp_path):
     specs = list_scenes()
     assert len(specs) >= 5
-    for name in ("sphere", "dimple-box", "wedding-cake", "random-dots", "cake-stereo", "multi-baseline"):
+    names = ("sphere", "dimple-box", "wedding-cake", "random-dots", "cake-stereo", "multi-baseline")
+    for name in (*names, "photo-box", "photo-cake"):
         assert name in specs
     small = {"rig.width": 64, "rig.height": 48, "object.mesh_spacing": 0.02}
     for name, spec in specs.items():
@@ -137,3 +138,55 @@ def test_random_dots_pair_is_exact():
 def test_unknown_scene_is_refused():
     with pytest.raises(mv.InputError, match="unknown scene"):
         build_scene("no-such-scene")
+
+
+def test_specular_highlight_is_added_and_view_dependent():
+    """The Blinn-Phong part only adds light, and where it peaks moves with the viewpoint."""
+    mesh = make_shape({"shape": "sphere", "radius": 0.5}).mesh()
+    tex = {"kind": "noise", "scale": 0.08}
+    matte = Renderer([Surface(mesh, tex, True, True)], supersample=1)
+    glossy = Renderer([Surface(mesh, tex, True, True)], supersample=1, specular=0.4, shininess=30)
+    peaks = []
+    for eye in ([2.5, 0.0, 0.6], [0.0, 2.5, 0.6]):
+        cam = mv.Camera.look_at(eye, [0, 0, 0], width=96, height=72, fov_deg=35)
+        a, mask, _ = matte.render(cam)
+        b, _, _ = glossy.render(cam)
+        extra = (b - a).mean(axis=2)
+        assert extra[mask].min() > -2.0 / 255  # 8-bit rounding only: never darker
+        assert extra.max() > 0.15  # a visible highlight
+        # the highlight's surface point: the back-projected pixel of the strongest extra light
+        v, u = np.unravel_index(np.argmax(extra), extra.shape)
+        o, d = cam.rays(np.array([[u, v]], float))
+        _, depth, _ = matte.render(cam)
+        peaks.append(o[0] + depth[v, u] * d[0])
+    assert np.linalg.norm(peaks[0] - peaks[1]) > 0.2
+
+
+def test_photo_scene_effects_loose_box_and_imperfect_masks():
+    over = {"rig.width": 96, "rig.height": 72, "rig.views": 4, "object.mesh_spacing": 0.02}
+    exact_spec = {**mv.scenes.get_spec("photo-box")}
+    exact_spec.pop("masks")
+    exact_spec["box"] = {"pad": 0.05}
+    ds, _ = build_scene("photo-box", over)
+    ex, _ = build_scene(exact_spec, over)
+    lo, hi = (np.asarray(b, float) for b in mv.scenes.scene_shape(ds).bounds)
+    blo, bhi = ds.bbox
+    # loose: contains the object, more than the tight 5 % pad on some side, still stands on the floor
+    assert (blo <= lo + 1e-9).all() and (bhi >= hi - 1e-9).all()
+    ext = float(np.max(hi - lo))
+    assert max((lo - blo).max(), (bhi - hi).max()) > 0.1 * ext
+    assert abs(blo[2] - lo[2]) < 1e-9
+    assert "loose" in ds.bbox_source and "boundary errors" in ds.mask_source
+    from scipy.ndimage import distance_transform_edt
+
+    for v, e in zip(ds.views, ex.views, strict=True):
+        assert (v.image == e.image).all()  # masks and box come from their own random stream
+        wrong = v.mask != e.mask
+        assert 0 < wrong.mean() < 0.05
+        # errors sit at the boundary: within a few error scales of the exact contour
+        dist = np.minimum(distance_transform_edt(e.mask), distance_transform_edt(~e.mask))
+        assert dist[wrong].max() <= 8
+        assert v.mask.sum() > e.mask.sum()  # the positive bias grows the mask on balance
+    # white balance: the channel ratios of the object vary across views beyond what noise explains
+    ratios = [v.image[v.mask][:, 0].mean() / v.image[v.mask][:, 2].mean() for v in ex.views]
+    assert np.std(ratios) > 0.01

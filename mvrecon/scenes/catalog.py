@@ -103,6 +103,8 @@ def build_scene(name_or_spec: str | dict, overrides: dict | None = None, progres
         ambient=r.get("ambient", 0.35),
         background=r.get("background", 0.0),
         supersample=r.get("supersample", 2),
+        specular=r.get("specular", 0.0),
+        shininess=r.get("shininess", 40.0),
     )
     cams = make_rig(spec.get("rig", {}))
     # Camera effects: a per-view exposure gain (log-normal, sigma ``exposure_jitter``) and
@@ -110,31 +112,66 @@ def build_scene(name_or_spec: str | dict, overrides: dict | None = None, progres
     rng = np.random.default_rng(int(r.get("seed", 0)))
     gains = np.exp(rng.normal(0.0, float(r.get("exposure_jitter", 0.0)), len(cams)))
     noise = float(r.get("noise", 0.0))
+    # The later effects draw from a second stream, so that scenes without them render as before.
+    fx_rng = np.random.default_rng([int(r.get("seed", 0)), 1])
+    wb = np.exp(fx_rng.normal(0.0, float(r.get("white_balance_jitter", 0.0)), (len(cams), 3)))
+    mask_error = spec.get("masks", {})
     views = []
     for i, cam in enumerate(tqdm(cams, desc=f"render {spec.get('name', 'scene')}", disable=not progress, unit="view")):
         img, mask, depth = renderer.render(cam)
-        if gains[i] != 1.0 or noise > 0:
-            img = img * gains[i] + (rng.normal(0.0, noise, img.shape) if noise > 0 else 0.0)
+        if gains[i] != 1.0 or noise > 0 or (wb[i] != 1.0).any():
+            img = img * (gains[i] * wb[i]) + (rng.normal(0.0, noise, img.shape) if noise > 0 else 0.0)
             img = (np.round(np.clip(img, 0, 1) * 255) / 255).astype(np.float32)
+        if mask_error:
+            mask = imperfect_mask(mask, fx_rng, **mask_error)
         views.append(View(f"images/{i:03d}.png", cam, image=img, mask=mask, depth=depth))
     mesh = trimesh.util.concatenate([s.mesh for s in surfaces]) if len(surfaces) > 1 else obj_mesh
     lo, hi = shape.bounds if len(surfaces) == 1 else mesh.bounds
-    pad = np.full(3, 0.05 * float(np.max(hi - lo)))
-    lo_pad = lo - pad
-    if spec.get("rig", {}).get("kind", "turntable") == "turntable":
-        # Turntable objects stand on the box floor: no camera sees below them, so
-        # padding there would only add volume that no method can observe.
-        lo_pad[2] = lo[2]
+    box = spec.get("box", {})
+    lo_pad, hi_pad = _scene_box(lo, hi, box, fx_rng, spec.get("rig", {}).get("kind", "turntable") == "turntable")
     ds = Dataset(
         views,
-        bbox=(lo_pad, hi + pad),
-        bbox_source="file (scene spec)",
+        bbox=(lo_pad, hi_pad),
+        bbox_source="file (scene spec)" + (", loose" if box.get("loose", 0) > 0 else ""),
         format="memory",
-        mask_source="rendered (exact)",
+        mask_source="rendered, with boundary errors" if mask_error else "rendered (exact)",
     )
     ds.meta["scene"] = spec
     ds.meta["exposure_gains"] = gains.tolist()
     return ds, mesh
+
+
+def _scene_box(lo, hi, box: dict, rng: np.random.Generator, turntable: bool):
+    """The box a scene declares: padded by ``pad`` (share of the object's largest extent, 0.05) on
+    every side, plus with ``loose`` a random extra share up to ``loose`` per side, as the hand-measured
+    boxes of real captures are. A turntable box stands on the object's floor, loose or not: no camera
+    sees below the object, so volume there could only be kept by every method (the turntable's top
+    is the one bound a user always knows)."""
+    ext = float(np.max(hi - lo))
+    extra = rng.uniform(0.0, float(box.get("loose", 0.0)), (2, 3)) if box.get("loose", 0) > 0 else np.zeros((2, 3))
+    pad = float(box.get("pad", 0.05))
+    lo_pad = lo - (pad + extra[0]) * ext
+    hi_pad = hi + (pad + extra[1]) * ext
+    if turntable:
+        lo_pad[2] = lo[2]
+    return lo_pad, hi_pad
+
+
+def imperfect_mask(
+    mask: np.ndarray, rng: np.random.Generator, error: float = 1.5, bias: float = 0.5, scale: float = 8.0
+) -> np.ndarray:
+    """A mask with the boundary errors of a real segmentation: the exact mask's boundary moved by a
+    smooth random offset (pixels; Gaussian field of correlation length ``scale``, standard deviation
+    ``error``) plus ``bias`` (positive grows the mask: matting tools tend to include a rim of
+    background)."""
+    from scipy.ndimage import distance_transform_edt, gaussian_filter
+
+    if not mask.any() or mask.all():
+        return mask
+    sd = distance_transform_edt(mask) - distance_transform_edt(~mask)
+    field = gaussian_filter(rng.normal(size=mask.shape), scale)
+    field *= error / max(float(field.std()), 1e-12)
+    return sd + field + bias > 0
 
 
 def write_scene(

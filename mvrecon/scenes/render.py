@@ -3,8 +3,10 @@
 Rays are generated from :class:`~mvrecon.camera.Camera` itself (pixel centres at
 integer coordinates, direction with camera-z 1), so the hit parameter is the depth
 and no other library's pixel convention enters. Shading is Lambertian under a
-directional light fixed in the world, with a procedural solid albedo: a surface
-point has the same colour in every view.
+directional light fixed in the world, with a procedural solid albedo, plus an optional
+Blinn-Phong specular part (white highlights that move with the viewpoint, as on glazed or
+varnished objects: the part of real images that no photo-consistency measure explains).
+Without it a surface point has the same colour in every view.
 """
 
 from __future__ import annotations
@@ -43,9 +45,22 @@ class Renderer:
     supersample : int
         Colour samples per pixel along each axis (box filter); depth and mask come
         from the pixel centre.
+    specular : float
+        Strength of the Blinn-Phong highlight (added white, 0 = matte).
+    shininess : float
+        Blinn-Phong exponent (higher: smaller, sharper highlights).
     """
 
-    def __init__(self, surfaces, light=(0.4, -0.3, 0.85), ambient=0.35, background=0.0, supersample=2):
+    def __init__(
+        self,
+        surfaces,
+        light=(0.4, -0.3, 0.85),
+        ambient=0.35,
+        background=0.0,
+        supersample=2,
+        specular=0.0,
+        shininess=40.0,
+    ):
         self.surfaces = list(surfaces)
         self.scene = o3d.t.geometry.RaycastingScene()
         self._ids = []
@@ -60,6 +75,8 @@ class Renderer:
         self.ambient = float(ambient)
         self.background = np.broadcast_to(np.asarray(background, float), (3,))
         self.supersample = int(supersample)
+        self.specular = float(specular)
+        self.shininess = float(shininess)
 
     def _cast(self, origins: np.ndarray, dirs: np.ndarray):
         rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
@@ -90,6 +107,11 @@ class Renderer:
                 n = fnorm[sel]
             lam = np.clip(n @ self.light, 0, None)
             col[sel] = albedo(p, s.texture) * (self.ambient + (1 - self.ambient) * lam)[:, None]
+            if self.specular > 0:
+                half = self.light - dirs[sel] / np.linalg.norm(dirs[sel], axis=1, keepdims=True)
+                half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-12)
+                spec = np.clip(np.sum(n * half, axis=1), 0, None) ** self.shininess * (lam > 0)
+                col[sel] += self.specular * spec[:, None]
         return np.clip(col, 0, 1), t, gid, hit
 
     def render(self, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
