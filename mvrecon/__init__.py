@@ -32,7 +32,7 @@ _API = {
     "patchmatch": "mvs.patchmatch",
     "TSDFVolume": "fusion.tsdf",
 }
-_SUBPACKAGES = ("stereo", "mvs", "carving", "fusion", "evaluate", "scenes", "io", "methods")
+_SUBPACKAGES = ("stereo", "mvs", "carving", "fusion", "evaluate", "scenes", "io", "methods", "distributed")
 
 
 def __getattr__(name: str):

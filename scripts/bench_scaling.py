@@ -53,7 +53,10 @@ def stages(ds, workers: int, planes: int, work: Path) -> dict:
         fwall = time.perf_counter() - t
     fu = {"wall_s": fwall, "info": info, "waves": flog.record()["wave_seconds"], "faces": len(mesh.faces),
           "piece_bytes": len(mesh.vertices) * (24 + 3) + len(mesh.faces) * 24}  # fmt: skip
-    return {"workers": workers, "wall_s": wall, "tasks": log.record()["tasks_per_worker"], "result": res, "fusion": fu}
+    task_wall = sum(log.task_seconds["plane sweep"]) / len(ds)
+    task_cpu = sum(log.task_cpu["plane sweep"]) / len(ds)
+    return {"workers": workers, "wall_s": wall, "tasks": log.record()["tasks_per_worker"], "result": res,
+            "fusion": fu, "task_wall_s": task_wall, "task_cpu_s": task_cpu, "load": os.getloadavg()[0]}  # fmt: skip
 
 
 def file_bytes(paths) -> float:
@@ -98,10 +101,13 @@ def scaling(args) -> None:
         tmp = Path(tmp)
         runs = [stages(ds, w, args.planes, tmp) for w in args.workers]
         base = runs[0]["wall_s"]
-        print("\nworkers  depth stage (s)  per view (s)  vs 1 worker  tasks per worker")
+        print("\nworkers  depth stage (s)  vs 1 worker  task wall / CPU (s)  load avg  tasks per worker")
         for r in runs:
-            print(f"{r['workers']:7d}  {r['wall_s']:15.1f}  {r['wall_s'] / len(ds):12.2f}  {r['wall_s'] / base:11.2f}  "
-                  f"{sorted(r['tasks'].values())}")  # fmt: skip
+            print(
+                f"{r['workers']:7d}  {r['wall_s']:15.1f}  {r['wall_s'] / base:11.2f}  "
+                f"{r['task_wall_s']:9.2f} / {r['task_cpu_s']:5.2f}  {r['load']:8.1f}  {sorted(r['tasks'].values())}"
+            )
+        print("(task wall above its CPU time: the task waited for a core; load avg: 1-minute, after the stage)")
         res = runs[-1]["result"]
         folder = Path(res.folder)
         b = {

@@ -170,3 +170,51 @@ def test_patchmatch_method_with_client_equals_in_process(client):
     assert sum(there.distributed["tasks"]["geometric pass"].values()) == len(ds)
     carve = run("silhouette", ds, progress=False, evaluate=False, client=client)
     assert carve.distributed["scheduler"] is None  # carving runs in one process, and says so
+
+
+@pytest.mark.slow  # starts a `dask scheduler` and two `dask worker` processes: about 30 s on 2 busy cores
+def test_reconstruct_against_external_dask_scheduler_equals_in_process(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import trimesh
+    from conftest import TINY_CLI, render_scene
+
+    bin_dir = Path(sys.executable).parent
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+    sched_file = tmp_path / "scheduler.json"
+    procs = [
+        subprocess.Popen([bin_dir / "dask", "scheduler", "--no-dashboard", "--port", "0", "--scheduler-file",
+                          str(sched_file)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ]  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        for _ in range(2):
+            procs.append(
+                subprocess.Popen([bin_dir / "dask", "worker", address, "--nthreads", "1", "--no-dashboard"], env=env,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            )  # fmt: skip
+        from distributed import Client
+
+        with Client(address, timeout="30s") as c:
+            c.wait_for_workers(2, timeout=60)  # both in before the run, so both get tasks
+        scene = render_scene(tmp_path / "scene", TINY_CLI, name="sphere")
+        common = ["--method", "tsdf", "--planes", "16", "--voxel-size", "0.02", "--quiet"]
+        for name, extra in (("here", []), ("there", ["--scheduler", address])):
+            argv = [sys.executable, "-m", "mvrecon.cli", "reconstruct", str(scene), "-o", str(tmp_path / name)]
+            r = subprocess.run([*argv, *common, *extra], capture_output=True, text=True, env=env)
+            assert r.returncode == 0, r.stderr
+        here, there = (trimesh.load(tmp_path / d / "mesh.ply", process=False) for d in ("here", "there"))
+        assert_same_mesh(here, there)
+        rec = json.loads((tmp_path / "there" / "run.json").read_text())["distributed"]
+        assert rec["scheduler"] == address and len(rec["workers"]) == 2
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(30)

@@ -39,10 +39,14 @@ class TaskLog:
     workers: list[str] = field(default_factory=list)
     waves: dict[str, Counter] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
+    task_seconds: dict[str, list[float]] = field(default_factory=dict)
+    task_cpu: dict[str, list[float]] = field(default_factory=dict)
 
     def add(self, wave: str, results: Sequence[dict], seconds: float) -> None:
         self.waves[wave] = Counter(r["worker"] for r in results)
         self.seconds[wave] = seconds
+        self.task_seconds[wave] = [r["seconds"] for r in results]
+        self.task_cpu[wave] = [r["cpu_s"] for r in results if r.get("cpu_s") is not None]
 
     def record(self) -> dict:
         """``{"scheduler", "workers", "tasks_per_worker", "tasks", "wave_seconds"}``: JSON-ready."""

@@ -33,18 +33,21 @@ def worker_name() -> str:
         return "local"
 
 
-def summary(view: int, t0: float, **extra) -> dict:
-    """What a task returns: its view or chunk, the worker, its process and the seconds it took."""
-    return {"task": view, "worker": worker_name(), "pid": os.getpid(), "seconds": time.perf_counter() - t0, **extra}
+def summary(view: int, t0: float, c0: float | None = None, **extra) -> dict:
+    """What a task returns: its view or chunk, the worker, its process, the seconds it took and (from
+    ``c0``, :func:`time.process_time` at its start) its CPU seconds: wall above CPU means waiting for a core."""
+    cpu = None if c0 is None else time.process_time() - c0
+    return {"task": view, "worker": worker_name(), "pid": os.getpid(), "seconds": time.perf_counter() - t0,
+            "cpu_s": cpu, **extra}  # fmt: skip
 
 
 def sweep_task(ds: Dataset, i: int, options: SweepOptions, folder: str) -> dict:
     """Plane sweep of view ``i``: writes ``<stem>.pfm`` / ``<stem>.conf.pfm`` into ``folder``."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     d, c, nb = sweep_view(ds, i, options)
     write_view_maps(folder, ds.views[i], d, c)
     ds.views[i].release()
-    return summary(i, t0, neighbors=nb, valid=int((d > 0).sum()))
+    return summary(i, t0, c0, neighbors=nb, valid=int((d > 0).sum()))
 
 
 def _pm_views(ds: Dataset, i: int, srcs: list[int], o, hull):
