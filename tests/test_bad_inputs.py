@@ -270,13 +270,12 @@ def test_mask_size_mismatch_and_pgm_bomb(tmp_path, monkeypatch):
         read_image(tmp_path / "big.pgm")
 
 
-#: ``--scheduler`` values refused at parse time: (command, value, part of the message).
+#: ``--scheduler`` values refused at parse time: (command, value, part of the message). More forms
+#: (``local:two``, a port over 65535) are checked without a process in test_distributed.
 SCHEDULER_CASES = [
     ("depth", "local:0", "N in local:N must be a whole number"),
-    ("depth", "local:two", "N in local:N must be a whole number"),
     ("fuse", "dask", "expected local:N"),
     ("reconstruct", "tcp://host-without-port", "expected local:N"),
-    ("reconstruct", "tcp://127.0.0.1:70000", "port must be 1-65535"),
     ("reconstruct", "local:100000", "from 1 to 256"),
 ]
 

@@ -120,6 +120,19 @@ def test_worker_killed_mid_depth_stage_still_completes_with_the_same_mesh(client
     assert_same_mesh(fuse_depths(ds, ref, fo, progress=False)[0], D.fuse(ds, res, fo, client, progress=False)[0])
 
 
+@pytest.mark.parametrize(
+    "text,message",
+    [("local:two", "whole number"), ("tcp://127.0.0.1:70000", "port must be 1-65535"), ("udp://h:1", "expected")],
+)
+def test_scheduler_strings_refused_in_one_line(text, message):
+    from mvrecon.errors import InputError
+
+    with pytest.raises(InputError, match=message) as e:
+        D.parse_scheduler(text)
+    assert "\n" not in str(e.value)
+    assert str(D.parse_scheduler(" local:3 ")) == "local:3" and D.parse_scheduler("tcp://[::1]:8786").kind == "tcp"
+
+
 def test_unreachable_scheduler_is_one_line_error():
     from mvrecon.errors import InputError
 
