@@ -56,6 +56,16 @@ def test_bp_coarse_to_fine_lowers_the_energy_of_few_rounds():
     assert e[4] < e[1] < wta, (e, wta)
 
 
+def test_bp_integer_messages_match_the_float_ones():
+    rng = np.random.default_rng(11)
+    C = rng.integers(0, 255, (20, 26, 9)).astype(np.uint8)
+    guide = np.zeros((20, 26), np.float32)  # uniform truncation: no rounding of K_pq in either path
+    exact = bp_optimise(C, guide, 12, 60)  # integer costs and penalties: uint16 messages
+    ref = bp_optimise(C.astype(np.float32), guide, 12.0, 60.0)  # float32 messages
+    for a, b in zip(exact, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("s, K", [(0.5, 1.0), (1.0, 1.0)])  # truncated linear; Potts (s = K)
 def test_graphcut_expansions_never_raise_the_energy_and_reach_the_bound(s, K):
     rng = np.random.default_rng(4)

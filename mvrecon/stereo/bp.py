@@ -53,9 +53,10 @@ def _bp_iterations(C, M, Kh, Kv, s, iterations):
                 a0 = a1 = a2 = a3 = np.float32(np.inf)
                 c, up, dn, lf, rt = C[y, x], M[0, y, x], M[1, y, x], M[2, y, x], M[3, y, x]
                 for d in range(D):
-                    tot = np.float32(c[d]) + up[d] + dn[d] + lf[d] + rt[d]
+                    u, v, w, z = np.float32(up[d]), np.float32(dn[d]), np.float32(lf[d]), np.float32(rt[d])
+                    tot = np.float32(c[d]) + u + v + w + z
                     # leave out what the receiver sent: below sent dn, above up, right rt, left lf
-                    h0, h1, h2, h3 = tot - dn[d], tot - up[d], tot - rt[d], tot - lf[d]
+                    h0, h1, h2, h3 = tot - v, tot - u, tot - z, tot - w
                     m0, m1, m2, m3 = min(m0, h0), min(m1, h1), min(m2, h2), min(m3, h3)
                     a0, a1, a2, a3 = min(h0, a0 + s), min(h1, a1 + s), min(h2, a2 + s), min(h3, a3 + s)
                     o[0, d], o[1, d], o[2, d], o[3, d] = a0, a1, a2, a3
@@ -70,7 +71,8 @@ def _bp_iterations(C, M, Kh, Kv, s, iterations):
                     a2, a3 = min(o[2, d], a2 + s), min(o[3, d], a3 + s)
                     o[0, d], o[1, d] = min(a0, c0) - m0, min(a1, c1) - m1
                     o[2, d], o[3, d] = min(a2, c2) - m2, min(a3, c3) - m3
-                # the receiver stores it: from above (k = 0), from below (1), from the left (2), the right (3)
+                # the receiver stores it: from above (k = 0), from below (1), from the left (2), the right (3);
+                # uint16 messages hold the integer values exactly (see bp_optimise)
                 if y + 1 < H:
                     M[0, y + 1, x, :] = o[0]
                 if y > 0:
@@ -79,6 +81,18 @@ def _bp_iterations(C, M, Kh, Kv, s, iterations):
                     M[2, y, x + 1, :] = o[2]
                 if x > 0:
                     M[3, y, x - 1, :] = o[3]
+
+
+@njit(cache=True, parallel=True)
+def _as_float32(C):
+    """A (H, W, D) volume of any number type as float32, in parallel (numpy's astype runs on one core)."""
+    H, W, D = C.shape
+    out = np.empty((H, W, D), np.float32)
+    for y in prange(H):
+        for x in range(W):
+            for d in range(D):
+                out[y, x, d] = C[y, x, d]
+    return out
 
 
 @njit(cache=True, parallel=True)
@@ -100,7 +114,7 @@ def _downsample_costs(C):
 def _upsample_messages(Mc, H, W):
     """Messages of a finer level (4, H, W, D) initialised from the parents' (FH 2006, sec. 4)."""
     D = Mc.shape[3]
-    M = np.empty((4, H, W, D), np.float32)
+    M = np.empty((4, H, W, D), Mc.dtype)
     for y in prange(H):
         for x in range(W):
             for k in range(4):
@@ -119,7 +133,8 @@ def _beliefs_argmin(C, M):
         b = np.empty(D, np.float32)
         for x in range(W):
             for d in range(D):
-                b[d] = C[y, x, d] + M[0, y, x, d] + M[1, y, x, d] + M[2, y, x, d] + M[3, y, x, d]
+                b[d] = np.float32(C[y, x, d]) + np.float32(M[0, y, x, d]) + np.float32(M[1, y, x, d])
+                b[d] += np.float32(M[2, y, x, d]) + np.float32(M[3, y, x, d])
             k = 0
             for d in range(1, D):
                 if b[d] < b[k]:
@@ -201,12 +216,18 @@ def bp_optimise(
     ----------
     P. F. Felzenszwalb and D. P. Huttenlocher, "Efficient Belief Propagation for Early Vision", IJCV 70(1), 2006.
     """
-    C = np.ascontiguousarray(C, np.float32)
+    C = np.asarray(C)
     if C.ndim != 3:
         raise InputError(f"belief propagation needs a (H, W, D) cost volume (got shape {C.shape})")
     if s < 0 or K < s:
         raise InputError(f"BP needs 0 <= slope <= truncation (got {s}, {K})")
-    H, W, _ = C.shape
+    # integer costs and penalties: every message is an integer in [0, max K], held exactly in uint16
+    # (half the memory traffic of float32; the kernels compute in float32, exact below 2^24)
+    exact = C.dtype.kind in "ui" and float(s).is_integer() and float(K).is_integer() and K < 2**16
+    mtype = np.uint16 if exact else np.float32
+    if not exact and (C.dtype != np.float32 or not C.flags.c_contiguous):
+        C = _as_float32(np.ascontiguousarray(C))
+    C = np.ascontiguousarray(C)
     pyramid, guides = [C], [np.asarray(guide, np.float32)]
     while len(pyramid) < levels and min(pyramid[-1].shape[:2]) > 1:
         pyramid.append(_downsample_costs(pyramid[-1]))
@@ -216,8 +237,10 @@ def bp_optimise(
         fine_iterations = max(1, iterations // 4) if len(pyramid) > 1 else iterations
     for lv, Cl, gl in zip(range(len(pyramid) - 1, -1, -1), pyramid[::-1], guides[::-1], strict=True):
         h, w, D = Cl.shape
-        M = np.zeros((4, h, w, D), np.float32) if M is None else _upsample_messages(M, h, w)
+        M = np.zeros((4, h, w, D), mtype) if M is None else _upsample_messages(M, h, w)
         Kh, Kv = edge_truncations(gl, s, K, edge)
+        if exact:
+            Kh, Kv = np.round(Kh), np.round(Kv)
         _bp_iterations(Cl, M, Kh, Kv, np.float32(s), int(iterations if lv else fine_iterations))
     return _beliefs_argmin(C, M)
 

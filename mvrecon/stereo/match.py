@@ -256,8 +256,9 @@ def _global(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: f
         lab, score, off = cooperative_optimise(C, _COOP_SIGMA * scale, iterations=it)
     else:
         ds, dk = _SMOOTHNESS[o.method]
-        s = ds * scale if o.P1 is None else float(o.P1) * step
-        K = max(dk * scale if o.P2 is None else float(o.P2) * step, s)
+        # whole cost steps, as SGM's penalties: BP then keeps its messages exactly in 16 bits
+        s = round(ds * scale if o.P1 is None else float(o.P1) * step)
+        K = max(round(dk * scale if o.P2 is None else float(o.P2) * step), s)
         if o.method == "bp":
             lab, score, off = bp_optimise(C, L, s, K, iterations=it)
         else:
@@ -281,6 +282,9 @@ def _optimise(L: np.ndarray, R: np.ndarray, o: MatchOptions, alloc) -> tuple[np.
     if o.method == "bm" and o.aggregation == "box":
         # window sums fused with the winner-take-all, row by row: no aggregated volume
         return block_match(C8, r, o.uniqueness, min_curv=o.curvature * scale, alloc=alloc)
+    if o.method in GLOBAL_METHODS and r == 0:
+        # no window (bp's and graphcut's default): the optimisers read the uint8 costs, no uint16 copy
+        return _global(C8, L, o, step, scale)
     C = _aggregate(C8, L, o, alloc)
     if o.method == "bm":
         return wta_sum(C[None], o.uniqueness, min_curv=o.curvature * scale)
