@@ -42,6 +42,16 @@ def test_depth_stage_memory_does_not_grow_with_views(tmp_path):
     held = 18 * 2 * 96 * 72 * 4
     assert p_large - p_small < 0.1 * held, (p_small, p_large)
     assert len(list((tmp_path / "large").glob("*.conf.pfm"))) == 24
+    # the measurement sees the sweep's maps: keeping them in a list (the old way) shows the growth
+    from mvrecon.mvs.depthmaps import sweep_view
+
+    tracemalloc.start()
+    try:
+        kept = [sweep_view(large, i, OPTS)[:2] for i in range(len(large))]
+        p_list = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(kept) == 24 and p_list - p_small > 0.8 * held, (p_small, p_list)
 
 
 def test_streamed_maps_match_the_sweep_and_round_trip(tmp_path):
