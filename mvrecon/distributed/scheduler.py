@@ -21,8 +21,12 @@ import logging
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from ..errors import InputError
+
+if TYPE_CHECKING:  # distributed is imported only when a cluster is used
+    from distributed import Client
 
 #: What ``--scheduler`` accepts (for help texts and errors).
 SCHEDULER_FORMS = "local:N (N worker processes here) or tcp://HOST:PORT (a running `dask scheduler`)"
@@ -61,7 +65,7 @@ def parse_scheduler(text: str) -> Scheduler:
     raise InputError(f"--scheduler {text!r}: expected {SCHEDULER_FORMS}")
 
 
-def check_workers(client) -> dict[str, int]:
+def check_workers(client: Client) -> dict[str, int]:
     """The workers' addresses and threads; refuses none, or a worker with more than one thread."""
     workers = {a: int(w.get("nthreads", 1)) for a, w in client.scheduler_info()["workers"].items()}
     if not workers:
@@ -76,7 +80,7 @@ def check_workers(client) -> dict[str, int]:
 
 
 @contextlib.contextmanager
-def connect(scheduler, *, timeout: float = 20.0) -> Iterator:
+def connect(scheduler: str | Scheduler | Client, *, timeout: float = 20.0) -> Iterator[Client]:
     """A :class:`distributed.Client` for ``scheduler`` (a string, a :class:`Scheduler` or a Client).
 
     A given Client is used as it is (and not closed); a local cluster is started and shut down here.

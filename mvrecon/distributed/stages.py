@@ -18,6 +18,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -29,6 +30,9 @@ from ..fusion.depth_fusion import FuseOptions, fusion_grid
 from ..mvs.depthmaps import DepthMaps, DepthResult, streamed, sweep_options, sweep_record
 from ..mvs.neighbors import select_neighbors
 from . import tasks
+
+if TYPE_CHECKING:  # distributed is imported only when a cluster is used
+    from distributed import Client
 
 
 @dataclass
@@ -62,13 +66,15 @@ class TaskLog:
         }
 
 
-def new_log(client, scheduler: str | None = None) -> TaskLog:
+def new_log(client: Client, scheduler: str | None = None) -> TaskLog:
     """A :class:`TaskLog` naming the cluster and its workers now."""
     workers = sorted(client.scheduler_info()["workers"])
     return TaskLog(scheduler or str(client.scheduler.address), workers)
 
 
-def run_wave(client, fn: Callable, args: Sequence[tuple], data, *, desc: str, progress: bool, log: TaskLog | None):
+def run_wave(
+    client: Client, fn: Callable, args: Sequence[tuple], data, *, desc: str, progress: bool, log: TaskLog | None
+):
     """``fn(data, *a)`` for every ``a`` in ``args`` on the cluster; the results in ``args`` order.
 
     A worker lost mid-wave has its tasks run again elsewhere (Dask); their outputs are written
@@ -90,7 +96,7 @@ def run_wave(client, fn: Callable, args: Sequence[tuple], data, *, desc: str, pr
     return out
 
 
-def scatter_dataset(client, ds: Dataset):
+def scatter_dataset(client: Client, ds: Dataset):
     """The dataset on every worker, once: its views' loaded arrays are released first, so a dataset
     read from disk travels as cameras and file paths (the workers read the images themselves)."""
     for v in ds.views:
@@ -106,7 +112,9 @@ def work_folder(work: str | Path | None, prefix: str) -> tempfile.TemporaryDirec
     return tempfile.TemporaryDirectory(prefix=prefix, dir=work)
 
 
-def sweep_depths(ds: Dataset, client, options, folder: str | Path, *, progress: bool = True, log=None) -> DepthResult:
+def sweep_depths(
+    ds: Dataset, client: Client, options, folder: str | Path, *, progress: bool = True, log=None
+) -> DepthResult:
     """Plane-sweep depth of every view, one task per view, written to ``folder`` (streamed result)."""
     o = sweep_options(options)
     folder = Path(folder)
@@ -134,7 +142,7 @@ class NormalMaps(Sequence):
 
 
 def patchmatch_depths(
-    ds: Dataset, client, options=None, folder: str | Path | None = None, *, work=None, progress=True, log=None
+    ds: Dataset, client: Client, options=None, folder: str | Path | None = None, *, work=None, progress=True, log=None
 ):
     """PatchMatch of every view in two waves (photometric, then geometric reading the sources' maps).
 
@@ -178,7 +186,7 @@ def fuse(
     ds: Dataset,
     depths: DepthResult | None,
     options: FuseOptions | None,
-    client,
+    client: Client,
     *,
     chunk_blocks: int = CHUNK_BLOCKS,
     work=None,
