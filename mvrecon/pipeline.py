@@ -131,8 +131,10 @@ def reconstruct(
     if method is None:
         method, reason = choose_method(ds)
     spec = get(method)
-    if client is None:
+    if client is None or not spec.scales_out:  # no cluster is started for a method that would not use it
         res = run(spec.name, ds, options, progress=progress)
+        if client is not None:
+            res.distributed = {"scheduler": None, "note": f"{spec.name} runs in one process"}
     else:
         from .distributed import connect
 
