@@ -140,6 +140,7 @@ def test_unreachable_scheduler_is_one_line_error():
         pass
 
 
+@pytest.mark.slow  # starts its own cluster in a subprocess: 20-25 s on 2 busy cores
 def test_reconstruct_cli_on_local_cluster_equals_in_process(tmp_path):
     """``reconstruct --scheduler local:2`` (its own cluster) writes the in-process mesh and records the tasks."""
     import json
