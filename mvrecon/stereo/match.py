@@ -70,11 +70,12 @@ DEFAULT_ITERATIONS = {"bp": 8, "graphcut": 2, "cooperative": 8}
 #: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
 COST_SCALE = {"ad-census": 1.0, "census": 24.0, "sad": 0.1, "bt": 0.1, "ssd": 0.02, "rank": 6.0, "zncc": 0.5}
 #: Bytes per pixel and disparity beside the uint8 costs: uint16 window sums; DP float32 costs; SGM uint16
-#: window sums and its two uint16 path passes (measured: scripts/check_memory.py). BP: float32 costs and
-#: four float32 message volumes, a third more for the pyramid; graph cuts: float64 costs and one
-#: float64 slice per expansion; cooperative: float32 costs, initial and current match values, support
-#: sums and their scratch.
-_BYTES_PER_VOXEL = {"bm": 2, "dp": 4, "sgm": 6, "bp": 30, "graphcut": 12, "cooperative": 26}
+#: window sums and its two uint16 path passes (measured: scripts/check_memory.py). BP: uint16 window
+#: sums, four uint16 message volumes (integer costs and penalties: exact) and a third more for the
+#: pyramid, whose costs are float32 (teddy 450x375x64: estimate 162 MB, peak RSS increase 136 MB);
+#: graph cuts: float32 costs and float64 slices per expansion; cooperative: float32 costs, initial and
+#: current match values, support sums and their scratch.
+_BYTES_PER_VOXEL = {"bm": 2, "dp": 4, "sgm": 6, "bp": 14, "graphcut": 12, "cooperative": 26}
 #: bytes per pixel beside the volume: the max-flow graph of an expansion (nodes, 4 arcs, terminal arcs)
 _BYTES_PER_PIXEL = {"graphcut": 400}
 
