@@ -52,8 +52,9 @@ def assert_same_mesh(a, b, rel_tol=1e-6):
 def test_chunked_equals_single_volume(ring, chunk_blocks):
     ds, res = ring
     o = FuseOptions(voxel_size=0.015)
-    single, _ = fuse_depths(ds, res, o, progress=False)
+    single, sinfo = fuse_depths(ds, res, o, progress=False)
     merged, info = fuse_chunked(ds, res, o, chunk_blocks=chunk_blocks, progress=False)
+    assert info["blocks"] == sinfo["blocks"]  # the chunks allocate the single volume's blocks, once each
     # several chunks hold surface, so faces meet at chunk borders
     assert info["chunks_with_surface"] >= 8 and len(single.faces) > 1000
     assert_same_mesh(single, merged)

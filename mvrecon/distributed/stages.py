@@ -224,7 +224,7 @@ def fuse(
     t = time.perf_counter()
     pieces = [p for p, _ in got]
     mesh = merge_pieces(grid, pieces, o.min_component)
-    blocks = sum(p.blocks for p in pieces if p is not None)
+    blocks = sum(p.owned_blocks for p in pieces if p is not None)  # as many as the single volume allocates
     info = dict(
         voxel_size=vs,
         truncation=probe.truncation,

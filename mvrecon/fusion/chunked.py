@@ -76,6 +76,7 @@ class ChunkPiece:
     colors: np.ndarray | None
     blocks: int
     views: int
+    owned_blocks: int = 0
 
 
 def chunk_ranges(nb: Sequence[int], chunk_blocks: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -118,7 +119,8 @@ def fuse_chunk(
     """Integrate ``views`` (in order) into one chunk and mesh the cubes it owns.
 
     ``frame(i)`` gives view ``i``'s depth and weight maps as the single volume integrates them;
-    images are loaded only for views that touch the chunk. None when the chunk holds no surface.
+    images are loaded only for views that touch the chunk. None when no block of the chunk is touched;
+    a piece without faces when its blocks hold no surface.
     """
     nb = grid.volume(max_blocks=1).nb
     lo, hi = extended(rng, nb)
@@ -137,8 +139,8 @@ def fuse_chunk(
     if vol.n_blocks == 0:
         return None
     got = vol.surface(lo, hi, min_weight)
-    if got is None:
-        return None
+    if got is None:  # blocks but no surface: an empty piece still counts its blocks
+        got = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), None)
     verts, faces, rgb = got
     own = (rng[1] - rng[0]) * BLOCK
     if len(faces):
@@ -148,7 +150,9 @@ def fuse_chunk(
     remap = np.full(len(verts), -1, np.int64)
     remap[keep] = np.arange(len(keep))
     g = verts[keep].astype(np.float64) + lo * BLOCK
-    return ChunkPiece(lo, g, remap[faces], None if rgb is None else rgb[keep], vol.n_blocks, used)
+    # allocated blocks this chunk owns (its overlap block belongs to the next chunk): they sum to the single volume's
+    owned = int(np.all(vol.order[: vol.n_blocks] < rng[1], axis=1).sum())
+    return ChunkPiece(lo, g, remap[faces], None if rgb is None else rgb[keep], vol.n_blocks, used, owned)
 
 
 def merge_pieces(grid: FusionGrid, pieces: Sequence[ChunkPiece | None], min_component: float = 0.0) -> trimesh.Trimesh:
@@ -246,9 +250,9 @@ def fuse_chunked(
     info = dict(
         voxel_size=vs,
         chunks=len(ranges),
-        chunks_with_surface=sum(p is not None for p in pieces),
+        chunks_with_surface=sum(p is not None and len(p.faces) > 0 for p in pieces),
         chunk_blocks=chunk_blocks,
-        blocks=sum(p.blocks for p in pieces if p is not None),
+        blocks=sum(p.owned_blocks for p in pieces if p is not None),
         time_filter_s=t_filter,
         time_integrate_s=t_int,
         time_extract_s=time.perf_counter() - t,
