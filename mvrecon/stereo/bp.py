@@ -111,10 +111,9 @@ def _downsample_costs(C):
 
 
 @njit(cache=True, parallel=True)
-def _upsample_messages(Mc, H, W):
-    """Messages of a finer level (4, H, W, D) initialised from the parents' (FH 2006, sec. 4)."""
-    D = Mc.shape[3]
-    M = np.empty((4, H, W, D), Mc.dtype)
+def _upsample_messages(Mc, M):
+    """Messages ``M`` (4, H, W, D) of a finer level initialised from the parents' ``Mc`` (FH 2006, sec. 4)."""
+    H, W = M.shape[1], M.shape[2]
     for y in prange(H):
         for x in range(W):
             for k in range(4):
@@ -180,6 +179,7 @@ def bp_optimise(
     levels: int = 5,
     edge: float = 0.05,
     fine_iterations: int | None = None,
+    alloc=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Coarse-to-fine min-sum belief propagation on a cost volume (Felzenszwalb & Huttenlocher 2006).
 
@@ -195,13 +195,16 @@ def bp_optimise(
         Checkerboard iterations per pyramid level.
     fine_iterations : int, optional
         Iterations at full resolution when there are coarser levels (default a quarter of
-        ``iterations``, at least 1): the coarse levels, which cost a third of it together, have
-        already spread the information, and the full-resolution level costs three quarters of the
-        time per iteration (on teddy 2 rounds there give the error of 8).
+        ``iterations``, at least 1; the half-resolution level runs half of ``iterations``): the
+        coarse levels have already spread the information, and a round at full resolution costs
+        four times one at half size (on teddy, 8 / 4 / 2 rounds give the error of 8 everywhere).
     levels : int
         Pyramid levels (1: plain loopy BP on the full grid); capped where a level would be one pixel.
     edge : float
         Grey step that halves the truncation.
+    alloc : callable, optional
+        ``alloc(name, shape, dtype)`` for the message volumes (a matcher's reused buffers save the
+        page faults of fresh ones; default: new arrays).
 
     Returns
     -------
@@ -233,15 +236,23 @@ def bp_optimise(
         pyramid.append(_downsample_costs(pyramid[-1]))
         guides.append(_guide_down(guides[-1]))
     M = None
+    alloc = alloc or (lambda name, shape, dtype: np.empty(shape, dtype))
     if fine_iterations is None:
         fine_iterations = max(1, iterations // 4) if len(pyramid) > 1 else iterations
     for lv, Cl, gl in zip(range(len(pyramid) - 1, -1, -1), pyramid[::-1], guides[::-1], strict=True):
         h, w, D = Cl.shape
-        M = np.zeros((4, h, w, D), mtype) if M is None else _upsample_messages(M, h, w)
+        Mf = alloc(f"bp messages {lv}", (4, h, w, D), mtype)
+        if M is None:
+            Mf[...] = 0
+        else:
+            _upsample_messages(M, Mf)
+        M = Mf
         Kh, Kv = edge_truncations(gl, s, K, edge)
         if exact:
             Kh, Kv = np.round(Kh), np.round(Kv)
-        _bp_iterations(Cl, M, Kh, Kv, np.float32(s), int(iterations if lv else fine_iterations))
+        # halved towards full resolution, where a round costs the most: 8, ..., 8, 4 at half size, 2
+        n = fine_iterations if lv == 0 else (max(1, iterations // 2) if lv == 1 else iterations)
+        _bp_iterations(Cl, M, Kh, Kv, np.float32(s), int(n))
     return _beliefs_argmin(C, M)
 
 

@@ -250,7 +250,7 @@ _SMOOTHNESS = {"bp": (0.3, 3.0), "graphcut": (0.3, 1.2)}
 _COOP_SIGMA = 0.2
 
 
-def _global(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: float):
+def _global(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: float, alloc):
     """BP, graph cuts or cooperative stereo on the window sums: left disparities and the right view's claims."""
     it = DEFAULT_ITERATIONS[o.method] if o.iterations is None else int(o.iterations)
     if o.method == "cooperative":
@@ -261,7 +261,7 @@ def _global(C: np.ndarray, L: np.ndarray, o: MatchOptions, step: float, scale: f
         s = round(ds * scale if o.P1 is None else float(o.P1) * step)
         K = max(round(dk * scale if o.P2 is None else float(o.P2) * step), s)
         if o.method == "bp":
-            lab, score, off = bp_optimise(C, L, s, K, iterations=it)
+            lab, score, off = bp_optimise(C, L, s, K, iterations=it, alloc=alloc)
         else:
             Kh, Kv = edge_truncations(L, s, K)
             lab = graphcut_optimise(C.astype(np.float32), Kh, Kv, s, cycles=it)
@@ -285,14 +285,14 @@ def _optimise(L: np.ndarray, R: np.ndarray, o: MatchOptions, alloc) -> tuple[np.
         return block_match(C8, r, o.uniqueness, min_curv=o.curvature * scale, alloc=alloc)
     if o.method in GLOBAL_METHODS and r == 0:
         # no window (bp's and graphcut's default): the optimisers read the uint8 costs, no uint16 copy
-        return _global(C8, L, o, step, scale)
+        return _global(C8, L, o, step, scale, alloc)
     C = _aggregate(C8, L, o, alloc)
     if o.method == "bm":
         return wta_sum(C[None], o.uniqueness, min_curv=o.curvature * scale)
     if o.method == "sgm":
         return _sgm(C, L, o, step, scale, alloc)
     if o.method in GLOBAL_METHODS:
-        return _global(C, L, o, step, scale)
+        return _global(C, L, o, step, scale, alloc)
     d_int = scanline_dp(C, np.float32(o.occlusion * scale))
     # sub-pixel: the shared parabola through the window costs around the DP disparity
     return subpixel_disparity(C, d_int), wta_sum(C[None], 1.0)[1]
