@@ -51,7 +51,11 @@ def test_bp_coarse_to_fine_lowers_the_energy_of_few_rounds():
     guide = np.zeros((24, 32), np.float32)
     s, K = 0.5, 1.5
     Kh, Kv = edge_truncations(guide, s, K)
-    e = {lv: bp_energy(C, bp_optimise(C, guide, s, K, iterations=3, levels=lv)[0], Kh, Kv, s) for lv in (1, 4)}
+    # the same three rounds at full resolution, with and without the coarser levels before them
+    e = {
+        lv: bp_energy(C, bp_optimise(C, guide, s, K, iterations=6, levels=lv, fine_iterations=3)[0], Kh, Kv, s)
+        for lv in (1, 4)
+    }
     wta = bp_energy(C, C.argmin(axis=2), Kh, Kv, s)
     assert e[4] < e[1] < wta, (e, wta)
 
