@@ -1,12 +1,17 @@
 """Structure from motion on the images alone of a Middlebury ring, against the published calibration.
 
     .venv/bin/python scripts/bench_sfm.py [--dataset ../shared/datasets/middlebury-mvs/dinoSparseRing]
-        [--matcher exhaustive] [--masks] [--threads 2] [--camera-model SIMPLE_PINHOLE] [--json out.json]
+        [--matcher exhaustive] [--masks] [--guided] [--threads 2] [--camera-model SIMPLE_PINHOLE] [--json out.json]
 
 Prints the images registered, the mean reprojection error, and after the best similarity (Umeyama) of
 the recovered camera centres to the published ones: the centre errors as a share of the ring's
 diameter and the rotation errors in degrees. Targets (issue 15): >= 90 % registered, centres within
 1 % of the diameter, rotations within 1 degree. Data: Seitz et al., CVPR 2006.
+
+The SfM fixes the principal point at the image centre (it is not observable from images alone: refined
+freely it drifts by 100+ px), while the published calibration has it at (316.7, 200.6) on these
+640x480 images, 39 px above the centre at f = 3310: every recovered rotation then carries a tilt of
+about atan(39.5 / 3325.5) = 0.68 degrees, a floor under the rotation errors measured here.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ def main() -> int:
     p.add_argument("--matcher", default="exhaustive", choices=("exhaustive", "sequential"))
     p.add_argument("--masks", action="store_true", help="keep features inside the dataset's silhouettes")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--no-guided", action="store_true", help="without guided matching (faster)")
+    p.add_argument("--guided", action="store_true", help="guided matching (off: it mis-joins the sparse ring)")
     p.add_argument("--camera-model", default="SIMPLE_PINHOLE", help="COLMAP camera model (the rings are undistorted)")
     p.add_argument("--json", type=Path)
     a = p.parse_args()
@@ -51,7 +56,7 @@ def main() -> int:
             matcher=a.matcher,
             threads=a.threads,
             camera_model=a.camera_model,
-            guided_matching=not a.no_guided,
+            guided_matching=a.guided,
             progress=False,
         )
         secs = time.perf_counter() - t
@@ -63,7 +68,7 @@ def main() -> int:
         "matcher": a.matcher,
         "masks": a.masks,
         "camera_model": a.camera_model,
-        "guided_matching": not a.no_guided,
+        "guided_matching": a.guided,
         "registered": rep.registered,
         "images": rep.images,
         "registered_fraction": rep.registered / rep.images,

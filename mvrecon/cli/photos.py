@@ -14,7 +14,7 @@ EPILOG_SFM = """examples:
   mvrecon sfm photos/ -o photos_ws                    # COLMAP workspace: images/, sparse/0/, database.db
   mvrecon sfm photos/ -o photos_ws --masks photos_masks/ --matcher sequential --scale 0.01
   mvrecon sfm photos/ -o photos_ws --baseline IMG_0001.JPG IMG_0002.JPG 0.25
-  mvrecon sfm ../shared/datasets/middlebury-mvs/dinoSparseRing -o dino_ws --camera-model SIMPLE_PINHOLE --guided
+  mvrecon sfm ../shared/datasets/middlebury-mvs/dinoSparseRing -o dino_ws --camera-model SIMPLE_PINHOLE
   mvrecon info photos_ws                              # then any command reads the workspace
 """
 
@@ -108,7 +108,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             choices=("SIMPLE_RADIAL", "SIMPLE_PINHOLE", "PINHOLE", "RADIAL", "OPENCV"),
             help="COLMAP camera model (SIMPLE_RADIAL; SIMPLE_PINHOLE for undistorted narrow lenses)",
         )
-        s.add_argument("--guided", action="store_true", help="guided matching: more matches, slower")
+        s.add_argument(
+            "--guided", action="store_true", help="guided matching: more matches, slower; can mis-join weak links"
+        )
         scale = s.add_mutually_exclusive_group()
         scale.add_argument("--scale", type=positive_float, help="multiply the model by S (it is up to a similarity)")
         scale.add_argument(

@@ -43,6 +43,14 @@ SEED = 0
 PEAK_THRESHOLD = 0.001
 #: Lowe's ratio test (COLMAP's default 0.8), relaxed a little: geometric verification re-checks every match.
 MAX_RATIO = 0.85
+#: The fewest 2D-3D inliers that register an image (COLMAP's default 30) and their least share of its
+#: correspondences (default 0.25): a sparse ring of an untextured object links its views by 20 to 40
+#: verified matches, of which only some see a triangulated point; on dinoSparseRing this registers
+#: 10 of 16 views without guided matching (8 with COLMAP's defaults), the 48-view ring is unchanged.
+ABS_POSE_MIN_INLIERS = 15
+ABS_POSE_MIN_INLIER_RATIO = 0.1
+#: Verified matches that make a pair usable by the mapper (COLMAP's default 15).
+MIN_NUM_MATCHES = 10
 #: Camera models without distortion parameters: bundle adjustment refines only the focal length.
 NO_DISTORTION = ("SIMPLE_PINHOLE", "PINHOLE")
 
@@ -177,6 +185,9 @@ def _options(
     mapping.random_seed = SEED
     mapping.mapper.random_seed = SEED
     mapping.mapper.num_threads = 1
+    mapping.mapper.abs_pose_min_num_inliers = ABS_POSE_MIN_INLIERS
+    mapping.mapper.abs_pose_min_inlier_ratio = ABS_POSE_MIN_INLIER_RATIO
+    mapping.min_num_matches = MIN_NUM_MATCHES
     mapping.triangulation.random_seed = SEED
     mapping.ba_refine_principal_point = False
     if camera_model in NO_DISTORTION:  # nothing to refine, and nothing for a narrow lens to drift into
@@ -299,8 +310,11 @@ def run_sfm(
     max_features : int
         SIFT features kept per image (the strongest; matching time grows with its square).
     guided_matching : bool
-        Match again under the verified two-view geometry: more matches across wide baselines (on the
-        Middlebury dino, part of what registers 10 of 16 views), about ten times slower matching.
+        Match again under the verified two-view geometry: more matches across wide baselines, slower
+        matching. Off by default: where a pair has only a few dozen correct matches, the geometry it
+        is guided by can be wrong, and with a narrow lens the mapper then joins two halves of a ring
+        in a mirrored (Necker-reversed) pose at a low reprojection error (dinoSparseRing: 16 of 16
+        views "registered" at 0.9 px with rotations off by 70 to 160 degrees).
     threads : int
         Threads for extraction and matching (the mapper uses one, for determinism).
     overwrite : bool
