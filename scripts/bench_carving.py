@@ -269,7 +269,11 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-family", action="store_true", help="no scene-family figures")
     ap.add_argument("--seeds", type=int, nargs="+", help="family seeds (default: the report seeds)")
     ap.add_argument("--family-resolution", type=int, default=96)
-    ap.add_argument("--scenes", action="store_true", help="also the project's dimple-box and wedding-cake at 128^3")
+    ap.add_argument(
+        "--scenes",
+        nargs="*",
+        help="also these catalogue scenes at 128^3 (no names: dimple-box and wedding-cake; e.g. photo-box)",
+    )
     args = ap.parse_args(argv)
     print(f"threads: NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}, cpus={os.cpu_count()}")
     out = {}
@@ -283,10 +287,10 @@ def main(argv=None) -> int:
         from mvrecon.scenes.family import REPORT_SEEDS
 
         out["family"] = bench_family(args.seeds or REPORT_SEEDS, args.family_resolution)
-    if args.scenes:
+    if args.scenes is not None:
         from bench_photo import bench_photo  # noqa: PLC0415 (beside this script)
 
-        out["photo"] = bench_photo()
+        out["photo"] = bench_photo(scenes=args.scenes or ("dimple-box", "wedding-cake"))
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))
     return 0
