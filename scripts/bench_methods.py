@@ -25,18 +25,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import mvrecon as mv  # noqa: E402
+from mvrecon.cli.parser import parse_set  # noqa: E402
 from mvrecon.evaluate.reconstruction import mesh_metrics  # noqa: E402
 from mvrecon.evaluate.surface import surface_metrics  # noqa: E402
 from mvrecon.fusion.meshing import largest_share  # noqa: E402
 from mvrecon.methods import Method, run  # noqa: E402
-
-
-def parse_set(items):
-    out = {}
-    for item in items or []:
-        k, _, v = item.partition("=")
-        out[k] = json.loads(v) if v[:1] in "[{" or v.replace(".", "", 1).isdigit() else v
-    return out
 
 
 def warm_up(methods):

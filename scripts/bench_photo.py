@@ -49,6 +49,7 @@ def bench_photo(resolution: int = 128, scenes=("dimple-box", "wedding-cake")) ->
                 tested=g.info.get("voxels_tested"),
                 tested_per_s=g.info.get("voxels_tested_per_s"),
                 rounds=g.info.get("rounds"),
+                threshold=g.info.get("threshold"),
             )
             rows.append(row)
             tps = f", {row['tested']:,} tested = {row['tested_per_s'] / 1e6:.2f} M/s" if row["tested"] else ""
@@ -56,5 +57,6 @@ def bench_photo(resolution: int = 128, scenes=("dimple-box", "wedding-cake")) ->
                 f"{name:13s} {method:15s} {dt:6.2f} s  excess removed {row['excess_removed']:6.1%}  "
                 f"object lost {row['object_lost']:5.2%}  accuracy {m['accuracy']:.4f} "
                 f"({row['accuracy_voxels']:.2f} vox)  completeness {m['completeness']:.3f}{tps}"
+                + (f"  threshold {row['threshold']:.4f}" if row["threshold"] else "")
             )
     return rows
