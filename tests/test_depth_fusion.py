@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -234,12 +235,30 @@ def test_depth_then_fuse_and_mismatched_depth_folder(small_scene_dir, tmp_path):
     r = _run("fuse", str(small_scene_dir), str(dd), "-o", str(tmp_path / "f.ply"), "--quiet")
     assert r.returncode == 0, r.stderr
     assert len(trimesh.load(tmp_path / "f.ply").faces) > 1000
+    # plane-sweep depth has no normals: Poisson is refused in one line
+    r = _run("fuse", str(small_scene_dir), str(dd), "-o", str(tmp_path / "p.ply"), "--mesher", "poisson")
+    assert r.returncode == 2 and "needs normal maps" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     # a depth folder from another dataset (other view names) is refused with one line
     meta["views"] = meta["views"][:3]
     (dd / "depth.json").write_text(json.dumps(meta))
     r = _run("fuse", str(small_scene_dir), str(dd), "-o", str(tmp_path / "g.ply"))
     assert r.returncode == 2 and "no depth map for 12 of the dataset's 15 views" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "g.ply").exists()
+
+
+def test_patchmatch_folder_carries_normals_and_fuses_with_poisson(small_scene_dir, tmp_path):
+    dd = tmp_path / "pm"
+    r = _run("depth", str(small_scene_dir), "-o", str(dd), "--method", "patchmatch", "--iterations", "1", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "normals" in r.stdout
+    views = json.loads((dd / "depth.json").read_text())["views"]
+    assert all(e["normal"] == Path(e["depth"]).stem + ".normal.pfm" and (dd / e["normal"]).is_file() for e in views)
+    out = tmp_path / "p.ply"
+    r = _run("fuse", str(small_scene_dir), str(dd), "-o", str(out), "--mesher", "poisson", "--voxel-size", "0.02")
+    assert r.returncode == 0, r.stderr
+    assert "Poisson:" in r.stdout and len(trimesh.load(out).faces) > 1000
+    rec = json.loads(Path(f"{out}.run.json").read_text())
+    assert rec["options"]["mesher"] == "poisson" and rec["options"]["min_conf"] == 0.2  # the consistent defaults
 
 
 def test_sweep_costs_share_one_vocabulary_and_options():

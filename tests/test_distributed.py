@@ -74,12 +74,20 @@ def test_patchmatch_tasks_equal_patchmatch_all(client, tmp_path):
     ds, _ = build_scene("sphere", {"rig.views": 6, "rig.second_ring_views": 0, "rig.width": 64, "rig.height": 48})
     o = PatchMatchOptions(scale=1.0, iterations=2, geom_iterations=1, hull_range=False)
     ref = patchmatch_all(ds, o, progress=False)
-    got = D.patchmatch_depths(ds, client, o, tmp_path / "pm", progress=False)
+    log = D.new_log(client, "local:2")
+    got = D.patchmatch_depths(ds, client, o, tmp_path / "pm", work=tmp_path / "work", progress=False, log=log)
     assert got.neighbors == ref.neighbors and got.cost_history == ref.cost_history
     for i in range(len(ds)):
         assert np.array_equal(ref.depths[i], got.depths[i]) and np.array_equal(ref.confs[i], got.confs[i])
         assert np.array_equal(ref.normals[i], got.normals[i])
     assert (ref.depths[0] > 0).mean() > 0.2
+    # the tasks write the normals into the depth folder beside the depths; the planes between waves are gone
+    names = sorted(p.name for p in (tmp_path / "pm").glob("*.normal.pfm"))
+    assert names == sorted(f"{v.stem}.normal.pfm" for v in ds.views)
+    assert not list((tmp_path / "work").rglob("*.npz")) and not list((tmp_path / "work").rglob("*.npy"))
+    assert sum(log.record()["tasks"]["PatchMatch"].values()) == len(ds)
+    back = read_depths(ds, write_depths(ds, got, tmp_path / "folder"))
+    assert all(np.array_equal(a, b) for a, b in zip(ref.normals, back.normals, strict=True))
 
 
 def _kill_one_worker_when(client, ready):

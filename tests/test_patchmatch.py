@@ -314,3 +314,74 @@ def test_components_hull_trim_and_poisson(tight_box):
     assert abs(np.median(np.linalg.norm(m.vertices, axis=1)) - 0.5) < 0.005
     with pytest.raises(InputError):
         poisson_mesh(pts[:5], pts[:5])
+
+
+# -- the per-view API and depth folders ------------------------------------------------------------
+
+SMALL_PM = dict(iterations=2, geom_iterations=1, seed=5)  # scale 0.5 and the hull range: every step runs
+
+
+@pytest.fixture(scope="module")
+def ring6():
+    ds, _ = build_scene("sphere", {"rig.views": 6, "rig.second_ring_views": 0, "rig.width": 64, "rig.height": 48})
+    o = P.PatchMatchOptions(**SMALL_PM)
+    return ds, o, P.patchmatch_all(ds, o, progress=False)
+
+
+def test_per_view_api_is_patchmatch_all_bit_for_bit(ring6, tmp_path):
+    from mvrecon.mvs.depthmaps import DepthMaps
+    from mvrecon.mvs.neighbors import select_neighbors
+
+    ds, o, ref = ring6
+    hull = P.hull_mesh(ds)
+    srcs = [select_neighbors(ds, i, o.neighbors, max_angle=o.max_angle) for i in range(len(ds))]
+    assert all(srcs)
+
+    def sources(i):  # each view prepared on its own, as a Dask task does
+        return P.prepare_view(ds, i, o, hull), [P.prepare_view(ds, s, o, source=True) for s in srcs[i]]
+
+    photo = [P.solve_view(*sources(i), o)[0] for i in range(len(ds))]
+    for i in range(len(ds)):
+        geo = [photo[s].depth for s in srcs[i]]
+        state, _ = P.solve_view(*sources(i), o, init=photo[i], source_depths=geo)
+        d, n, c = P.view_maps(state, ds.views[i].camera, o)
+        assert np.array_equal(d, ref.depths[i]) and np.array_equal(c, ref.confs[i])
+        assert np.array_equal(n, ref.normals[i]) and not n[d <= 0].any()
+        assert np.allclose(np.linalg.norm(n[d > 0], axis=1), 1, atol=1e-5) and (n[d > 0][:, 2] < 0).mean() > 0.99
+    assert (ref.depths[0] > 0).mean() > 0.2
+    # streamed to a folder: the same maps, read back on access
+    got = P.patchmatch_all(ds, o, progress=False, folder=tmp_path / "pm")
+    assert isinstance(got.normals, DepthMaps) and got.cost_history == ref.cost_history
+    for kind in ("depths", "confs", "normals"):
+        assert all(np.array_equal(a, b) for a, b in zip(getattr(ref, kind), getattr(got, kind), strict=True)), kind
+    with pytest.raises(InputError, match="no source views"):
+        P.solve_view(sources(0)[0], [], o)
+
+
+def test_folder_fuse_equals_in_process_fusion(ring6, tmp_path):
+    """``mvrecon fuse`` of a PatchMatch folder = ``reconstruct --method patchmatch``'s fusion: TSDF bit for bit
+    (the maps are the same float32 both ways; the normals differ only where there is no depth, never read);
+    Poisson within 1e-5 scene units (Open3D's threaded solver varies by ~2e-6 between two runs on the same
+    points, and by a face or two)."""
+    from scipy.spatial import cKDTree
+
+    from mvrecon.fusion.consistent import fuse_consistent
+    from mvrecon.methods import PatchMatchFusionOptions, run
+
+    ds, o, ref = ring6
+    folder = mv.mvs.write_depths(ds, ref, tmp_path / "dep")
+    back = mv.mvs.read_depths(ds, folder)
+    assert back.options["method"] == "patchmatch" and back.normals is not None
+    fo = ConsistentFuseOptions(voxel_size=0.03, min_agree=1)  # a tiny ring: one agreeing view keeps a surface
+    here = run("patchmatch", ds, PatchMatchFusionOptions(patchmatch=o, fuse=fo), progress=False, evaluate=False).mesh
+    there, _ = fuse_consistent(ds, back, fo, progress=False)
+    assert len(here.faces) > 200 and np.array_equal(here.faces, there.faces)
+    assert np.array_equal(here.vertices, there.vertices)
+    fo = ConsistentFuseOptions(mesher="poisson", voxel_size=0.03, min_agree=1)
+    here, _ = fuse_consistent(ds, ref, fo, progress=False)
+    there, _ = fuse_consistent(ds, back, fo, progress=False)
+    assert len(here.faces) > 1000 and abs(len(here.faces) - len(there.faces)) <= 0.001 * len(here.faces)
+    gap = max(
+        cKDTree(there.vertices).query(here.vertices)[0].max(), cKDTree(here.vertices).query(there.vertices)[0].max()
+    )
+    assert gap < 1e-5, gap

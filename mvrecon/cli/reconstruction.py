@@ -41,6 +41,7 @@ EPILOG_DEPTH = """examples:
   mvrecon depth scene_dir -o scene_depth --planes 128
   mvrecon depth scene_dir -o scene_pm --method patchmatch
   mvrecon fuse scene_dir scene_depth -o fused.ply --voxel-size 0.005
+  mvrecon fuse scene_dir scene_pm -o fused.ply --mesher poisson   # PatchMatch depth: its normals too
 """
 
 EPILOG_RECON = """examples:
@@ -137,7 +138,7 @@ def _depth_stage(ds, args, options, client, folder: Path):
     progress = not args.quiet
     if client is None:
         if args.method == "patchmatch":
-            return patchmatch_all(ds, options, progress=progress), None
+            return patchmatch_all(ds, options, progress=progress, folder=folder), None
         return compute_depths(ds, options=options, progress=progress, folder=folder), None
     log = dist.new_log(client, str(args.scheduler))
     if args.method == "patchmatch":
@@ -168,39 +169,64 @@ def cmd_depth(args) -> int:
         fill_depth_folder(ds, res, tmp, extra={"run.json": json.dumps(record, indent=1, default=float)})
     print(f"{args.method}: {len(ds)} views, {res.seconds:.1f} s")
     print_distributed(tasks)
-    print(f"wrote {args.output}/ ({len(ds)} depth maps, confidences, depth.json, run.json)")
+    normals = ", normals" if res.normals is not None else ""
+    print(f"wrote {args.output}/ ({len(ds)} depth maps, confidences{normals}, depth.json, run.json)")
     return 0
 
 
+#: Fusion flags that are None unless given: each fusion then takes its own default.
+FUSE_FLAGS = ("voxel_size", "truncation", "min_conf", "min_agree")
+
+
+def _given(args, names=FUSE_FLAGS) -> dict:
+    return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+
+
 def _fuse_options(args) -> FuseOptions:
-    return FuseOptions(
-        voxel_size=args.voxel_size,
-        truncation=getattr(args, "truncation", None),
-        min_conf=getattr(args, "min_conf", 0.1),
-        min_agree=getattr(args, "min_agree", 2),
-    )
+    return FuseOptions(**_given(args))
+
+
+def _fuse_folder(ds, depths, args, out: Path):
+    """Mesh, info, options and task log of ``mvrecon fuse``: PatchMatch depth (``depth.json`` says so) is
+    fused as ``reconstruct --method patchmatch`` fuses it (:func:`~mvrecon.fusion.consistent.fuse_consistent`:
+    agreement, confidence x normal weights, ``--mesher``), other depth by the TSDF route of ``--method tsdf``."""
+    from .. import distributed as dist
+    from ..fusion.consistent import fuse_consistent
+    from ..fusion.depth_fusion import fuse_depths
+
+    progress = not args.quiet
+    if depths.options.get("method") == "patchmatch":
+        options = ConsistentFuseOptions(mesher=args.mesher, **_given(args))
+        # as in `reconstruct`: the agreement rule reads every view's maps at once, so no cluster is started
+        note = {"scheduler": None, "note": "consistent fusion runs in one process"} if args.scheduler else None
+        return (*fuse_consistent(ds, depths, options, progress=progress), options, note)
+    if args.mesher == "poisson":
+        raise InputError(
+            f"{args.depth_dir}: --mesher poisson needs normal maps and this plane-sweep folder has none; "
+            "write one with `mvrecon depth --method patchmatch`"
+        )
+    options = _fuse_options(args)
+    with cluster(args) as client:
+        if client is None:
+            return (*fuse_depths(ds, depths, options, progress=progress), options, None)
+        log = dist.new_log(client, str(args.scheduler))
+        mesh, info = dist.fuse(ds, depths, options, client, work=out.parent, progress=progress, log=log)
+    return mesh, info, options, log.record()
 
 
 def cmd_fuse(args) -> int:
-    from .. import distributed as dist
-    from ..fusion.depth_fusion import fuse_depths
     from ..mvs.depthmaps import read_depths
 
     out = _mesh_output(check_writable(args.output, args.overwrite))
-    options = _fuse_options(args)
     ds = load_dataset(args)
     depths = read_depths(ds, args.depth_dir)
-    tasks = None
-    with cluster(args) as client:
-        if client is None:
-            mesh, info = fuse_depths(ds, depths, options, progress=not args.quiet)
-        else:
-            log = dist.new_log(client, str(args.scheduler))
-            mesh, info = dist.fuse(ds, depths, options, client, work=out.parent, progress=not args.quiet, log=log)
-            tasks = log.record()
+    mesh, info, options, tasks = _fuse_folder(ds, depths, args, out)
     record = run_record(None, options, info=info, faces=len(mesh.faces), distributed=distributed_record(tasks))
     write_outputs(mesh_outputs(mesh, out, args, ds), record, out)
-    print(f"TSDF: voxel {info['voxel_size']:.4g}, {info['blocks']} blocks, {info['time_integrate_s']:.1f} s")
+    if info.get("mesher") == "poisson":
+        print(f"Poisson: {info['points']} oriented points, {info['time_extract_s']:.1f} s")
+    else:
+        print(f"TSDF: voxel {info['voxel_size']:.4g}, {info['blocks']} blocks, {info['time_integrate_s']:.1f} s")
     print_distributed(tasks)
     print(f"wrote {out} ({len(mesh.faces)} faces) and {sidecar(out)}")
     return 0
@@ -297,14 +323,15 @@ def _depth_parser(sub) -> None:
 
 
 def _fuse_parser(sub) -> None:
-    help = "TSDF fusion of a depth folder into a mesh"
+    help = "fusion of a depth folder into a mesh (TSDF; PatchMatch depth: consistent TSDF or Poisson)"
     with command(sub, "fuse", help, cmd_fuse, epilog=EPILOG_DEPTH, dataset=True, mesh=True) as s:
         s.add_argument("depth_dir", type=Path, help="folder written by `mvrecon depth`")
         output_args(s, "mesh file (.ply, .obj, .glb, .gltf, .stl)")
         s.add_argument("--voxel-size", type=positive_float, help="voxel edge in scene units (default box / 256)")
         s.add_argument("--truncation", type=positive_float, help="truncation in scene units (default 4 voxels)")
-        s.add_argument("--min-conf", type=float, default=0.1, help="drop depths with lower confidence (0.1)")
-        s.add_argument("--min-agree", type=int, default=2, help="neighbour maps that must agree (2)")
+        s.add_argument("--min-conf", type=float, help="drop depths with lower confidence (0.1; patchmatch depth 0.2)")
+        s.add_argument("--min-agree", type=int, help="neighbour maps that must agree (2)")
+        s.add_argument("--mesher", choices=MESHERS, default="tsdf", help="patchmatch depth: TSDF (default) or Poisson")
         scheduler_args(s)
 
 

@@ -16,11 +16,10 @@ import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
 from tqdm import tqdm
 
 from ..dataset import Dataset
@@ -126,58 +125,37 @@ def sweep_depths(
     return streamed(ds, folder, [r["neighbors"] for r in out], sweep_record(o), time.perf_counter() - t0)
 
 
-class NormalMaps(Sequence):
-    """Normal maps ``<stem>.normal.npy`` of a folder, read on access."""
-
-    def __init__(self, folder: str | Path, stems: Sequence[str]) -> None:
-        self.folder, self.stems = Path(folder), list(stems)
-
-    def __len__(self) -> int:
-        return len(self.stems)
-
-    def __getitem__(self, i):
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(len(self)))]
-        return np.load(self.folder / f"{self.stems[range(len(self))[i]]}.normal.npy")
-
-
 def patchmatch_depths(
     ds: Dataset, client: Client, options=None, folder: str | Path | None = None, *, work=None, progress=True, log=None
 ):
     """PatchMatch of every view in two waves (photometric, then geometric reading the sources' maps).
 
-    Depth and confidence maps go to ``folder``; the planes between the waves and the normal maps to
-    a temporary folder in ``work`` that lives as long as the result. Returns a
-    :class:`~mvrecon.mvs.patchmatch.PatchMatchResult` equal to :func:`~mvrecon.mvs.patchmatch.patchmatch_all`'s.
+    Depth, confidence and normal maps go to ``folder`` (default a temporary folder in ``work`` that lives
+    as long as the result); the planes between the waves to a temporary folder in ``work``, removed at
+    the end. Returns a :class:`~mvrecon.mvs.patchmatch.PatchMatchResult` equal to
+    :func:`~mvrecon.mvs.patchmatch.patchmatch_all`'s (its maps read from ``folder`` on access).
     """
-    from ..mvs.patchmatch import PatchMatchOptions, PatchMatchResult, hull_mesh
+    from ..mvs.patchmatch import PatchMatchOptions, folder_result, hull_mesh
 
     o = options or PatchMatchOptions()
     t0 = time.perf_counter()
-    scratch = work_folder(work, "mvrecon-pm-")
-    folder = Path(folder) if folder is not None else Path(scratch.name)
+    scratch = None
+    if folder is None:
+        scratch = work_folder(work, "mvrecon-pm-")
+        folder = scratch.name
+    folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     hull = hull_mesh(ds) if o.hull_range and o.use_mask else None
     srcs = [select_neighbors(ds, i, o.neighbors, max_angle=o.max_angle) for i in range(len(ds))]
     data = scatter_dataset(client, ds)
     hull_f = client.scatter(hull, broadcast=True, hash=False) if hull is not None else None
-    todo = [(i, srcs[i], o, hull_f, scratch.name) for i in range(len(ds)) if srcs[i]]
-    run_wave(client, tasks.patchmatch_photometric_task, todo, data, desc="PatchMatch", progress=progress, log=log)
-    args = [(i, srcs, o, hull_f, scratch.name, str(folder)) for i in range(len(ds))]
-    out = run_wave(client, tasks.patchmatch_geometric_task, args, data, desc="geometric pass", progress=progress,
-                   log=log)  # fmt: skip
-    nbrs = [select_neighbors(ds, i, max(6, o.neighbors), max_angle=o.max_angle) for i in range(len(ds))]
-    base = streamed(ds, folder, nbrs, {}, 0.0)
-    res = PatchMatchResult(
-        base.depths,
-        base.confs,
-        nbrs,
-        dict(method="patchmatch", **asdict(o)),
-        time.perf_counter() - t0,
-        folder,
-        normals=NormalMaps(scratch.name, [v.stem for v in ds.views]),
-        cost_history=[r["history"] for r in out],
-    )
+    with work_folder(work, "mvrecon-pm-state-") as states:
+        todo = [(i, srcs[i], o, hull_f, states) for i in range(len(ds))]
+        run_wave(client, tasks.patchmatch_photometric_task, todo, data, desc="PatchMatch", progress=progress, log=log)
+        args = [(i, srcs, o, hull_f, states, str(folder)) for i in range(len(ds))]
+        out = run_wave(client, tasks.patchmatch_geometric_task, args, data, desc="geometric pass", progress=progress,
+                       log=log)  # fmt: skip
+    res = folder_result(ds, folder, o, time.perf_counter() - t0, [r["history"] for r in out])
     res._scratch = scratch
     return res
 

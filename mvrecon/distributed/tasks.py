@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,10 @@ import numpy as np
 from ..dataset import Dataset
 from ..fusion.chunked import ChunkPiece, FrameFiles, FusionGrid, chunks_touched, fuse_chunk, write_frame
 from ..fusion.depth_fusion import FuseOptions, fusion_frame
+from ..io.atomic import atomic_path
+from ..mvs import patchmatch as pm
 from ..mvs.depthmaps import DepthResult, sweep_view, write_view_maps
+from ..mvs.patchmatch import PatchMatchOptions
 from ..mvs.plane_sweep import SweepOptions
 
 
@@ -50,71 +52,62 @@ def sweep_task(ds: Dataset, i: int, options: SweepOptions, folder: str) -> dict:
     return summary(i, t0, c0, neighbors=nb, valid=int((d > 0).sum()))
 
 
-def _pm_views(ds: Dataset, i: int, srcs: list[int], o, hull):
+def _pm_views(ds: Dataset, i: int, srcs: list[int], o: PatchMatchOptions, hull):
     """PatchMatch's reference view (hull-limited when masks are used) and its plain sources."""
-    from ..mvs import patchmatch as pm
-
-    view = pm._prepare(ds, i, o, hull)
-    plain = [pm._prepare(ds, s, replace(o, use_mask=False)) for s in srcs]
-    return view, plain
+    view = pm.prepare_view(ds, i, o, hull)
+    return view, [pm.prepare_view(ds, s, o, source=True) for s in srcs]
 
 
-def patchmatch_photometric_task(ds: Dataset, i: int, srcs: list[int], options, hull, work: str) -> dict:
+def _state_path(work: str, stem: str) -> Path:
+    return Path(work) / f"{stem}.state.npz"
+
+
+def patchmatch_photometric_task(
+    ds: Dataset, i: int, srcs: list[int], options: PatchMatchOptions, hull, work: str
+) -> dict:
     """PatchMatch's photometric pass of view ``i``: its planes and costs to ``work/<stem>.state.npz``.
 
     ``hull`` is the visual hull the main process computed once (as :func:`~mvrecon.mvs.patchmatch.patchmatch_all`
-    does), or None.
+    does), or None. A view without sources gets :func:`~mvrecon.mvs.patchmatch.empty_state` (no depth), as
+    in the in-process loop, so that the geometric wave finds every view's state.
     """
-    from ..io.atomic import atomic_path
-    from ..mvs import patchmatch as pm
-
-    t0 = time.perf_counter()
-    view, plain = _pm_views(ds, i, srcs, options, hull)
-    st, hist = pm._solve(pm._problem(view, plain, options), view, options)
-    with atomic_path(Path(work) / f"{ds.views[i].stem}.state.npz") as tmp:
+    t0, c0 = time.perf_counter(), time.process_time()
+    if srcs:
+        view, plain = _pm_views(ds, i, srcs, options, hull)
+        st, hist = pm.solve_view(view, plain, options)
+    else:
+        st, hist = pm.empty_state(ds.views[i].camera, options), []
+    with atomic_path(_state_path(work, ds.views[i].stem)) as tmp:
         np.savez(tmp, depth=st.depth, normal=st.normal, cost=st.cost, history=np.asarray(hist, np.float64))
     ds.views[i].release()
-    return summary(i, t0)
+    return summary(i, t0, c0)
 
 
-def _state(work: str, stem: str):
-    from ..mvs import patchmatch as pm
-
-    with np.load(Path(work) / f"{stem}.state.npz") as z:
-        return pm._State(z["depth"], z["normal"], z["cost"]), [float(h) for h in z["history"]]
+def _state(work: str, stem: str) -> tuple[pm.PlaneState, list[float]]:
+    with np.load(_state_path(work, stem)) as z:
+        return pm.PlaneState(z["depth"], z["normal"], z["cost"]), [float(h) for h in z["history"]]
 
 
 def patchmatch_geometric_task(
-    ds: Dataset, i: int, srcs: list[list[int]], options, hull, work: str, folder: str
+    ds: Dataset, i: int, srcs: list[list[int]], options: PatchMatchOptions, hull, work: str, folder: str
 ) -> dict:
     """PatchMatch's geometric pass of view ``i`` (reading its sources' photometric depth from ``work``);
-    writes its depth and confidence maps into ``folder`` and its normals to ``work/<stem>.normal.npy``.
+    writes its depth, confidence and normal maps into ``folder`` (:func:`~mvrecon.mvs.depthmaps.write_view_maps`).
 
     ``srcs`` holds every view's sources (a view without any gets no depth, as in the plane sweep).
     """
-    from ..io.atomic import atomic_path
-    from ..mvs import patchmatch as pm
-
-    t0 = time.perf_counter()
-    v, mine, hist = ds.views[i], srcs[i], []
-    if not mine:
-        h, w = v.camera.height, v.camera.width
-        d, n, c = np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32)
-    else:
-        state, hist = _state(work, v.stem)
-        geom = options.geom_iterations > 0
-        view, plain = _pm_views(ds, i, mine if geom else [], options, hull)
-        if geom:
-            geo = [_state(work, ds.views[s].stem)[0].depth for s in mine]
-            pb = pm._problem(view, plain, options)
-            state, more = pm._solve(pb, view, options, init=state, geo=geo, iterations=options.geom_iterations)
-            hist += more
-        d, n, c = pm._full_size(state, view, v.camera)
-    write_view_maps(folder, v, d, c)
-    with atomic_path(Path(work) / f"{v.stem}.normal.npy") as tmp:
-        np.save(tmp, n)
+    t0, c0 = time.perf_counter(), time.process_time()
+    v, mine = ds.views[i], srcs[i]
+    state, hist = _state(work, v.stem)
+    if mine and options.geom_iterations > 0:
+        view, plain = _pm_views(ds, i, mine, options, hull)
+        geo = [_state(work, ds.views[s].stem)[0].depth for s in mine]
+        state, more = pm.solve_view(view, plain, options, init=state, source_depths=geo)
+        hist += more
+    d, n, c = pm.view_maps(state, v.camera, options)
+    write_view_maps(folder, v, d, c, n)
     v.release()
-    return summary(i, t0, history=hist, valid=int((d > 0).sum()))
+    return summary(i, t0, c0, history=hist, valid=int((d > 0).sum()))
 
 
 def filter_task(ds: Dataset, i: int, maps: tuple | None, o: FuseOptions, grid: FusionGrid, work: str) -> dict:

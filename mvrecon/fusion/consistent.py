@@ -10,6 +10,9 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
   half the object on the family's tune seed 0);
 - **weights**: a surviving depth enters the TSDF with weight ``confidence * cos(angle)`` between its
   normal and the viewing ray (at least ``min_weight_cos``), so grazing and doubtful samples count less;
+  depth without normals (``res.normals`` None: plane sweep, old depth folders) is weighted by its
+  confidence alone. Normal maps read from a depth folder are used exactly as in-memory ones, so
+  ``mvrecon fuse`` of a PatchMatch folder gives the mesh of ``reconstruct --method patchmatch``;
 - **masks**: with reliable masks, depths outside the view's mask are dropped, and mesh faces that project
   outside any reliable mask (more than ``hull_tolerance`` pixels from it) are removed: nothing survives
   outside the visual hull;
@@ -173,7 +176,7 @@ def hull_trim(mesh: trimesh.Trimesh, ds: Dataset, tolerance: float = 2.0) -> tri
 
 def _weights(ds: Dataset, res: DepthResult, o: ConsistentFuseOptions) -> list[np.ndarray]:
     """TSDF weight per pixel: confidence times the cosine between the normal and the viewing ray."""
-    normals = getattr(res, "normals", None) or [None] * len(ds)
+    normals = res.normals if res.normals is not None else [None] * len(ds)
     out = []
     for v, c, n in zip(ds.views, res.confs, normals, strict=True):
         w = np.asarray(c, np.float32).copy()
@@ -228,9 +231,12 @@ def fuse_consistent(
     info = dict(mesher=o.mesher, voxel_size=vs, kept_share=kept / max(total, 1), time_filter_s=time.perf_counter() - t)
     t = time.perf_counter()
     if o.mesher == "poisson":
-        normals = getattr(res, "normals", None)
-        if not normals:
-            raise InputError("--mesher poisson needs normal maps (use --method patchmatch)")
+        normals = res.normals
+        if normals is None:
+            raise InputError(
+                "--mesher poisson needs normal maps and this depth has none: compute it with PatchMatch "
+                "(`mvrecon depth --method patchmatch` writes <stem>.normal.pfm)"
+            )
         pts, nrm, col = oriented_points(ds, depths, normals)
         info["points"] = len(pts)
         info["time_integrate_s"] = time.perf_counter() - t

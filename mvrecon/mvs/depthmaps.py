@@ -1,8 +1,20 @@
 """Depth maps of every view, and the depth-folder format (``mvrecon depth`` writes it, ``mvrecon fuse`` reads it).
 
-A depth folder holds ``<view stem>.pfm`` (depth in scene units, 0 / non-finite = none),
-``<view stem>.conf.pfm`` (confidence in [0, 1]) and ``depth.json`` (the dataset, each view's
-files, size and neighbours, the options and the versions).
+A depth folder holds, per view:
+
+- ``<view stem>.pfm``: depth (camera z) in scene units, (H, W), 0 / non-finite = none;
+- ``<view stem>.conf.pfm``: confidence in [0, 1], (H, W);
+- ``<view stem>.normal.pfm`` (methods that give normals: PatchMatch): the surface normal, (H, W, 3),
+  unit vectors in the view's camera frame (x right, y down, z forward, as :class:`~mvrecon.camera.Camera`),
+  facing the camera (negative z component); (0, 0, 0) where there is no depth (read back as 0 where a
+  file holds NaN);
+
+and ``depth.json`` (the dataset, each view's files (``depth``, ``confidence`` and, when the folder has
+normals, ``normal``), size and neighbours, the options and the versions). Folders without normals (plane
+sweep, or written before normals were kept) read as before: their result's ``normals`` is None.
+
+Each file is written atomically, companions first (confidence, normal, then depth), so a depth file
+that exists always has its companions beside it.
 
 Maps are streamed: :func:`compute_depths` writes each view's maps to a folder as soon as they are
 computed, and :class:`DepthMaps` reads them back one at a time on access, so the memory of the
@@ -32,6 +44,7 @@ from .neighbors import select_neighbors
 from .plane_sweep import SweepOptions, plane_sweep
 
 __all__ = [
+    "NORMAL_SUFFIX",
     "DepthMaps",
     "DepthResult",
     "compute_depths",
@@ -47,9 +60,14 @@ __all__ = [
 #: neighbours, which on a ring are the views just before and after it).
 CACHE_MAPS = 8
 
+#: File-name suffix of a view's normal map (``<stem>.normal.pfm``).
+NORMAL_SUFFIX = ".normal.pfm"
+
+KINDS = ("depth", "confidence", "normal")
+
 
 class DepthMaps(Sequence):
-    """Depth or confidence maps of a folder, read from disk on access (a read-only-list look-alike).
+    """Depth, confidence or normal maps of a folder, read from disk on access (a read-only-list look-alike).
 
     Parameters
     ----------
@@ -58,8 +76,9 @@ class DepthMaps(Sequence):
         One file name per view (``None``: no file, e.g. a confidence the folder lacks: ones).
     shapes : list of (H, W)
         Each view's size (checked on read).
-    kind : {"depth", "confidence"}
-        Depth maps are sanitised (:func:`mvrecon.io.images.read_depth`); confidences have NaN set to 0.
+    kind : {"depth", "confidence", "normal"}
+        Depth maps are sanitised (:func:`mvrecon.io.images.read_depth`); confidences have NaN set to 0;
+        normal maps are (H, W, 3) with non-finite values set to 0 (no normal).
 
     Assigning ``maps[i] = array`` writes that file (atomically), so code that edits a result's
     maps keeps working.
@@ -69,6 +88,8 @@ class DepthMaps(Sequence):
         self.folder = Path(folder)
         self.files = list(files)
         self.shapes = [tuple(int(s) for s in sh) for sh in shapes]
+        if kind not in KINDS:
+            raise InputError(f"DepthMaps: kind must be one of {', '.join(KINDS)} (got {kind!r})")
         self.kind = kind
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
 
@@ -86,11 +107,17 @@ class DepthMaps(Sequence):
         p = self.folder / name
         if self.kind == "depth":
             a = read_depth(p)
+        elif self.kind == "normal":
+            a = np.nan_to_num(read_pfm(p), nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32, copy=False)
         else:
             a = np.nan_to_num(read_pfm(p), nan=0.0).astype(np.float32, copy=False)
-        if a.shape != self.shapes[i]:
+        channels = 3 if self.kind == "normal" else 1
+        if a.shape[:2] != self.shapes[i] or (a.shape[2] if a.ndim == 3 else 1) != channels:
             h, w = self.shapes[i]
-            raise DatasetError(f"{p}: {self.kind} map is {a.shape[1]}x{a.shape[0]}, its view is {w}x{h}")
+            c = a.shape[2] if a.ndim == 3 else 1
+            raise DatasetError(
+                f"{p}: {self.kind} map is {a.shape[1]}x{a.shape[0]}x{c}, its view needs {w}x{h}x{channels}"
+            )
         return a
 
     def __getitem__(self, i):
@@ -122,10 +149,13 @@ class DepthMaps(Sequence):
 
 @dataclass
 class DepthResult:
-    """Per-view depth and confidence maps, with the neighbours used for consistency checks.
+    """Per-view depth, confidence and (when the method gives them) normal maps, with the neighbours
+    used for consistency checks.
 
-    ``depths`` and ``confs`` are lists of arrays or, for streamed results (:func:`compute_depths`,
-    :func:`read_depths`), :class:`DepthMaps` that read each map from ``folder`` on access.
+    ``depths``, ``confs`` and ``normals`` are lists of arrays or, for streamed results
+    (:func:`compute_depths`, :func:`read_depths`), :class:`DepthMaps` that read each map from
+    ``folder`` on access. ``normals`` ((H, W, 3) per view, camera frame, 0 where no depth: the
+    module docstring's convention) is None when the method gives none (plane sweep).
     """
 
     depths: Sequence[np.ndarray]
@@ -134,6 +164,7 @@ class DepthResult:
     options: dict = field(default_factory=dict)
     seconds: float = 0.0
     folder: Path | None = None
+    normals: Sequence[np.ndarray] | None = None
     #: Keeps a private temporary folder alive as long as the result (removed with it).
     _scratch: object = field(default=None, repr=False, compare=False)
 
@@ -142,21 +173,51 @@ def _shapes(ds: Dataset) -> list[tuple[int, int]]:
     return [(v.camera.height, v.camera.width) for v in ds.views]
 
 
-def streamed(ds: Dataset, folder: str | Path, neighbors: list[list[int]], options: dict, seconds: float) -> DepthResult:
-    """A :class:`DepthResult` over the ``<stem>.pfm`` / ``<stem>.conf.pfm`` files of ``folder``."""
+def streamed(
+    ds: Dataset,
+    folder: str | Path,
+    neighbors: list[list[int]],
+    options: dict,
+    seconds: float,
+    normals: bool = False,
+) -> DepthResult:
+    """A :class:`DepthResult` over the ``<stem>.pfm`` / ``<stem>.conf.pfm`` (and, with ``normals``,
+    ``<stem>.normal.pfm``) files of ``folder``."""
     depths = DepthMaps(folder, [f"{v.stem}.pfm" for v in ds.views], _shapes(ds), "depth")
     confs = DepthMaps(folder, [f"{v.stem}.conf.pfm" for v in ds.views], _shapes(ds), "confidence")
-    return DepthResult(depths, confs, neighbors, options, seconds, Path(folder))
+    nrm = DepthMaps(folder, [v.stem + NORMAL_SUFFIX for v in ds.views], _shapes(ds), "normal") if normals else None
+    return DepthResult(depths, confs, neighbors, options, seconds, Path(folder), nrm)
 
 
-def write_view_maps(folder: str | Path, view: View, depth: np.ndarray, conf: np.ndarray) -> None:
-    """Write one view's ``<stem>.pfm`` and ``<stem>.conf.pfm`` into ``folder``, each atomically.
+def write_view_maps(
+    folder: str | Path, view: View, depth: np.ndarray, conf: np.ndarray, normal: np.ndarray | None = None
+) -> None:
+    """Write one view's ``<stem>.pfm``, ``<stem>.conf.pfm`` and, when given, ``<stem>.normal.pfm``
+    into ``folder``, each atomically.
 
-    The confidence is written first: a depth file that exists always has its confidence beside it.
+    Parameters
+    ----------
+    depth, conf : (H, W) float32
+        Depth in scene units (0 = none) and confidence in [0, 1].
+    normal : (H, W, 3) float32, optional
+        Camera-frame unit normals; set to 0 where ``depth`` has none (the folder's convention).
+
+    The companions are written first: a depth file that exists always has its confidence (and normal)
+    beside it.
     """
     folder = Path(folder)
     write_pfm(folder / f"{view.stem}.conf.pfm", conf)
+    if normal is not None:
+        write_pfm(folder / (view.stem + NORMAL_SUFFIX), _normal_file(normal, depth, view.name))
     write_pfm(folder / f"{view.stem}.pfm", depth)
+
+
+def _normal_file(normal: np.ndarray, depth: np.ndarray, name: str) -> np.ndarray:
+    """``normal`` as the folder stores it: float32 (H, W, 3), 0 where ``depth`` has none."""
+    n, d = np.asarray(normal, np.float32), np.asarray(depth)
+    if n.shape != (*d.shape, 3):
+        raise InputError(f"view {name}: normal map is {n.shape}, its depth map needs {(*d.shape, 3)}")
+    return np.where((d > 0)[..., None], n, 0).astype(np.float32)
 
 
 def sweep_options(options: SweepOptions | None, planes=None, neighbors=None, cost=None, window=None) -> SweepOptions:
@@ -232,18 +293,14 @@ def compute_depths(
 
 
 def depth_manifest(ds: Dataset, res: DepthResult) -> dict:
-    """The content of ``depth.json`` for ``res`` (its maps named ``<stem>.pfm`` / ``<stem>.conf.pfm``)."""
-    entries = [
-        {
-            "view": v.name,
-            "depth": f"{v.stem}.pfm",
-            "confidence": f"{v.stem}.conf.pfm",
-            "width": v.camera.width,
-            "height": v.camera.height,
-            "neighbors": nb,
-        }
-        for v, nb in zip(ds.views, res.neighbors, strict=True)
-    ]
+    """The content of ``depth.json`` for ``res`` (its maps named ``<stem>.pfm`` / ``<stem>.conf.pfm``
+    and, when ``res`` has normals, ``<stem>.normal.pfm``)."""
+    entries = []
+    for v, nb in zip(ds.views, res.neighbors, strict=True):
+        e = {"view": v.name, "depth": f"{v.stem}.pfm", "confidence": f"{v.stem}.conf.pfm"}
+        if res.normals is not None:
+            e["normal"] = v.stem + NORMAL_SUFFIX
+        entries.append(e | {"width": v.camera.width, "height": v.camera.height, "neighbors": nb})
     return {
         "dataset": str(ds.root) if ds.root else None,
         "views": entries,
@@ -254,14 +311,20 @@ def depth_manifest(ds: Dataset, res: DepthResult) -> dict:
 
 
 def _copy_maps(ds: Dataset, res: DepthResult, tmp: Path) -> None:
-    """Put every view's two maps into ``tmp``, one view at a time (copied from a streamed result's folder)."""
+    """Put every view's maps into ``tmp``, one view at a time (copied from a streamed result's folder),
+    companions before the depth as :func:`write_view_maps` does."""
     src = Path(res.folder) if res.folder is not None else None
+    if src is not None and src.resolve() == tmp.resolve():
+        return  # computed in place
     for i, v in enumerate(ds.views):
-        for name, maps in ((f"{v.stem}.pfm", res.depths), (f"{v.stem}.conf.pfm", res.confs)):
-            if src is not None and src.resolve() == tmp.resolve():
-                continue  # computed in place
+        kinds = [(f"{v.stem}.conf.pfm", res.confs)]
+        if res.normals is not None:
+            kinds.append((v.stem + NORMAL_SUFFIX, res.normals))
+        for name, maps in [*kinds, (f"{v.stem}.pfm", res.depths)]:
             if src is not None and isinstance(maps, DepthMaps) and maps.files[i] == name and (src / name).is_file():
                 shutil.copyfile(src / name, tmp / name)
+            elif maps is res.normals:
+                write_pfm(tmp / name, _normal_file(maps[i], res.depths[i], v.name))
             else:
                 write_pfm(tmp / name, maps[i])
 
@@ -269,15 +332,17 @@ def _copy_maps(ds: Dataset, res: DepthResult, tmp: Path) -> None:
 def write_depths(
     ds: Dataset, res: DepthResult, out: str | Path, overwrite: bool = False, extra: dict[str, str] | None = None
 ) -> Path:
-    """Write a depth folder (``<stem>.pfm``, ``<stem>.conf.pfm``, ``depth.json``), atomically.
+    """Write a depth folder (``<stem>.pfm``, ``<stem>.conf.pfm``, ``<stem>.normal.pfm`` when ``res`` has
+    normals, ``depth.json``), atomically.
 
     ``extra`` maps further file names to their text (``run.json``): written inside the folder
     before it is swapped in, so the folder appears complete or not at all. A streamed result's
     files are copied one by one (no map is held in memory).
     """
     out = Path(out)
-    if len(res.depths) != len(ds) or len(res.confs) != len(ds):
-        raise InputError(f"write_depths: {len(res.depths)} depth maps for a dataset of {len(ds)} views")
+    for kind, maps in (("depth", res.depths), ("confidence", res.confs), ("normal", res.normals)):
+        if maps is not None and len(maps) != len(ds):
+            raise InputError(f"write_depths: {len(maps)} {kind} maps for a dataset of {len(ds)} views")
     with atomic_dir(out, overwrite) as tmp:
         fill_depth_folder(ds, res, tmp, extra)
     return out
@@ -299,7 +364,8 @@ def read_depths(ds: Dataset, folder: str | Path) -> DepthResult:
     """Read a depth folder written by ``mvrecon depth``; refuse one that does not match the dataset's views.
 
     Every map is checked (size, readable) here, one at a time; the result then reads them again
-    on access (:class:`DepthMaps`), so memory does not grow with the number of views.
+    on access (:class:`DepthMaps`), so memory does not grow with the number of views. The result has
+    normals when every view's entry names a ``normal`` file (folders written without them: None).
     """
     folder = Path(folder)
     meta_p = folder / "depth.json"
@@ -317,15 +383,34 @@ def read_depths(ds: Dataset, folder: str | Path) -> DepthResult:
             f"{folder}: no depth map for {len(missing)} of the dataset's {len(ds)} views "
             f"(e.g. {missing[0]!r}); was it made from this dataset?"
         )
-    dfiles, cfiles, nbrs = [], [], []
+    dfiles, cfiles, nfiles, nbrs = [], [], [], []
     for v in ds.views:
         e = by_name[v.name]
         dfiles.append(Path(e["depth"]).name)
         c_name = Path(e.get("confidence") or "").name
         cfiles.append(c_name if c_name and (folder / c_name).is_file() else None)
+        nfiles.append(Path(e["normal"]).name if e.get("normal") else None)
         nbrs.append([int(i) for i in e.get("neighbors", []) if 0 <= int(i) < len(ds)])
     depths = DepthMaps(folder, dfiles, _shapes(ds), "depth")
     confs = DepthMaps(folder, cfiles, _shapes(ds), "confidence")
+    normals = _normal_maps(folder, ds, nfiles)
     for i in range(len(ds)):
         depths._read(i)  # size check now, without keeping the map
-    return DepthResult(depths, confs, nbrs, meta.get("options", {}), float(meta.get("seconds", 0.0)), folder)
+        if normals is not None:
+            normals._read(i)
+    opts, secs = meta.get("options", {}), float(meta.get("seconds", 0.0))
+    return DepthResult(depths, confs, nbrs, opts, secs, folder, normals)
+
+
+def _normal_maps(folder: Path, ds: Dataset, files: list[str | None]) -> DepthMaps | None:
+    """The folder's normal maps: None when no view lists one; refused when only some views do."""
+    given = [f for f in files if f is not None]
+    if not given:
+        return None
+    if len(given) < len(files):
+        name = ds.views[files.index(None)].name
+        raise DatasetError(
+            f"{folder}: depth.json lists normal maps for {len(given)} of {len(files)} views (not {name!r}); "
+            "write the folder again with `mvrecon depth`"
+        )
+    return DepthMaps(folder, files, _shapes(ds), "normal")

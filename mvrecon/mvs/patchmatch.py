@@ -8,6 +8,17 @@ through each source's depth map, capped and weighted, added to that source's cos
 the views' depths onto one surface and pushes lone outliers away. The kernels are in
 :mod:`mvrecon.mvs.pm_kernels`.
 
+The per-view steps are public so that the in-process loop and the Dask tasks
+(:mod:`mvrecon.distributed.tasks`) run the same code, bit for bit:
+
+- :func:`prepare_view`: a view at the working resolution (grey image, camera, pixels to solve, depth
+  range per pixel), as a reference (masked, hull-limited) or as a source;
+- :func:`solve_view`: propagation + refinement of one reference against its sources: the photometric
+  pass, or with ``source_depths`` the geometric pass continuing from a :class:`PlaneState`;
+- :func:`empty_state`: the state of a view without sources (no depth);
+- :func:`view_maps`: a state's depth, normal and confidence at the view's own size (the maps a depth
+  folder holds, :mod:`mvrecon.mvs.depthmaps`: normals in the camera frame, 0 where no depth).
+
 References
 ----------
 M. Bleyer, C. Rhemann, C. Rother, "PatchMatch Stereo - Stereo Matching with Slanted Support Windows",
@@ -20,6 +31,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -31,10 +43,22 @@ from ..errors import InputError
 from ..kernels.checks import check_odd_window, check_positive_int, check_range
 from ..memory import check_memory
 from . import pm_kernels as K
-from .depthmaps import DepthResult
+from .depthmaps import DepthResult, streamed, write_view_maps
 from .neighbors import depth_bounds, select_neighbors
 
-__all__ = ["PatchMatchOptions", "PatchMatchResult", "patchmatch", "patchmatch_all"]
+__all__ = [
+    "PatchMatchOptions",
+    "PatchMatchResult",
+    "PlaneState",
+    "PreparedView",
+    "empty_state",
+    "folder_result",
+    "patchmatch",
+    "patchmatch_all",
+    "prepare_view",
+    "solve_view",
+    "view_maps",
+]
 
 
 @dataclass(kw_only=True)
@@ -129,15 +153,27 @@ def _options(options: PatchMatchOptions | None, kw: dict) -> PatchMatchOptions:
 
 @dataclass
 class PatchMatchResult(DepthResult):
-    """:class:`~mvrecon.mvs.depthmaps.DepthResult` with each view's normal map ((H, W, 3), reference
-    camera coordinates) and the mean cost after each iteration (for diagnostics)."""
+    """:class:`~mvrecon.mvs.depthmaps.DepthResult` whose ``normals`` are always set (each view's (H, W, 3)
+    normal map, reference camera coordinates, 0 where no depth), with the mean cost after each
+    iteration (for diagnostics)."""
 
-    normals: list[np.ndarray] = field(default_factory=list)
     cost_history: list[list[float]] = field(default_factory=list)
 
 
-class _View(NamedTuple):
-    """A view at the working resolution: grey image, camera, pixels to solve, depth range per pixel."""
+class PreparedView(NamedTuple):
+    """A view at the working resolution (:func:`prepare_view`).
+
+    Attributes
+    ----------
+    gray : (h, w) float32
+        Grey image in [0, 1].
+    camera : Camera
+        The view's camera scaled to (w, h).
+    active : (h, w) bool
+        Pixels to solve (inside a reliable mask and the hull's range, for a reference view).
+    near, far : (h, w) float32
+        Depth range searched at each pixel, in scene units.
+    """
 
     gray: np.ndarray
     camera: Camera
@@ -146,7 +182,19 @@ class _View(NamedTuple):
     far: np.ndarray
 
 
-class _State(NamedTuple):
+class PlaneState(NamedTuple):
+    """Per-pixel planes of a view at the working resolution (:func:`solve_view`).
+
+    Attributes
+    ----------
+    depth : (h, w) float32
+        Camera-z depth in scene units (0 where inactive).
+    normal : (h, w, 3) float32
+        Unit plane normals, camera frame.
+    cost : (h, w) float32
+        Matching cost (1 - the mean ZNCC of the selected views, plus the geometric term).
+    """
+
     depth: np.ndarray
     normal: np.ndarray
     cost: np.ndarray
@@ -194,9 +242,33 @@ def hull_range(mesh, cam: Camera, far_box: float, margin: float) -> tuple[np.nda
     return near.astype(np.float32), far.astype(np.float32)
 
 
-def _prepare(ds: Dataset, ref: int, o: PatchMatchOptions, hull=None) -> _View:
+def _working_camera(cam: Camera, o: PatchMatchOptions) -> Camera:
+    return cam.scaled(o.scale) if o.scale != 1 else cam
+
+
+def prepare_view(ds: Dataset, i: int, options: PatchMatchOptions, hull=None, *, source: bool = False) -> PreparedView:
+    """View ``i`` at the working resolution (``options.scale``), as a reference or (``source``) a source view.
+
+    Parameters
+    ----------
+    ds : Dataset
+    i : int
+        The view.
+    options : PatchMatchOptions
+    hull : trimesh.Trimesh, optional
+        Visual hull (:func:`hull_mesh`) limiting a reference view's pixels and depth range; ignored for a
+        source view.
+    source : bool
+        A source view: every pixel, the box's depth range (no mask, no hull).
+    """
+    if source:
+        return _prepare(ds, i, replace(options, use_mask=False))
+    return _prepare(ds, i, options, hull)
+
+
+def _prepare(ds: Dataset, ref: int, o: PatchMatchOptions, hull=None) -> PreparedView:
     v = ds.views[ref]
-    cam = v.camera.scaled(o.scale) if o.scale != 1 else v.camera
+    cam = _working_camera(v.camera, o)
     shape = (cam.height, cam.width)
     gray = np.ascontiguousarray(_resize(_gray(v.image), shape, 1), np.float32)
     active = np.ones(shape, bool)
@@ -211,7 +283,7 @@ def _prepare(ds: Dataset, ref: int, o: PatchMatchOptions, hull=None) -> _View:
         active &= hf > 0
         near_map = np.where(hf > 0, np.maximum(hn, near), near).astype(np.float32)
         far_map = np.where(hf > 0, np.minimum(hf, far), far).astype(np.float32)
-    return _View(gray, cam, active, near_map, far_map)
+    return PreparedView(gray, cam, active, near_map, far_map)
 
 
 def _offsets(o: PatchMatchOptions) -> np.ndarray:
@@ -225,7 +297,7 @@ def _relative(ref: Camera, src: Camera) -> tuple[np.ndarray, np.ndarray]:
     return R, src.t - R @ ref.t
 
 
-def _memory(ref: _View, srcs: list[_View], m: int) -> int:
+def _memory(ref: PreparedView, srcs: list[PreparedView], m: int) -> int:
     h, w = ref.gray.shape
     return h * w * (4 * m + 4 * 3 + 4 * 3 + 4 * 6) + sum(s.gray.nbytes * 2 for s in srcs)
 
@@ -247,7 +319,7 @@ class _Problem(NamedTuple):
     Kinv: np.ndarray
 
 
-def _problem(ref: _View, srcs: list[_View], o: PatchMatchOptions) -> _Problem:
+def _problem(ref: PreparedView, srcs: list[PreparedView], o: PatchMatchOptions) -> _Problem:
     offsets = _offsets(o)
     check_memory(_memory(ref, srcs, len(offsets)), "PatchMatch work arrays", "use a smaller scale or window")
     h, w = ref.gray.shape
@@ -284,15 +356,59 @@ def _geo_stack(srcs_depth: list[np.ndarray] | None, shape: tuple[int, int]) -> t
     return g, True
 
 
+def solve_view(
+    ref: PreparedView,
+    sources: list[PreparedView],
+    options: PatchMatchOptions,
+    *,
+    init: PlaneState | None = None,
+    source_depths: list[np.ndarray] | None = None,
+) -> tuple[PlaneState, list[float]]:
+    """Propagation + refinement of one reference view against its sources.
+
+    Parameters
+    ----------
+    ref : PreparedView
+        The reference view (:func:`prepare_view`).
+    sources : list of PreparedView
+        Its source views (``prepare_view(..., source=True)``), at least one.
+    options : PatchMatchOptions
+    init : PlaneState, optional
+        Planes to continue from (the photometric pass's); default random planes from ``options.seed``.
+    source_depths : list of (h, w) float32, optional
+        The sources' photometric depth at the working resolution (their :attr:`PlaneState.depth`): the
+        geometric pass (``options.geom_iterations`` iterations, continuing the photometric pass's
+        perturbation schedule); without it the photometric pass (``options.iterations``).
+
+    Returns
+    -------
+    state : PlaneState
+    history : list of float
+        Mean cost of the active pixels before the first and after every iteration.
+    """
+    if not sources:
+        raise InputError("solve_view: no source views to match against (give at least one)")
+    pb = _problem(ref, sources, options)
+    iterations = None if source_depths is None else options.geom_iterations
+    return _solve(pb, ref, options, init=init, geo=source_depths, iterations=iterations)
+
+
+def empty_state(camera: Camera, options: PatchMatchOptions) -> PlaneState:
+    """The state of a view without source views: no depth, cost 1 (confidence 0), at the working size."""
+    cam = _working_camera(camera, options)
+    h, w = cam.height, cam.width
+    return PlaneState(np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32), np.ones((h, w), np.float32))
+
+
 def _solve(
     pb: _Problem,
-    view: _View,
+    view: PreparedView,
     o: PatchMatchOptions,
     *,
-    init: _State | None = None,
+    init: PlaneState | None = None,
     geo: list[np.ndarray] | None = None,
     iterations: int | None = None,
-) -> tuple[_State, list[float]]:
+) -> tuple[PlaneState, list[float]]:
     """Propagation + refinement from random planes (or ``init``); with ``geo`` (the sources' depth maps at
     the working resolution) the geometric term joins the cost. Returns the planes and the mean cost of the
     active pixels before the first and after every iteration."""
@@ -335,24 +451,48 @@ def _solve(
                 K.PROPAGATION,
             )
         history.append(float(cost[view.active].sum() / n_act))
-    return _State(depth, normal, cost), history
+    return PlaneState(depth, normal, cost), history
 
 
-def _full_size(state: _State, view: _View, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Depth, normal and confidence at the view's own size (confidence = 1 - cost, clipped to [0, 1])."""
-    if (view.camera.height, view.camera.width) == (cam.height, cam.width):
+def view_maps(
+    state: PlaneState, camera: Camera, options: PatchMatchOptions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth, normal and confidence of a view's planes at the view's own size.
+
+    Parameters
+    ----------
+    state : PlaneState
+        The view's planes at the working resolution (:func:`solve_view`, :func:`empty_state`).
+    camera : Camera
+        The view's own camera (the working one is ``camera`` scaled by ``options.scale``).
+    options : PatchMatchOptions
+
+    Returns
+    -------
+    depth : (H, W) float32
+        Camera-z depth in scene units, 0 where none: each pixel's ray meets the plane of the nearest
+        working pixel.
+    normal : (H, W, 3) float32
+        Unit normals in the camera frame, 0 where no depth.
+    confidence : (H, W) float32
+        ``1 - cost`` clipped to [0, 1], 0 where no depth.
+    """
+    work = _working_camera(camera, options)
+    if (work.height, work.width) == (camera.height, camera.width):
         d, n, c = state.depth, state.normal, state.cost
     else:
-        d = np.zeros((cam.height, cam.width), np.float32)
-        n = np.zeros((cam.height, cam.width, 3), np.float32)
-        c = np.zeros((cam.height, cam.width), np.float32)
+        d = np.zeros((camera.height, camera.width), np.float32)
+        n = np.zeros((camera.height, camera.width, 3), np.float32)
+        c = np.zeros((camera.height, camera.width), np.float32)
         K.upsample_planes(
-            state.depth, state.normal, state.cost, np.linalg.inv(view.camera.K), np.linalg.inv(cam.K), d, n, c
+            state.depth, state.normal, state.cost, np.linalg.inv(work.K), np.linalg.inv(camera.K), d, n, c
         )
     conf = np.clip(1.0 - c, 0.0, 1.0).astype(np.float32)
     d = np.where(d > 0, d, 0).astype(np.float32)
     conf[d <= 0] = 0
-    return d, n.astype(np.float32), conf
+    # the depth folder's convention: no normal where there is no depth
+    n = np.where((d > 0)[..., None], n, 0).astype(np.float32)
+    return d, n, conf
 
 
 def _sources(ds: Dataset, ref: int, sources, o: PatchMatchOptions) -> list[int]:
@@ -390,46 +530,48 @@ def patchmatch(
     depth : (H, W) float32
         Camera-z depth in scene units, 0 where none.
     normal : (H, W, 3) float32
-        Unit normals in the reference camera's coordinates (facing the camera).
+        Unit normals in the reference camera's coordinates (facing the camera), 0 where no depth.
     confidence : (H, W) float32
         ``1 - cost`` clipped to [0, 1] (the mean ZNCC of the selected views).
     """
     o = _options(options, kw)
     src = _sources(ds, ref, sources, o)
     hull = hull_mesh(ds) if o.hull_range and o.use_mask else None
-    view = _prepare(ds, ref, o, hull)
-    pb = _problem(view, [_prepare(ds, s, replace(o, use_mask=False)) for s in src], o)
-    state, _ = _solve(pb, view, o)
-    return _full_size(state, view, ds.views[ref].camera)
+    view = prepare_view(ds, ref, o, hull)
+    state, _ = solve_view(view, [prepare_view(ds, s, o, source=True) for s in src], o)
+    return view_maps(state, ds.views[ref].camera, o)
 
 
-def patchmatch_all(ds: Dataset, options: PatchMatchOptions | None = None, progress: bool = True) -> PatchMatchResult:
+def patchmatch_all(
+    ds: Dataset, options: PatchMatchOptions | None = None, progress: bool = True, folder: str | Path | None = None
+) -> PatchMatchResult:
     """PatchMatch MVS of every view, then the geometric-consistency pass (COLMAP's).
 
     The photometric pass solves each view against its sources; the geometric pass then continues
     propagation and refinement of every view with the reprojection error through the sources'
     photometric depth maps in the cost (``geom_iterations``). Returns a
-    :class:`PatchMatchResult` (a :class:`~mvrecon.mvs.depthmaps.DepthResult`: depths and confidences at
-    the views' sizes, the neighbours to check consistency against, the options, the seconds; plus normals).
+    :class:`PatchMatchResult` (a :class:`~mvrecon.mvs.depthmaps.DepthResult`: depths, confidences and
+    normals at the views' sizes, the neighbours to check consistency against, the options, the seconds).
+
+    With ``folder``, the views' full-size maps are written there one at a time when the passes end
+    (``<stem>.pfm``, ``<stem>.conf.pfm``, ``<stem>.normal.pfm``: :func:`~mvrecon.mvs.depthmaps.write_view_maps`)
+    and the result reads them back on access; without it they are kept in memory. The maps are the
+    same either way.
     """
     o = options or PatchMatchOptions()
     t0 = time.perf_counter()
     hull = hull_mesh(ds) if o.hull_range and o.use_mask else None
-    views = [_prepare(ds, i, o, hull) for i in range(len(ds))]
-    plain = [v if not o.use_mask else _prepare(ds, i, replace(o, use_mask=False)) for i, v in enumerate(views)]
+    views = [prepare_view(ds, i, o, hull) for i in range(len(ds))]
+    # without masks the reference and the source preparation are the same: prepare once
+    plain = [v if not o.use_mask else prepare_view(ds, i, o, source=True) for i, v in enumerate(views)]
     # a view without sources (nothing within max_angle) gets no depth, as in the plane sweep
     srcs = [select_neighbors(ds, i, o.neighbors, max_angle=o.max_angle) for i in range(len(ds))]
     states, history = [], []
     for i in tqdm(range(len(ds)), desc="PatchMatch", unit="view", disable=not progress):
-        if not srcs[i]:
-            h, w = views[i].active.shape
-            states.append(
-                _State(np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32), np.ones((h, w), np.float32))
-            )
-            history.append([])
-            continue
-        pb = _problem(views[i], [plain[s] for s in srcs[i]], o)
-        st, hist = _solve(pb, views[i], o)
+        if srcs[i]:
+            st, hist = solve_view(views[i], [plain[s] for s in srcs[i]], o)
+        else:
+            st, hist = empty_state(ds.views[i].camera, o), []
         states.append(st)
         history.append(hist)
         ds.views[i].release()
@@ -438,23 +580,43 @@ def patchmatch_all(ds: Dataset, options: PatchMatchOptions | None = None, progre
         for i in tqdm(range(len(ds)), desc="geometric pass", unit="view", disable=not progress):
             if not srcs[i]:
                 continue
-            pb = _problem(views[i], [plain[s] for s in srcs[i]], o)
             geo = [photometric[s] for s in srcs[i]]
-            states[i], hist = _solve(pb, views[i], o, init=states[i], geo=geo, iterations=o.geom_iterations)
+            states[i], hist = solve_view(views[i], [plain[s] for s in srcs[i]], o, init=states[i], source_depths=geo)
             history[i] += hist
+    if folder is not None:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        for i, st in enumerate(states):
+            d, n, c = view_maps(st, ds.views[i].camera, o)
+            write_view_maps(folder, ds.views[i], d, c, n)
+        return folder_result(ds, folder, o, time.perf_counter() - t0, history)
     depths, normals, confs = [], [], []
     for i, st in enumerate(states):
-        d, n, c = _full_size(st, views[i], ds.views[i].camera)
+        d, n, c = view_maps(st, ds.views[i].camera, o)
         depths.append(d)
         normals.append(n)
         confs.append(c)
-    nbrs = [select_neighbors(ds, i, max(6, o.neighbors), max_angle=o.max_angle) for i in range(len(ds))]
-    return PatchMatchResult(
-        depths,
-        confs,
-        nbrs,
-        dict(method="patchmatch", **asdict(o)),
-        time.perf_counter() - t0,
-        normals=normals,
-        cost_history=history,
-    )
+    seconds = time.perf_counter() - t0
+    nbrs = _check_neighbors(ds, o)
+    return PatchMatchResult(depths, confs, nbrs, _record(o), seconds, normals=normals, cost_history=history)
+
+
+def _check_neighbors(ds: Dataset, o: PatchMatchOptions) -> list[list[int]]:
+    """Each view's neighbours for the fusion's agreement rule (more than its sources: at least 6)."""
+    return [select_neighbors(ds, i, max(6, o.neighbors), max_angle=o.max_angle) for i in range(len(ds))]
+
+
+def _record(o: PatchMatchOptions) -> dict:
+    """The options as results and ``depth.json`` record them."""
+    return dict(method="patchmatch", **asdict(o))
+
+
+def folder_result(
+    ds: Dataset, folder: str | Path, options: PatchMatchOptions, seconds: float, cost_history: list[list[float]]
+) -> PatchMatchResult:
+    """A :class:`PatchMatchResult` over the maps :func:`view_maps` gave and
+    :func:`~mvrecon.mvs.depthmaps.write_view_maps` wrote to ``folder`` (read on access).
+
+    For the writers that stream (:func:`patchmatch_all` with ``folder``, the Dask tasks).
+    """
+    base = streamed(ds, folder, _check_neighbors(ds, options), _record(options), seconds, normals=True)
+    return PatchMatchResult(**{f.name: getattr(base, f.name) for f in fields(DepthResult)}, cost_history=cost_history)
