@@ -1,9 +1,11 @@
 """Structure from motion on the images alone of a Middlebury ring, against the published calibration.
 
     .venv/bin/python scripts/bench_sfm.py [--dataset ../shared/datasets/middlebury-mvs/dinoSparseRing]
-        [--matcher exhaustive] [--masks] [--guided] [--threads 2] [--camera-model SIMPLE_PINHOLE] [--json out.json]
+        [--matcher exhaustive] [--masks] [--guided] [--mapper auto] [--threads 2] [--camera-model SIMPLE_PINHOLE]
+        [--json out.json]
 
-Prints the images registered, the mean reprojection error, and after the best similarity (Umeyama) of
+Prints the images registered, the mapper that made the model (``auto``: incremental, global SfM when
+incremental mapping leaves images out), the mean reprojection error, and after the best similarity (Umeyama) of
 the recovered camera centres to the published ones: the centre errors as a share of the ring's
 diameter and the rotation errors in degrees. Targets (issue 15): >= 90 % registered, centres within
 1 % of the diameter, rotations within 1 degree. Data: Seitz et al., CVPR 2006.
@@ -23,7 +25,7 @@ import time
 from pathlib import Path
 
 import mvrecon as mv
-from mvrecon.sfm import rig_errors, run_sfm
+from mvrecon.sfm import MAPPERS, rig_errors, run_sfm
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,6 +37,7 @@ def main() -> int:
     p.add_argument("--masks", action="store_true", help="keep features inside the dataset's silhouettes")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--guided", action="store_true", help="guided matching (off: it mis-joins the sparse ring)")
+    p.add_argument("--mapper", default="auto", choices=MAPPERS, help="auto: global SfM when images are left out")
     p.add_argument("--camera-model", default="SIMPLE_PINHOLE", help="COLMAP camera model (the rings are undistorted)")
     p.add_argument("--json", type=Path)
     a = p.parse_args()
@@ -57,6 +60,7 @@ def main() -> int:
             threads=a.threads,
             camera_model=a.camera_model,
             guided_matching=a.guided,
+            mapper=a.mapper,
             progress=False,
         )
         secs = time.perf_counter() - t
@@ -69,6 +73,9 @@ def main() -> int:
         "masks": a.masks,
         "camera_model": a.camera_model,
         "guided_matching": a.guided,
+        "mapper": a.mapper,
+        "mapper_used": rep.mapper,
+        "incremental_models": rep.models,
         "registered": rep.registered,
         "images": rep.images,
         "registered_fraction": rep.registered / rep.images,
@@ -79,9 +86,11 @@ def main() -> int:
         "rotation_error_max_deg": float(err.rotation_deg.max()),
         "rotation_error_mean_deg": float(err.rotation_deg.mean()),
         "seconds": secs,
+        "seconds_by_step": rep.seconds,
     }
     print(
-        f"{a.dataset.name}: {rep.registered}/{rep.images} registered ({out['registered_fraction']:.0%}), "
+        f"{a.dataset.name}: {rep.registered}/{rep.images} registered ({out['registered_fraction']:.0%}) by "
+        f"{rep.mapper} mapping (incremental made {rep.models} model(s)), "
         f"reprojection {rep.mean_reprojection_error:.3f} px, {rep.points} points, {secs:.1f} s\n"
         f"  after the best similarity: centres max {out['center_error_max_fraction_of_diameter']:.3%} "
         f"(mean {out['center_error_mean_fraction_of_diameter']:.3%}) of the ring's diameter, "

@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("pycolmap")
 
 import mvrecon as mv  # noqa: E402
-from mvrecon.errors import DatasetError  # noqa: E402
+from mvrecon.errors import DatasetError, InputError  # noqa: E402
 from mvrecon.io.images import write_image  # noqa: E402
 from mvrecon.sfm import is_photo_folder, rescale, rig_errors, run_sfm, similarity  # noqa: E402
 
@@ -65,6 +65,7 @@ def test_similarity_exact():
 def test_sfm_recovers_the_turntable(turntable, workspace):
     ws, report = workspace
     assert report.registered == report.images == 24
+    assert report.mapper == "incremental" and report.models == 1  # complete: no global SfM
     assert report.mean_reprojection_error < 1.0
     assert "similarity" in report.scale_note
     ds = mv.load(ws)  # the workspace is a COLMAP dataset
@@ -89,6 +90,29 @@ def test_scale_and_baseline(workspace):
     assert np.linalg.norm(centre[ds[0].name] - centre[ds[1].name]) == pytest.approx(0.5, rel=1e-6)
     factor, _ = rescale(rec, scale=2.0)
     assert factor == 2.0
+
+
+def test_disagreement_of_two_models(workspace):
+    """The check that lets a global model replace incremental ones: blind to a similarity, not to a wrong pose."""
+    import pycolmap
+
+    from mvrecon.sfm.colmap_sfm import _disagreement
+
+    path = str(workspace[0] / "sparse" / "0")
+    rec, moved = pycolmap.Reconstruction(path), pycolmap.Reconstruction(path)
+    moved.transform(pycolmap.Sim3d(3.0, pycolmap.Rotation3d(np.array([0.1, -0.2, 0.3])), np.array([1.0, 2.0, -1.0])))
+    deg, centre = _disagreement(moved, rec)
+    assert deg < 1e-4 and centre < 1e-9
+    ids = sorted(moved.reg_image_ids())
+    a, b = moved.images[ids[0]], moved.images[ids[len(ids) // 2]]
+    a.name, b.name = b.name, a.name  # two opposite views swapped: a wrong model
+    deg, centre = _disagreement(moved, rec)
+    assert deg > 90 and centre > 0.3
+
+
+def test_mapper_is_checked(tmp_path, turntable):
+    with pytest.raises(InputError, match="mapper must be one of auto, incremental, global"):
+        run_sfm(turntable[0], tmp_path / "ws", mapper="glomap", progress=False)
 
 
 def _noise_folder(d, n):
@@ -170,3 +194,21 @@ def test_reconstruct_plain_photos_runs_sfm_first_and_textures(turntable, tmp_pat
     assert rec["metrics"]["silhouette_iou"] > 0.8 and "texture" in rec["timings_s"]
     tm = trimesh.load(out / "mesh_textured.glb", force="mesh")
     assert tm.visual.kind == "texture" and tm.visual.uv is not None and len(tm.visual.uv) == len(tm.vertices)
+
+
+@pytest.mark.slow  # re-verification and global SfM of the turntable's pairs: about 9 s on 2 busy cores
+def test_global_model_in_a_wrong_minimum_is_refused(workspace, tmp_path):
+    """The box's flat faces make most pairs homographies (planar or panoramic): global positioning then
+    collapses the ring (measured 147 to 177 degrees off the incremental model), and the check refuses it."""
+    import pycolmap
+
+    from mvrecon.sfm.colmap_sfm import _global_model
+
+    ws = workspace[0]
+    parts = [pycolmap.Reconstruction(str(ws / "sparse" / "0"))]
+    level, pycolmap.logging.minloglevel = pycolmap.logging.minloglevel, 2  # COLMAP logs every pair at INFO
+    try:
+        rec = _global_model(pycolmap, ws / "database.db", ws / "images", tmp_path, parts, "SIMPLE_RADIAL", 2)
+    finally:
+        pycolmap.logging.minloglevel = level
+    assert rec is None

@@ -1,10 +1,16 @@
-"""Structure from motion on the CPU with pycolmap: SIFT, matching, incremental mapping.
+"""Structure from motion on the CPU with pycolmap: SIFT, matching, incremental (then global) mapping.
 
 The pipeline of Schönberger & Frahm, "Structure-from-Motion Revisited" (CVPR 2016), as pycolmap
 4.x exposes it: :func:`pycolmap.extract_features` (SIFT, Lowe 2004), :func:`pycolmap.match_exhaustive`
 or :func:`pycolmap.match_sequential` (with two-view geometric verification), then
 :func:`pycolmap.incremental_mapping` (bundle adjustment by Ceres). The output is a COLMAP workspace
 (``images/``, ``sparse/0/``, ``database.db``) that :func:`mvrecon.io.load` reads.
+
+When incremental mapping leaves images out (a sparse ring whose weak links split it into several
+models), global SfM (GLOMAP: Pan et al., ECCV 2024; :func:`pycolmap.global_mapping`, rotation averaging
+then global positioning) runs on the pairs re-verified with the intrinsics the incremental model
+estimated; its model replaces the incremental one only when it registers more images and agrees with
+every incremental model on the images they share (see :func:`run_sfm`'s ``mapper``).
 
 The model is known up to a similarity (rotation, translation, scale): from images alone nothing
 fixes the metric scale. ``scale=`` multiplies it by a factor, ``baseline=`` sets the distance between
@@ -32,6 +38,9 @@ from ..io.images import IMAGE_EXTENSIONS_READ, image_size, read_mask
 from ..io.masks import masks_from_folder
 
 MATCHERS = ("exhaustive", "sequential")
+#: ``auto``: incremental, then global SfM when images are left out; ``incremental``: never global;
+#: ``global``: try global SfM even when incremental mapping registered every image.
+MAPPERS = ("auto", "incremental", "global")
 #: The smallest share of the images that must register (else :class:`DatasetError`).
 MIN_REGISTERED_FRACTION = 0.5
 #: The fewest registered images that make a model.
@@ -53,6 +62,17 @@ ABS_POSE_MIN_INLIER_RATIO = 0.1
 MIN_NUM_MATCHES = 10
 #: Camera models without distortion parameters: bundle adjustment refines only the focal length.
 NO_DISTORTION = ("SIMPLE_PINHOLE", "PINHOLE")
+#: RANSAC threshold (pixels) of the re-verification before global SfM (COLMAP's default 4): with the
+#: focal length known, essential matrices at 2 px give dinoSparseRing relative rotations that rotation
+#: averaging closes into one ring (16 of 16 views); at 4 px and at 1 px it lands in a wrong minimum,
+#: which the agreement check below rejects.
+GLOBAL_VERIFY_MAX_ERROR = 2.0
+#: How far the global model may depart from an incremental model on their shared images (after the
+#: best similarity of the centres) and still replace it: rotations in degrees, centres as a share of
+#: the incremental model's extent. A sound global model departs by 0.2 to 1.2 degrees and 0.1 to 1 %,
+#: a wrong minimum by tens of degrees and tens of percent.
+GLOBAL_AGREE_DEG = 5.0
+GLOBAL_AGREE_FRACTION = 0.05
 
 
 @dataclass
@@ -73,8 +93,10 @@ class SfmReport:
     points : int
         Sparse 3D points.
     models : int
-        Models the mapper made (the largest is written; more than one means the images fell in
-        groups that share no matches).
+        Models incremental mapping made (more than one means the images fell in groups it could not
+        link; the largest is written unless global SfM joined them).
+    mapper : str
+        Which mapper made the model written: ``"incremental"`` or ``"global"``.
     scale : float
         Factor the model was multiplied by after mapping (1 when none was asked for).
     scale_note : str
@@ -90,6 +112,7 @@ class SfmReport:
     mean_reprojection_error: float
     points: int
     models: int
+    mapper: str = "incremental"
     scale: float = 1.0
     scale_note: str = ""
     seconds: dict = field(default_factory=dict)
@@ -98,7 +121,7 @@ class SfmReport:
         """One line for people: registered of N, reprojection error, points, scale."""
         return (
             f"SfM: {self.registered} of {self.images} images registered, mean reprojection error "
-            f"{self.mean_reprojection_error:.3f} px, {self.points} points; {self.scale_note}"
+            f"{self.mean_reprojection_error:.3f} px, {self.points} points ({self.mapper} mapping); {self.scale_note}"
         )
 
     def as_dict(self) -> dict:
@@ -111,6 +134,7 @@ class SfmReport:
             "mean_reprojection_error_px": self.mean_reprojection_error,
             "points": self.points,
             "models": self.models,
+            "mapper": self.mapper,
             "scale": self.scale,
             "scale_note": self.scale_note,
             "seconds": dict(self.seconds),
@@ -182,6 +206,8 @@ def _options(
     verify.ransac.random_seed = SEED
     mapping = pycolmap.IncrementalPipelineOptions()
     mapping.num_threads = 1  # one thread: the same model every run
+    # keep the smaller models too (COLMAP drops those under 10 images): global SfM is checked against them
+    mapping.min_model_size = MIN_REGISTERED
     mapping.random_seed = SEED
     mapping.mapper.random_seed = SEED
     mapping.mapper.num_threads = 1
@@ -197,12 +223,98 @@ def _options(
     return reader, extract, match, verify, mapping, mode
 
 
-def _best_model(models: dict) -> tuple[object | None, int]:
-    """The model with most registered images (lowest id on ties), and how many models there were."""
+def _by_size(models: dict) -> list:
+    """The models, most registered images first (lowest id on ties)."""
+    return [models[k] for k in sorted(models, key=lambda k: (-models[k].num_reg_images(), k))]
+
+
+def _poses(rec) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Image name -> (world-to-camera rotation, camera centre) of a model's registered images."""
+    out = {}
+    for i in rec.reg_image_ids():
+        pose = rec.images[i].cam_from_world()
+        R = pose.rotation.matrix()
+        out[rec.images[i].name] = (R, -R.T @ np.asarray(pose.translation))
+    return out
+
+
+def _disagreement(rec, other) -> tuple[float, float] | None:
+    """Largest rotation (degrees) and centre (share of ``other``'s extent) difference of two models.
+
+    Measured on their shared images after the best similarity of the centres; None when they share
+    fewer than 3 images (nothing to compare).
+    """
+    from .align import similarity
+
+    a, b = _poses(rec), _poses(other)
+    common = sorted(set(a) & set(b))
+    if len(common) < 3:
+        return None
+    src = np.array([a[n][1] for n in common])
+    dst = np.array([b[n][1] for n in common])
+    s, R, t = similarity(src, dst)
+    extent = max(float(np.linalg.norm(dst[:, None] - dst[None], axis=2).max()), 1e-12)
+    centre = float(np.linalg.norm(s * src @ R.T + t - dst, axis=1).max()) / extent
+    cos = [(np.trace(a[n][0] @ R.T @ b[n][0].T) - 1) / 2 for n in common]
+    return float(np.degrees(np.arccos(np.clip(min(cos), -1, 1)))), centre
+
+
+def _global_options(camera_model: str):
+    """GLOMAP's options: CPU, seeded, one thread; bundle adjustment refines what the incremental one does."""
+    import pycolmap
+
+    g = pycolmap.GlobalPipelineOptions()
+    g.num_threads = 1
+    g.random_seed = SEED
+    g.min_num_matches = MIN_NUM_MATCHES
+    m = g.mapper
+    m.num_threads = 1
+    m.random_seed = m.rotation_averaging.random_seed = m.global_positioning.random_seed = SEED
+    m.retriangulation.random_seed = SEED
+    m.global_positioning.use_gpu = False
+    m.bundle_adjustment.ceres.use_gpu = False
+    m.bundle_adjustment.refine_principal_point = False
+    m.bundle_adjustment.refine_extra_params = camera_model not in NO_DISTORTION
+    return g
+
+
+def _global_model(pycolmap, db: Path, images: Path, work: Path, parts: list, camera_model: str, threads: int):
+    """Global SfM on a copy of ``db`` whose cameras hold the intrinsics of the incremental ``parts``.
+
+    Without a focal length the relative poses come from fundamental matrices with a guessed focal
+    (1.2 x the image size: 4 times too short for the Middlebury lens), and rotation averaging of those
+    fails; the incremental models' cameras, marked as priors, make the re-verification estimate
+    essential matrices. Returns the global model, or None when it does not agree with every part
+    (:data:`GLOBAL_AGREE_DEG`, :data:`GLOBAL_AGREE_FRACTION`).
+    """
+    copy = work / "global.db"
+    shutil.copy(db, copy)
+    database = pycolmap.Database.open(str(copy))
+    try:
+        for rec in reversed(parts):  # the largest model's estimate wins where two hold one camera
+            for cam_id in {rec.images[i].camera_id for i in rec.reg_image_ids()}:
+                cam = database.read_camera(cam_id)
+                cam.params = rec.cameras[cam_id].params
+                cam.has_prior_focal_length = True
+                database.update_camera(cam)
+        database.clear_two_view_geometries()
+    finally:
+        database.close()
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.ransac.random_seed = SEED
+    verify.ransac.max_error = GLOBAL_VERIFY_MAX_ERROR
+    verify.compute_relative_pose = True
+    verifier = pycolmap.GeometricVerifierOptions()
+    verifier.num_threads = threads
+    pycolmap.geometric_verification(copy, verifier_options=verifier, two_view_geometry_options=verify)
+    models = _by_size(pycolmap.global_mapping(copy, images, work / "global", options=_global_options(camera_model)))
     if not models:
-        return None, 0
-    best = max(sorted(models), key=lambda k: models[k].num_reg_images())
-    return models[best], len(models)
+        return None
+    for rec in parts:
+        d = _disagreement(models[0], rec)
+        if d is not None and (d[0] > GLOBAL_AGREE_DEG or d[1] > GLOBAL_AGREE_FRACTION):
+            return None
+    return models[0]
 
 
 def _centre(rec, name: str) -> np.ndarray:
@@ -280,6 +392,7 @@ def run_sfm(
     single_camera: bool | None = None,
     max_features: int = 8192,
     guided_matching: bool = False,
+    mapper: str = "auto",
     threads: int = 2,
     overwrite: bool = False,
     progress: bool = True,
@@ -315,6 +428,12 @@ def run_sfm(
         is guided by can be wrong, and with a narrow lens the mapper then joins two halves of a ring
         in a mirrored (Necker-reversed) pose at a low reprojection error (dinoSparseRing: 16 of 16
         views "registered" at 0.9 px with rotations off by 70 to 160 degrees).
+    mapper : {"auto", "incremental", "global"}
+        ``auto``: incremental mapping, then, if it left images out, global SfM on the pairs re-verified
+        with the focal length it found; the global model is kept when it registers more images and
+        agrees with every incremental model (rotations within 5 degrees, centres within 5 %).
+        ``incremental``: never global. ``global``: try global SfM even when every image registered
+        (kept under the same checks when it registers at least as many).
     threads : int
         Threads for extraction and matching (the mapper uses one, for determinism).
     overwrite : bool
@@ -335,6 +454,8 @@ def run_sfm(
 
     if matcher not in MATCHERS:
         raise InputError(f"matcher must be one of {', '.join(MATCHERS)} (got {matcher!r})")
+    if mapper not in MAPPERS:
+        raise InputError(f"mapper must be one of {', '.join(MAPPERS)} (got {mapper!r})")
     images_dir = Path(images_dir)
     files = list_images(images_dir)
     if len(files) < MIN_REGISTERED:
@@ -350,15 +471,17 @@ def run_sfm(
     try:
         steps = {"threads": threads, "matcher": matcher, "camera_model": camera_model,
                  "single_camera": single_camera, "features": max_features, "guided": guided_matching}  # fmt: skip
-        report = _run(pycolmap, files, images_dir, out, masks, scale, baseline, overwrite, say, steps)
+        report = _run(pycolmap, files, images_dir, out, masks, scale, baseline, overwrite, say, steps, mapper)
     finally:
         pycolmap.logging.minloglevel = level
     say(report.summary())
     return report
 
 
-def _run(pycolmap, files, images_dir, out, masks, scale, baseline, overwrite, say, steps: dict) -> SfmReport:
-    """The three pycolmap steps into a temporary folder swapped in for ``out`` (see :func:`run_sfm`).
+def _run(
+    pycolmap, files, images_dir, out, masks, scale, baseline, overwrite, say, steps: dict, mapper: str
+) -> SfmReport:
+    """The pycolmap steps into a temporary folder swapped in for ``out`` (see :func:`run_sfm`).
 
     ``steps`` holds :func:`_options`' keyword arguments but the mask folder.
     """
@@ -389,18 +512,26 @@ def _run(pycolmap, files, images_dir, out, masks, scale, baseline, overwrite, sa
         t = time.perf_counter()
         say("sfm: incremental mapping")
         with tempfile.TemporaryDirectory(dir=tmp) as maps_dir:
-            models = pycolmap.incremental_mapping(db, tmp / "images", maps_dir, options=mapping)
-            rec, n_models = _best_model(models)
+            parts = _by_size(pycolmap.incremental_mapping(db, tmp / "images", maps_dir, options=mapping))
+            rec, used = (parts[0] if parts else None), "incremental"
             n_reg = 0 if rec is None else rec.num_reg_images()
-            _check_registered(n_reg, len(files), images_dir, n_models)
+            seconds["mapping"] = time.perf_counter() - t
+            if parts and (mapper == "global" or (mapper == "auto" and n_reg < len(files))):
+                t = time.perf_counter()
+                say(f"sfm: global mapping ({n_reg} of {len(files)} images in the largest of {len(parts)} models)")
+                g = _global_model(pycolmap, db, tmp / "images", Path(maps_dir), parts, steps["camera_model"],
+                                  steps["threads"])  # fmt: skip
+                if g is not None and g.num_reg_images() >= (n_reg if mapper == "global" else n_reg + 1):
+                    rec, used, n_reg = g, "global", g.num_reg_images()
+                seconds["global_mapping"] = time.perf_counter() - t
+            _check_registered(n_reg, len(files), images_dir, len(parts))
             factor, note = rescale(rec, scale=scale, baseline=baseline)
             (tmp / "sparse" / "0").mkdir(parents=True)
             rec.write(tmp / "sparse" / "0")
-        seconds["mapping"] = time.perf_counter() - t
         names = sorted(rec.images[i].name for i in rec.reg_image_ids())
         report = SfmReport(
             out, len(files), n_reg, names, float(rec.compute_mean_reprojection_error()), rec.num_points3D(),
-            n_models, factor, note, seconds,
+            len(parts), used, factor, note, seconds,
         )  # fmt: skip
     return report
 
