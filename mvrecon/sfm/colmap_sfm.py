@@ -64,13 +64,13 @@ MIN_NUM_MATCHES = 10
 NO_DISTORTION = ("SIMPLE_PINHOLE", "PINHOLE")
 #: RANSAC threshold (pixels) of the re-verification before global SfM (COLMAP's default 4): with the
 #: focal length known, essential matrices at 2 px give dinoSparseRing relative rotations that rotation
-#: averaging closes into one ring (16 of 16 views); at 4 px and at 1 px it lands in a wrong minimum,
-#: which the agreement check below rejects.
+#: averaging closes into one ring (16 of 16 views); at 4 px and at 1 px it landed in wrong minima
+#: (rotations 40 to 70 degrees off the published ones), the kind the agreement check below refuses.
 GLOBAL_VERIFY_MAX_ERROR = 2.0
 #: How far the global model may depart from an incremental model on their shared images (after the
 #: best similarity of the centres) and still replace it: rotations in degrees, centres as a share of
-#: the incremental model's extent. A sound global model departs by 0.2 to 1.2 degrees and 0.1 to 1 %,
-#: a wrong minimum by tens of degrees and tens of percent.
+#: the incremental model's extent. On dinoSparseRing the sound global model departs from the two
+#: incremental ones by 0.2 and 1.2 degrees, 0.1 and 1.0 %; wrong minima by tens of degrees and percent.
 GLOBAL_AGREE_DEG = 5.0
 GLOBAL_AGREE_FRACTION = 0.05
 
