@@ -8,7 +8,7 @@ from scipy.ndimage import binary_fill_holes
 
 import mvrecon as mv
 from mvrecon.carving.calibrate import estimate_gains, estimate_noise, pass_thresholds
-from mvrecon.carving.photo import MEASURES, inconsistent, weighted_median
+from mvrecon.carving.photo import MEASURES, inconsistent, shade_scale, weighted_median
 from mvrecon.scenes import build_scene, family_spec, scene_shape
 from mvrecon.scenes.family import REPORT_SEEDS, TUNE_SEEDS
 
@@ -71,6 +71,31 @@ def test_pass_thresholds_agree_with_the_kernel(measure):
         code = MEASURES[measure]
         assert not inconsistent(means, counts, var, wts, code, t + 1e-9, 0.6)
         assert inconsistent(means, counts, var, wts, code, t - 1e-6, 0.6)
+
+
+@pytest.mark.parametrize("measure", list(MEASURES))
+def test_threshold_scales_with_brightness(measure):
+    """With a shade offset c the kernel's threshold is t * (b + c) / (0.5 + c), b the mean footprint colour:
+    the same relative disagreement passes on a bright and on a dark surface."""
+    rng = np.random.default_rng(7)
+    V, c, code = 8, 0.1, MEASURES[measure]
+    counts = np.full(V, 4.0)
+    var = np.zeros(V)
+    wts = np.ones(V)
+    base = rng.uniform(0.9, 1.1, (V, 3))
+    needs = []
+    for level in (0.1, 0.4, 0.8):
+        means = level * base
+        b = means.mean()
+        assert shade_scale(means, counts, c) == pytest.approx((b + c) / (0.5 + c))
+        t = pass_thresholds(means[None], counts[None], var[None], wts[None], measure, 0.6)[0]
+        # the constant threshold a voxel needs grows with its brightness; scaled, it is the same share
+        t_rel = t / shade_scale(means, counts, c)
+        assert not inconsistent(means, counts, var, wts, code, t_rel * 1.001, 0.6, c)
+        assert inconsistent(means, counts, var, wts, code, t_rel * 0.99, 0.6, c)
+        needs.append(t)
+    # a constant threshold must grow in proportion to the brightness to pass the same relative spread
+    assert needs[1] == pytest.approx(4 * needs[0]) and needs[2] == pytest.approx(8 * needs[0])
 
 
 def _no_cavities(g):

@@ -8,31 +8,35 @@ constant threshold fits only the scenes it was chosen on. Here they are measured
 voxels of the starting volume (the visual hull) that many views see:
 
 1. **Samples.** Up to :data:`SAMPLES` surface voxels of the hull (seeded choice). For each,
-   the views facing it within :data:`CAL_ANGLE` degrees whose ray to the camera leaves the
+   the views facing it within the method's largest view angle whose ray to the camera leaves the
    hull without crossing it (the hull contains the object, so such a view sees the point
    unless the hull is wrong there), and their mean footprint colours.
-2. **Exposure gains.** Views of one surface point differ by the views' exposure; the gain
-   of view ``k`` is the median, over the samples it sees, of its luminance over the
-   sample's median luminance (in logs, three rounds, geometric mean 1). Images are divided
-   by their gain before any test (:func:`estimate_gains`).
+2. **Exposure gains.** Views of one surface point differ by the views' exposure and white
+   balance; the gain of view ``k`` in a colour channel is the median, over the samples it
+   sees, of its value over the sample's median value (in logs, three rounds, geometric
+   mean 1). Images are divided by their gains before any test (:func:`estimate_gains`).
 3. **Image noise** ``sigma``: Immerkaer's Laplacian-difference operator, with a median in
    place of his mean so that texture edges do not count (:func:`estimate_noise`).
 4. **Threshold.** For each sample, the smallest threshold at which it passes the chosen
-   measure (with gains applied). On the object this value is the consistent spread
-   (noise, shading and resampling at this voxel size); on the hull's excess (a third to
-   two thirds of the samples on concave objects) it is larger. The lower quartile of the
-   samples' values (:data:`SPREAD_QUANTILE`) comes from the object's part whatever the
-   mix, and the threshold is :data:`SPREAD_FACTOR` times it (on the tuning seeds that
-   passes about 90 % of the samples within half a voxel of the object), and at least three
-   noise standard deviations of a footprint mean (``3 sigma / sqrt(n)``, ``n`` the median
-   footprint pixel count).
+   measure (with gains applied), in the kernels' brightness-scaled units (a share of the
+   sample's brightness, expressed at mid-grey: see :mod:`mvrecon.carving.photo`). On the
+   object this value is the consistent spread (noise, shading and resampling at this voxel
+   size); on the hull's excess (a third to two thirds of the samples on concave objects)
+   it is larger. The lower quartile of the samples' values (:data:`SPREAD_QUANTILE`) comes
+   from the object's part whatever the mix, and the threshold is :data:`SPREAD_FACTOR`
+   times it, and at least three noise standard deviations of a footprint mean
+   (``3 sigma / sqrt(n)``, ``n`` the median footprint pixel count).
 
-The constants were chosen on the tuning seeds of :mod:`mvrecon.scenes.family` only: a
-false carve exposes the voxel behind it, which then sees the surface in front of it and
-fails in turn, so object loss rises steeply below a factor (on tuning seeds 0-3 at 96^3,
-voxel coloring with factor 2 lost 1-48 % of the object, with 3 about 0.3-2 %, with 4
-0.2-0.7 %; space carving on seed 0 lost 10 % with factor 4 and 3.6 % with 5 at
-``min_views=4``, 1.75 % with 5 at ``min_views=6``).
+The constants were chosen on the tuning seeds of :mod:`mvrecon.scenes.family` only (seeds
+0-15, which carry the effects of real captures: glossy highlights, white-balance jitter,
+loose boxes, masks with boundary errors). A false carve exposes the voxel behind it, which
+then sees the surface in front of it and fails in turn, so object loss rises steeply
+below a factor: at 96^3, voxel coloring lost at most 5.1 % of the object (median 0.25 %)
+with factor 3.5, at most 17 % with 3.0 and 58 % with 2.5, removing a median 44 %, 49 % and
+55 % of the hull's excess. Before the per-channel gains, the brightness scaling and the
+depth search of :func:`~mvrecon.carving.photo.judge_voxel`, factor 3.5 lost up to 48 %
+on the same seeds. Space carving (seeds 0-7) lost at most 2.5 % (median 0.39 %) with factor 4
+and removed a median 41 %; with 5, at most 1.1 % and 27 %.
 """
 
 from __future__ import annotations
@@ -42,12 +46,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from . import photo
 from .photo import facing_views, on_surface_mask, outward_normal, voxel_center, voxel_views
 
 #: Surface voxels sampled for the statistics.
 SAMPLES = 4000
-#: Largest angle (degrees) between a sample's normal and a view used for the statistics.
-CAL_ANGLE = 60.0
 #: Fewest views a sample needs to count.
 CAL_MIN_VIEWS = 4
 #: Quantile (%) of the samples' pass thresholds taken as the consistent spread.
@@ -55,12 +58,12 @@ SPREAD_QUANTILE = 25.0
 #: Threshold = factor x the consistent spread, per method: space carving tests a surface voxel
 #: again in every sweep and round, so a per-test false-carve rate that voxel coloring's single
 #: test tolerates compounds there and erodes the object.
-SPREAD_FACTOR = {"voxel-coloring": 3.5, "space-carving": 5.0}
+SPREAD_FACTOR = {"voxel-coloring": 3.5, "space-carving": 4.0}
 
 
 @dataclass
 class Calibration:
-    """What :func:`calibrate` measured: gains (V,), noise sigma, threshold and how many samples."""
+    """What :func:`calibrate` measured: gains (V, 3), noise sigma, threshold and how many samples."""
 
     gains: np.ndarray
     noise: float
@@ -223,7 +226,9 @@ def _wmedian(v, w):
     return v[o][int(np.searchsorted(cum, 0.5 * cum[-1] - 1e-12))]
 
 
-def calibrate(ds, grid, va, lat, measure: str, agree: float, factor: float, *, seed: int = 0) -> Calibration:
+def calibrate(
+    ds, grid, va, lat, measure: str, agree: float, factor: float, *, max_angle: float = 60.0, seed: int = 0
+) -> Calibration:
     """Gains, noise and threshold of a dataset from the starting volume ``grid`` (see the module docstring).
 
     Parameters
@@ -238,6 +243,9 @@ def calibrate(ds, grid, va, lat, measure: str, agree: float, factor: float, *, s
         Share of agreeing views for the robust measure.
     factor : float
         Threshold over the consistent spread (:data:`SPREAD_FACTOR`).
+    max_angle : float
+        Largest angle (degrees) between a sample's normal and a view used: the method's own
+        (a test that uses grazing views must be calibrated on them).
     seed : int
         Seed of the sample choice.
     """
@@ -248,13 +256,18 @@ def calibrate(ds, grid, va, lat, measure: str, agree: float, factor: float, *, s
     N, V = len(cells), va.P.shape[0]
     means, counts = np.zeros((N, V, 3)), np.zeros((N, V))
     var, wts = np.zeros((N, V)), np.ones((N, V))
-    sample_views(grid.occupancy, cells, lat, va, float(np.cos(np.radians(CAL_ANGLE))), means, counts, var, wts)
+    sample_views(grid.occupancy, cells, lat, va, float(np.cos(np.radians(max_angle))), means, counts, var, wts)
     seen = counts > 0
-    gains = estimate_gains(means.mean(axis=2), seen)
-    means = means / gains[None, :, None]
-    var = var / gains[None, :] ** 2
+    # one gain per view and colour channel: white balance differs between views as exposure does
+    gains = np.stack([estimate_gains(means[..., c], seen) for c in range(3)], axis=1)
+    means = means / gains[None, :, :]
+    var = var / (gains**2).mean(axis=1)[None, :]
     ok = seen.sum(axis=1) >= CAL_MIN_VIEWS
     need = pass_thresholds(means[ok], counts[ok], var[ok], wts[ok], measure, agree)
+    if photo.SHADE_OFFSET >= 0:  # in units of the kernels' brightness-scaled threshold
+        c = photo.SHADE_OFFSET
+        b = np.array([np.mean(m[s]) if s.any() else 0.5 for m, s in zip(means[ok], seen[ok], strict=True)])
+        need = need * (0.5 + c) / (b + c)
     need = need[np.isfinite(need)]
     noise = estimate_noise([v.image for v in ds.views], [v.mask if v.mask_reliable else None for v in ds.views])
     if len(need) < 20:

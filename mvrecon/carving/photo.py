@@ -19,6 +19,15 @@ those pixels, their count and their colour variance; the measures compare them:
     measures call it inconsistent, carving erodes the edge, and every carved edge
     voxel exposes another. The robust measure keeps such voxels while voxels in
     free space, whose views see unrelated surface points, still disagree.
+
+Every measure scales its threshold with the voxel's brightness: ``threshold * (b + c) /
+(0.5 + c)``, with ``b`` the views' mean footprint colour and ``c`` :data:`SHADE_OFFSET`
+(``threshold`` itself holds at mid-grey). What makes the views of one surface point
+differ -- exposure and white balance left after the gains, shading, the texture's
+resampling at different angles -- is a share of the colour, not a fixed amount, while
+the offset keeps the test from demanding a fraction of the noise on dark surfaces. A
+constant threshold is too strict on bright surfaces (which then erode, each carved voxel
+exposing the next) or too lax on dark ones.
 """
 
 from __future__ import annotations
@@ -42,6 +51,10 @@ AGREE = 0.6
 MAX_ANGLE = 70.0
 #: Radius of the tested footprint in projected half voxel edges (1 = inscribed square, sqrt(3) = circumscribed).
 FOOTPRINT = 1.0
+#: Offset of the brightness scaling of the threshold (colour values; see the module docstring).
+SHADE_OFFSET = 0.1
+#: Depths tested on either side of an inconsistent voxel's centre along its normal (0: the centre only).
+DEPTH_SEARCH = 1
 
 
 class ViewArrays(NamedTuple):
@@ -67,14 +80,18 @@ class ViewArrays(NamedTuple):
 
 class PhotoTest(NamedTuple):
     """How a voxel is judged: ``measure`` code (:data:`MEASURES`), ``threshold`` (colour, [0, 1]),
-    ``agree`` (robust share), ``cos_min`` (cosine of the largest view angle from the normal) and
-    ``min_views`` (views needed before a voxel can be carved)."""
+    ``agree`` (robust share), ``cos_min`` (cosine of the largest view angle from the normal),
+    ``min_views`` (views needed before a voxel can be carved), ``shade`` (offset of the threshold's
+    brightness scaling, :data:`SHADE_OFFSET`; negative: a constant threshold) and ``search``
+    (depths tested on either side of an inconsistent centre, :data:`DEPTH_SEARCH`)."""
 
     measure: int
     threshold: float
     agree: float
     cos_min: float
     min_views: int
+    shade: float
+    search: int
 
 
 class Lattice(NamedTuple):
@@ -250,18 +267,41 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
     """Verdict on grid voxel (i, j, k): 0 unseen, 1 consistent, 2 carve; and its footprint statistics.
 
     A voxel seen by at least one but fewer than ``test.min_views`` views gets ``few``
-    (1: keep and colour it, 0: leave it undecided).
+    (1: keep and colour it, 0: leave it undecided). A voxel inconsistent at its centre is
+    tested again at ``test.search`` depths on either side along its outward normal, up to
+    half a voxel (:data:`DEPTH_SEARCH`): it is kept when the surface may pass through it anywhere.
     """
-    seen, means, counts, var, wts = grid_voxel_views(
-        occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active
-    )
+    V = va.P.shape[0]
+    means = np.empty((V, 3))
+    counts = np.zeros(V)
+    var = np.empty(V)
+    wts = np.empty(V)
+    x, y, z = voxel_center(lat, i, j, k)
+    nrm = outward_normal(occ, i, j, k)
+    use = np.empty(V, np.bool_)
+    if facing_views(x, y, z, nrm, va.centers, test.cos_min, active, use, wts) < min_facing:
+        return 0, means, counts
+    half = 0.5 * lat.size
+    seen = voxel_views(x, y, z, half, va, occl, use_occl, use, means, counts, var)
     if seen == 0:
         return 0, means, counts
     if seen < test.min_views:
         return few, means, counts
-    if inconsistent(means, counts, var, wts, test.measure, test.threshold, test.agree):
-        return 2, means, counts
-    return 1, means, counts
+    if not inconsistent(means, counts, var, wts, test.measure, test.threshold, test.agree, test.shade):
+        return 1, means, counts
+    if test.search > 0 and (nrm[0] != 0.0 or nrm[1] != 0.0 or nrm[2] != 0.0):
+        m2 = np.empty((V, 3))
+        c2 = np.zeros(V)
+        v2 = np.empty(V)
+        for step in range(1, test.search + 1):
+            for sign in (1.0, -1.0):
+                d = sign * half * step / test.search
+                px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
+                if voxel_views(px, py, pz, half, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
+                    continue
+                if not inconsistent(m2, c2, v2, wts, test.measure, test.threshold, test.agree, test.shade):
+                    return 1, m2, c2
+    return 2, means, counts
 
 
 @njit(cache=True, inline="always")
@@ -288,13 +328,28 @@ def weighted_median(vals, w):
 
 
 @njit(cache=True)
-def inconsistent(means, counts, var, wts, measure, threshold, agree=AGREE):
+def shade_scale(means, counts, shade):
+    """``(b + shade) / (0.5 + shade)``, ``b`` the mean over the seeing views and channels of the footprint colours."""
+    b = 0.0
+    n = 0
+    for k in range(counts.shape[0]):
+        if counts[k] > 0:
+            b += means[k, 0] + means[k, 1] + means[k, 2]
+            n += 3
+    return (b / max(n, 1) + shade) / (0.5 + shade)
+
+
+@njit(cache=True)
+def inconsistent(means, counts, var, wts, measure, threshold, agree=AGREE, shade=-1.0):
     """Whether the views' footprint statistics disagree (see the module docstring for the measures).
 
     ``wts`` (V,) are the views' foreshortening weights; the ``"robust"`` measure takes the
-    weighted median colour and the weighted share of agreeing views.
+    weighted median colour and the weighted share of agreeing views. With ``shade >= 0`` the
+    threshold scales with the brightness (:func:`shade_scale`).
     """
     V = counts.shape[0]
+    if shade >= 0.0:
+        threshold = threshold * shade_scale(means, counts, shade)
     nv = 0
     npx = 0.0
     mu = np.zeros(3)

@@ -12,6 +12,7 @@ from ..dataset import Dataset
 from ..errors import InputError
 from ..memory import array_bytes, check_memory
 from ..volume import VoxelGrid, grid_bytes, grid_shape
+from . import photo
 from .calibrate import SPREAD_FACTOR, calibrate
 from .photo import AGREE, DEFAULT_THRESHOLD, Lattice, PhotoTest, ViewArrays, measure_code
 from .silhouette import visual_hull
@@ -31,7 +32,9 @@ class PhotoSetup:
     def test(self, agree: float, max_angle: float, min_views: int) -> PhotoTest:
         """The kernels' :class:`PhotoTest` (scalars typed so that numba compiles one signature)."""
         cos_min = float(np.cos(np.radians(max_angle)))
-        return PhotoTest(int(self.measure), float(self.threshold), float(agree), cos_min, int(min_views))
+        shade = float(photo.SHADE_OFFSET)
+        search = int(photo.DEPTH_SEARCH)
+        return PhotoTest(int(self.measure), float(self.threshold), float(agree), cos_min, int(min_views), shade, search)
 
 
 def lattice(grid: VoxelGrid) -> Lattice:
@@ -48,6 +51,7 @@ def photo_setup(
     agree: float = AGREE,
     fallback: float | None = None,
     method: str = "space-carving",
+    max_angle: float = 60.0,
 ) -> PhotoSetup:
     """Pack the views for the kernels; ``valid`` is the silhouette where masks are used, else everything.
 
@@ -55,7 +59,8 @@ def photo_setup(
     and, unless ``threshold`` is given, the threshold are estimated from it
     (:mod:`mvrecon.carving.calibrate`) and the images are divided by the gains. Otherwise
     the threshold is ``threshold``, else ``fallback``, else the measure's default.
-    ``method`` picks the factor of the estimated threshold (:data:`~.calibrate.SPREAD_FACTOR`).
+    ``method`` picks the factor of the estimated threshold (:data:`~.calibrate.SPREAD_FACTOR`);
+    the statistics use the views within ``max_angle`` of a voxel's normal, as the method's test does.
     """
     code = measure_code(measure)
     views = ds.views
@@ -76,8 +81,8 @@ def photo_setup(
     va = ViewArrays(P, f, wh, np.asarray(ds.centers, np.float64), images, valid)
     cal = None
     if use_masks and grid is not None:
-        cal = calibrate(ds, grid, va, lattice(grid), measure, agree, SPREAD_FACTOR[method])
-        images /= cal.gains[:, None, None, None].astype(np.float32)
+        cal = calibrate(ds, grid, va, lattice(grid), measure, agree, SPREAD_FACTOR[method], max_angle=max_angle)
+        images /= cal.gains[:, None, None, :].astype(np.float32)
     if threshold is not None:
         thr, source = float(threshold), "given"
     elif cal is not None and np.isfinite(cal.threshold):

@@ -100,23 +100,29 @@ def _chamfer_sdt(m, out):
 def _chamfer_sdt_stack(masks, rects, out):
     """Chamfer SDT of each mask inside its rectangle ``rects[k] = (x0, y0, x1, y1)``."""
     far = np.float32(FAR)
-    H, W = out.shape[1], out.shape[2]
+    H = out.shape[1]
     for k in prange(masks.shape[0]):
         x0, y0, x1, y1 = rects[k, 0], rects[k, 1], rects[k, 2], rects[k, 3]
         # outside the rectangle nothing is sampled; fill it rather than the whole stack up front
         for y in range(H):
-            for x in range(W):
-                if y < y0 or y >= y1 or x < x0 or x >= x1:
-                    out[k, y, x] = far
+            if y < y0 or y >= y1:
+                out[k, y, :] = far
+            else:
+                out[k, y, :x0] = far
+                out[k, y, x1:] = far
         if x1 > x0 and y1 > y0:
             _chamfer_sdt(masks[k, y0:y1, x0:x1], out[k, y0:y1, x0:x1])
 
 
-def sdt_rects(views, bbox, margin_world: float) -> np.ndarray:
-    """Per view, the pixel rectangle (x0, y0, x1, y1) of the box's projection grown by ``margin_world``.
+def sdt_rects(views, bbox, margin_world: float, masks: np.ndarray | None = None) -> np.ndarray:
+    """Per view, the pixel rectangle (x0, y0, x1, y1) where the silhouette distances are needed.
 
-    The distance transform is only needed there: every voxel centre projects inside it, and
-    boundaries farther than the margin cannot change which cells the hierarchy fills whole.
+    That is the box's projection grown by ``margin_world`` (every voxel centre projects inside
+    it; boundaries farther than the margin cannot change which cells the hierarchy fills
+    whole), cut to the silhouette's bounding rectangle grown by the same margin when ``masks``
+    (V, Hmax, Wmax) are given: beyond it every pixel is outside and farther than the margin
+    from the silhouette, which the far value says as well as a distance would. On the
+    Middlebury dino that halves the pixels transformed.
     """
     lo, hi = (np.asarray(b, float) for b in bbox)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
@@ -130,6 +136,14 @@ def sdt_rects(views, bbox, margin_world: float) -> np.ndarray:
         m = margin_world * np.sqrt(c.K[0, 0] * c.K[1, 1]) / z.min() + 3
         x0, y0 = np.floor(uv.min(axis=0) - m).astype(int)
         x1, y1 = np.ceil(uv.max(axis=0) + m).astype(int) + 1
+        if masks is not None:
+            mk = masks[i, : c.height, : c.width]
+            cols, rows = np.flatnonzero(mk.any(axis=0)), np.flatnonzero(mk.any(axis=1))
+            if len(cols) == 0:
+                rects[i] = (0, 0, 0, 0)  # nothing inside: every pixel is far outside
+                continue
+            x0, x1 = max(x0, int(np.floor(cols[0] - m))), min(x1, int(np.ceil(cols[-1] + m)) + 1)
+            y0, y1 = max(y0, int(np.floor(rows[0] - m))), min(y1, int(np.ceil(rows[-1] + m)) + 1)
         rects[i] = (max(x0, 0), max(y0, 0), min(x1, c.width), min(y1, c.height))
     return rects
 
@@ -344,7 +358,8 @@ def visual_hull(
     H, W = int(wh[:, 1].max()), int(wh[:, 0].max())
     sdts = np.empty((len(views), H, W), np.float32)
     margin = 1.25 * 0.5 * np.sqrt(3) * block * grid.size  # the coarsest cells' reach, with room to spare
-    _chamfer_sdt_stack(image_stack(views, "mask"), sdt_rects(views, box, margin), sdts)
+    masks = image_stack(views, "mask")
+    _chamfer_sdt_stack(masks, sdt_rects(views, box, margin, masks), sdts)
     t1 = time.perf_counter()
     if hierarchical:
         sdf = grid.sdf

@@ -196,7 +196,9 @@ def voxel_coloring(
             stacklevel=2,
         )
     grid, hull = starting_grid(used, resolution, box, use_hull)
-    setup = photo_setup(used, measure, threshold, hull, grid, agree, DEFAULT_THRESHOLD.get(measure), "voxel-coloring")
+    setup = photo_setup(
+        used, measure, threshold, hull, grid, agree, DEFAULT_THRESHOLD.get(measure), "voxel-coloring", max_angle
+    )
     occ = grid.occupancy
     start = int(occ.sum())
     ijk = np.argwhere(occ)

@@ -48,12 +48,13 @@ def cmd_sfm(args) -> int:
         baseline=baseline,
         camera_model=args.camera_model,
         guided_matching=args.guided,
+        mapper=args.mapper,
         threads=args.threads or 2,
         overwrite=args.overwrite,
         progress=not args.quiet,
     )
     options = {"matcher": args.matcher, "masks": args.masks, "scale": args.scale, "baseline": args.baseline,
-               "camera_model": args.camera_model, "guided": args.guided}  # fmt: skip
+               "camera_model": args.camera_model, "guided": args.guided, "mapper": args.mapper}  # fmt: skip
     write_run(report.workspace / "run.json", run_record(None, options, sfm=report.as_dict()))
     if args.quiet:  # run_sfm prints its summary unless quiet; the result is worth one line anyway
         print(report.summary())
@@ -94,7 +95,7 @@ def cmd_texture(args) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``sfm`` and ``texture`` to the ``mvrecon`` sub-parsers."""
-    from ..sfm import MATCHERS
+    from ..sfm import MAPPERS, MATCHERS
 
     help = "structure from motion (pycolmap, CPU): a COLMAP workspace from plain photos"
     with command(sub, "sfm", help, cmd_sfm, epilog=EPILOG_SFM) as s:
@@ -110,6 +111,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         )
         s.add_argument(
             "--guided", action="store_true", help="guided matching: more matches, slower; can mis-join weak links"
+        )
+        s.add_argument(
+            "--mapper",
+            choices=MAPPERS,
+            default="auto",
+            help="auto: incremental, then global SfM when images are left out and it agrees (auto)",
         )
         scale = s.add_mutually_exclusive_group()
         scale.add_argument("--scale", type=positive_float, help="multiply the model by S (it is up to a similarity)")

@@ -30,6 +30,7 @@ def max_pixels() -> int:
     """:data:`MAX_PIXELS` when set, else ``MVRECON_MAX_PIXELS`` (default 200 M)."""
     return MAX_PIXELS if MAX_PIXELS is not None else env_number("MVRECON_MAX_PIXELS", 200_000_000, integer=True)
 
+
 # mvrecon checks sizes itself (below); Pillow's own bomb check would only warn or
 # raise with a message that does not name the file.
 Image.MAX_IMAGE_PIXELS = None

@@ -5,7 +5,10 @@ pocket or a three-tier round cake (random proportions), a solid noise albedo (ra
 feature size, octaves, contrast, tint) or a natural image from ``skimage.data``
 projected on the object, a random light and ambient share, additive image noise, a
 per-view exposure jitter, 12 to 48 views on one or two rings and an image size from
-320x240 to 640x480.
+320x240 to 640x480. The effects of real captures are drawn too, from a second stream
+(:func:`_photo_effects`, so that the draws above are those of the family before them):
+a specular highlight on half of the seeds, white-balance jitter, a loose hand-measured
+box and masks with boundary errors (mostly grown, sometimes cutting into the object).
 
 Seeds are split in two: :data:`TUNE_SEEDS`, on which defaults may be chosen, and
 :data:`REPORT_SEEDS`, which are only reported (``scripts/bench_carving.py``). Choosing a
@@ -64,6 +67,29 @@ def _texture(rng: np.random.Generator) -> dict:
     )
 
 
+def _photo_effects(seed: int, width: int) -> tuple[dict, dict, dict]:
+    """Render, box and mask settings of real captures for seed ``seed`` (see the module docstring).
+
+    Mask errors are drawn in pixels of a 640-pixel-wide image and scaled to ``width``: a
+    segmentation's error is a share of the object's image, not a fixed number of pixels.
+    """
+    rng = np.random.default_rng([13, seed, 1])
+    px = width / 640.0
+    glossy = rng.random() < 0.5
+    render = dict(
+        specular=float(rng.uniform(0.1, 0.3)) if glossy else 0.0,
+        shininess=float(rng.uniform(15.0, 60.0)),
+        white_balance_jitter=float(rng.uniform(0.0, 0.04)),
+    )
+    box = dict(pad=0.05, loose=float(rng.uniform(0.0, 0.3)))
+    masks = dict(
+        error=float(rng.uniform(0.3, 1.5) * px),
+        bias=float(rng.uniform(-0.2, 0.8) * px),
+        scale=float(rng.uniform(4.0, 12.0) * px),
+    )
+    return render, box, masks
+
+
 def family_spec(seed: int) -> dict:
     """The scene spec of one family member (deterministic in ``seed``)."""
     rng = np.random.default_rng([13, seed])
@@ -73,6 +99,7 @@ def family_spec(seed: int) -> dict:
     views = int(rng.integers(12, 49))
     second = int(views // 2) if rng.random() < 0.5 else 0
     az, el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(30, 80))
+    effects, box, masks = _photo_effects(seed, width)
     light = [float(np.cos(az) * np.cos(el)), float(np.sin(az) * np.cos(el)), float(np.sin(el))]
     return {
         "name": f"family-{seed}",
@@ -97,7 +124,10 @@ def family_spec(seed: int) -> dict:
             noise=float(rng.uniform(0.0, 0.02)),
             exposure_jitter=float(rng.uniform(0.0, 0.15)),
             seed=int(seed),
+            **effects,
         ),
+        "box": box,
+        "masks": masks,
     }
 
 
