@@ -188,10 +188,10 @@ def test_photo_methods_carve_concavities_the_hull_cannot(cake):
     excess = (hull.occupancy & ~inside).sum()
     obj = inside.sum()
     hm = surface_metrics(hull.to_mesh(), mesh, ds.views, n_points=40_000)
-    # the mechanism, with the fixed thresholds this scene was once tuned on (the estimated
+    # the mechanism, with fixed thresholds (at mid-grey; the kernels scale them with brightness; the estimated
     # defaults are checked on other scenes in test_carving_photo.py)
     for fn, kw in (
-        (mv.voxel_coloring, dict(threshold=0.08, min_views=2)),
+        (mv.voxel_coloring, dict(threshold=0.07, min_views=2)),
         (mv.space_carving, dict(threshold=0.1, min_views=4)),
     ):
         g = fn(ds, res, **kw)

@@ -31,12 +31,12 @@ The constants were chosen on the tuning seeds of :mod:`mvrecon.scenes.family` on
 0-15, which carry the effects of real captures: glossy highlights, white-balance jitter,
 loose boxes, masks with boundary errors). A false carve exposes the voxel behind it, which
 then sees the surface in front of it and fails in turn, so object loss rises steeply
-below a factor: at 96^3, voxel coloring lost at most 5.1 % of the object (median 0.25 %)
-with factor 3.5, at most 17 % with 3.0 and 58 % with 2.5, removing a median 44 %, 49 % and
-55 % of the hull's excess. Before the per-channel gains, the brightness scaling and the
-depth search of :func:`~mvrecon.carving.photo.judge_voxel`, factor 3.5 lost up to 48 %
-on the same seeds. Space carving (seeds 0-7) lost at most 2.5 % (median 0.39 %) with factor 4
-and removed a median 41 %; with 5, at most 1.1 % and 27 %.
+below a factor. At 96^3 on seeds 0-15, voxel coloring with factor 3.5 removed a median 60 %
+of the hull's excess and lost a median 0.30 % of the object (worst seed 16 %); with the
+threshold's brightness offset at 0.5 instead of 0.3, 25 % on that seed, and with a constant
+threshold (no brightness scaling) 79 %; factor 2.5 (offset 0.1) lost up to 58 %.
+Space carving on seeds 0-7 with factor 4: median 54 % removed, at most 2.2 % lost (factor 5:
+43 %, 1.4 %).
 """
 
 from __future__ import annotations

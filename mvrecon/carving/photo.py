@@ -52,8 +52,8 @@ MAX_ANGLE = 70.0
 #: Radius of the tested footprint in projected half voxel edges (1 = inscribed square, sqrt(3) = circumscribed).
 FOOTPRINT = 1.0
 #: Offset of the brightness scaling of the threshold (colour values; see the module docstring).
-SHADE_OFFSET = 0.1
-#: Depths tested on either side of an inconsistent voxel's centre along its normal (0: the centre only).
+SHADE_OFFSET = 0.3
+#: Points tested outwards from an inconsistent voxel's centre, up to half a voxel (0: the centre only).
 DEPTH_SEARCH = 1
 
 
@@ -83,7 +83,7 @@ class PhotoTest(NamedTuple):
     ``agree`` (robust share), ``cos_min`` (cosine of the largest view angle from the normal),
     ``min_views`` (views needed before a voxel can be carved), ``shade`` (offset of the threshold's
     brightness scaling, :data:`SHADE_OFFSET`; negative: a constant threshold) and ``search``
-    (depths tested on either side of an inconsistent centre, :data:`DEPTH_SEARCH`)."""
+    (points tested outwards from an inconsistent centre, :data:`DEPTH_SEARCH`)."""
 
     measure: int
     threshold: float
@@ -268,8 +268,11 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
 
     A voxel seen by at least one but fewer than ``test.min_views`` views gets ``few``
     (1: keep and colour it, 0: leave it undecided). A voxel inconsistent at its centre is
-    tested again at ``test.search`` depths on either side along its outward normal, up to
-    half a voxel (:data:`DEPTH_SEARCH`): it is kept when the surface may pass through it anywhere.
+    tested again at ``test.search`` points outwards along its normal, up to half a voxel
+    (:data:`DEPTH_SEARCH`): a voxel of the object whose centre lies below the surface sees,
+    at grazing angles, surface points a voxel or two apart from view to view, and carving it
+    exposes the next. Only outwards: inwards, a voxel of free space would come closer to the
+    surface beneath it and pass.
     """
     V = va.P.shape[0]
     means = np.empty((V, 3))
@@ -294,13 +297,12 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
         c2 = np.zeros(V)
         v2 = np.empty(V)
         for step in range(1, test.search + 1):
-            for sign in (1.0, -1.0):
-                d = sign * half * step / test.search
-                px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
-                if voxel_views(px, py, pz, half, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
-                    continue
-                if not inconsistent(m2, c2, v2, wts, test.measure, test.threshold, test.agree, test.shade):
-                    return 1, m2, c2
+            d = half * step / test.search
+            px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
+            if voxel_views(px, py, pz, half, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
+                continue
+            if not inconsistent(m2, c2, v2, wts, test.measure, test.threshold, test.agree, test.shade):
+                return 1, m2, c2
     return 2, means, counts
 
 

@@ -23,7 +23,7 @@ from .catalog import build_scene
 from .textures import IMAGES
 
 #: Seeds that defaults may be chosen on.
-TUNE_SEEDS = tuple(range(0, 8))
+TUNE_SEEDS = tuple(range(0, 16))
 #: Seeds that are only reported, never tuned on.
 REPORT_SEEDS = tuple(range(100, 108))
 
