@@ -218,6 +218,7 @@ def cmd_fuse(args) -> int:
     from ..mvs.depthmaps import read_depths
 
     out = _mesh_output(check_writable(args.output, args.overwrite))
+    _fuse_options(args)  # a bad value is refused before any file is read, whichever route the folder takes
     ds = load_dataset(args)
     depths = read_depths(ds, args.depth_dir)
     mesh, info, options, tasks = _fuse_folder(ds, depths, args, out)
