@@ -108,7 +108,7 @@ def cmd_carve(args) -> int:
     )
     if "threshold" in grid.info:
         source = grid.info.get("threshold_source", "given")
-        print(f"photo-consistency threshold {grid.info['threshold']:.4g} ({source})")
+        print(f"photo-consistency threshold {grid.info['threshold']:.4g} at mid-grey, scaled by brightness ({source})")
     print(f"wrote {out} ({len(mesh.faces)} faces)" + (f" and {args.voxels}" if args.voxels else ""))
     print(f"wrote {sidecar(out)}")
     return 0
@@ -357,7 +357,7 @@ def _carve_parser(sub) -> None:
         output_args(s, "mesh file (.ply, .obj, .glb, .gltf, .stl)")
         s.add_argument("--voxels", type=Path, help="also write the voxel grid (.npz, or .ply point cloud)")
         s.add_argument("--measure", choices=("robust", "between", "std"), help="photo-consistency measure")
-        s.add_argument("--threshold", type=positive_float, help="photo-consistency threshold (colour std, 0..1)")
+        s.add_argument("--threshold", type=positive_float, help="photo-consistency threshold (colour 0..1 at mid-grey)")
 
 
 def _demo_parser(sub) -> None:
