@@ -265,9 +265,8 @@ def calibrate(
     ok = seen.sum(axis=1) >= CAL_MIN_VIEWS
     need = pass_thresholds(means[ok], counts[ok], var[ok], wts[ok], measure, agree)
     if photo.SHADE_OFFSET >= 0:  # in units of the kernels' brightness-scaled threshold
-        c = photo.SHADE_OFFSET
-        b = np.array([np.mean(m[s]) if s.any() else 0.5 for m, s in zip(means[ok], seen[ok], strict=True)])
-        need = need * (0.5 + c) / (b + c)
+        scale = [photo.shade_scale(m, n, photo.SHADE_OFFSET) for m, n in zip(means[ok], counts[ok], strict=True)]
+        need = need / np.asarray(scale)
     need = need[np.isfinite(need)]
     noise = estimate_noise([v.image for v in ds.views], [v.mask if v.mask_reliable else None for v in ds.views])
     if len(need) < 20:

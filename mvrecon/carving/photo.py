@@ -274,32 +274,27 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
     exposes the next. Only outwards: inwards, a voxel of free space would come closer to the
     surface beneath it and pass.
     """
-    V = va.P.shape[0]
-    means = np.empty((V, 3))
-    counts = np.zeros(V)
-    var = np.empty(V)
-    wts = np.empty(V)
-    x, y, z = voxel_center(lat, i, j, k)
-    nrm = outward_normal(occ, i, j, k)
-    use = np.empty(V, np.bool_)
-    if facing_views(x, y, z, nrm, va.centers, test.cos_min, active, use, wts) < min_facing:
-        return 0, means, counts
-    half = 0.5 * lat.size
-    seen = voxel_views(x, y, z, half, va, occl, use_occl, use, means, counts, var)
+    seen, means, counts, var, wts = grid_voxel_views(
+        occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active
+    )
     if seen == 0:
         return 0, means, counts
     if seen < test.min_views:
         return few, means, counts
     if not inconsistent(means, counts, var, wts, test.measure, test.threshold, test.agree, test.shade):
         return 1, means, counts
-    if test.search > 0 and (nrm[0] != 0.0 or nrm[1] != 0.0 or nrm[2] != 0.0):
-        m2 = np.empty((V, 3))
-        c2 = np.zeros(V)
-        v2 = np.empty(V)
+    if test.search > 0:
+        # the rare path (inconsistent voxels): normal and facing views again rather than carried out
+        V = va.P.shape[0]
+        x, y, z = voxel_center(lat, i, j, k)
+        nrm = outward_normal(occ, i, j, k)
+        use = np.empty(V, np.bool_)
+        facing_views(x, y, z, nrm, va.centers, test.cos_min, active, use, np.empty(V))
+        m2, c2, v2 = np.empty((V, 3)), np.zeros(V), np.empty(V)
         for step in range(1, test.search + 1):
-            d = half * step / test.search
+            d = 0.5 * lat.size * step / test.search
             px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
-            if voxel_views(px, py, pz, half, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
+            if voxel_views(px, py, pz, 0.5 * lat.size, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
                 continue
             if not inconsistent(m2, c2, v2, wts, test.measure, test.threshold, test.agree, test.shade):
                 return 1, m2, c2

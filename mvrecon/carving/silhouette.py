@@ -121,8 +121,7 @@ def sdt_rects(views, bbox, margin_world: float, masks: np.ndarray | None = None)
     it; boundaries farther than the margin cannot change which cells the hierarchy fills
     whole), cut to the silhouette's bounding rectangle grown by the same margin when ``masks``
     (V, Hmax, Wmax) are given: beyond it every pixel is outside and farther than the margin
-    from the silhouette, which the far value says as well as a distance would. On the
-    Middlebury dino that halves the pixels transformed.
+    from the silhouette, which the far value says as well as a distance would.
     """
     lo, hi = (np.asarray(b, float) for b in bbox)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])

@@ -85,9 +85,8 @@ def poisson_mesh(
         Points are first averaged on a voxel grid of this size (scene units), which bounds the solver's work.
     threads : int
         Solver threads (-1: all). One by default: Open3D's threaded solver gives a slightly
-        different mesh from run to run (vertices up to 0.006 apart on a 0.03 voxel), one
-        thread the same mesh, and on 2 cores at about the same speed (measured: 11.4 s
-        against 10.3-11.6 s for 200k points at depth 9).
+        different mesh from run to run, one thread the same mesh (the bar: same input, same
+        output; tests/test_patchmatch.py compares two fusions of the same points).
 
     Returns
     -------
