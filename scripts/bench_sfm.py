@@ -1,7 +1,7 @@
 """Structure from motion on the images alone of a Middlebury ring, against the published calibration.
 
     .venv/bin/python scripts/bench_sfm.py [--dataset ../shared/datasets/middlebury-mvs/dinoSparseRing]
-        [--matcher exhaustive] [--masks] [--guided] [--mapper auto] [--threads 2] [--camera-model SIMPLE_PINHOLE]
+        [--matcher exhaustive] [--masks] [--guided] [--mapper auto] [--threads 2] [--camera-model auto]
         [--json out.json]
 
 Prints the images registered, the mapper that made the model (``auto``: incremental, global SfM when
@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import mvrecon as mv
-from mvrecon.sfm import MAPPERS, rig_errors, run_sfm
+from mvrecon.sfm import CAMERA_MODELS, MAPPERS, rig_errors, run_sfm
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,7 +38,7 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--guided", action="store_true", help="guided matching (off: it mis-joins the sparse ring)")
     p.add_argument("--mapper", default="auto", choices=MAPPERS, help="auto: global SfM when images are left out")
-    p.add_argument("--camera-model", default="SIMPLE_PINHOLE", help="COLMAP camera model (the rings are undistorted)")
+    p.add_argument("--camera-model", default="auto", choices=CAMERA_MODELS, help="as mvrecon sfm")
     p.add_argument("--json", type=Path)
     a = p.parse_args()
     ref = mv.load(a.dataset)
@@ -75,6 +75,7 @@ def main() -> int:
         "guided_matching": a.guided,
         "mapper": a.mapper,
         "mapper_used": rep.mapper,
+        "camera_model_used": rep.camera_model,
         "incremental_models": rep.models,
         "registered": rep.registered,
         "images": rep.images,
@@ -90,7 +91,7 @@ def main() -> int:
     }
     print(
         f"{a.dataset.name}: {rep.registered}/{rep.images} registered ({out['registered_fraction']:.0%}) by "
-        f"{rep.mapper} mapping (incremental made {rep.models} model(s)), "
+        f"{rep.mapper} mapping (incremental made {rep.models} model(s)), {rep.camera_model} cameras, "
         f"reprojection {rep.mean_reprojection_error:.3f} px, {rep.points} points, {secs:.1f} s\n"
         f"  after the best similarity: centres max {out['center_error_max_fraction_of_diameter']:.3%} "
         f"(mean {out['center_error_mean_fraction_of_diameter']:.3%}) of the ring's diameter, "

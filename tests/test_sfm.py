@@ -66,6 +66,8 @@ def test_sfm_recovers_the_turntable(turntable, workspace):
     ws, report = workspace
     assert report.registered == report.images == 24
     assert report.mapper == "incremental" and report.models == 1  # complete: no global SfM
+    # a 30-degree lens (f = 1.9 x the width) keeps the default radial model
+    assert report.camera_model == "SIMPLE_RADIAL" and report.camera_note == "a wide lens"
     assert report.mean_reprojection_error < 1.0
     assert "similarity" in report.scale_note
     ds = mv.load(ws)  # the workspace is a COLMAP dataset
@@ -113,6 +115,47 @@ def test_disagreement_of_two_models(workspace):
 def test_mapper_is_checked(tmp_path, turntable):
     with pytest.raises(InputError, match="mapper must be one of auto, incremental, global"):
         run_sfm(turntable[0], tmp_path / "ws", mapper="glomap", progress=False)
+    with pytest.raises(InputError, match="camera_model must be one of auto, SIMPLE_RADIAL"):
+        run_sfm(turntable[0], tmp_path / "ws", camera_model="FISHEYE", progress=False)
+
+
+def test_narrow_lens_rule():
+    """``camera_model="auto"`` gives up the radial term above 2 x the image size, or when nothing registered."""
+    import types
+
+    import pycolmap
+
+    from mvrecon.sfm.colmap_sfm import _narrow_lens
+
+    def model(f):
+        cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=640, height=480, params=[f, 320, 240, 0.0])
+        return types.SimpleNamespace(cameras={1: cam})
+
+    assert _narrow_lens([model(1200.0)]) is None
+    assert "5.2 x the image size" in _narrow_lens([model(3310.0)])  # the Middlebury dino lens
+    assert "11 degree" in _narrow_lens([model(3310.0)])
+    assert "registered no images" in _narrow_lens([])
+
+
+@pytest.mark.slow  # 24 renders and two mappings: about 25 s
+def test_narrow_lens_turntable_maps_with_a_pinhole(tmp_path):
+    """A 12-degree lens: SIMPLE_RADIAL leaves the ring in fragments (measured 5 of 24 views in 7 models),
+    ``auto`` sees the narrow lens in that model's focal length and maps with SIMPLE_PINHOLE."""
+    from mvrecon.scenes import build_scene
+
+    narrow = {**RING, "rig.fov": 12.0, "rig.radius": 7.5}  # the box fills the view as at 30 degrees
+    ds, _ = build_scene("dimple-box", narrow)
+    d = tmp_path / "photos"
+    d.mkdir()
+    for i, v in enumerate(ds):
+        write_image(d / f"{i:03d}.png", v.image)
+    report = run_sfm(d, tmp_path / "ws", max_features=FEATURES, progress=False)
+    assert report.camera_model == "SIMPLE_PINHOLE" and "narrow lens" in report.camera_note
+    assert report.registered == 24
+    rec = mv.load(tmp_path / "ws")
+    err = rig_errors([v.camera for v in rec], [ds[int(v.name[:3])].camera for v in rec])
+    # measured 0.15 % and 0.20 degrees
+    assert err.max_center_fraction < 0.01 and err.rotation_deg.max() < 1.0
 
 
 def _noise_folder(d, n):

@@ -14,7 +14,7 @@ EPILOG_SFM = """examples:
   mvrecon sfm photos/ -o photos_ws                    # COLMAP workspace: images/, sparse/0/, database.db
   mvrecon sfm photos/ -o photos_ws --masks photos_masks/ --matcher sequential --scale 0.01
   mvrecon sfm photos/ -o photos_ws --baseline IMG_0001.JPG IMG_0002.JPG 0.25
-  mvrecon sfm ../shared/datasets/middlebury-mvs/dinoSparseRing -o dino_ws --camera-model SIMPLE_PINHOLE
+  mvrecon sfm ../shared/datasets/middlebury-mvs/dinoSparseRing -o dino_ws
   mvrecon info photos_ws                              # then any command reads the workspace
 """
 
@@ -95,7 +95,7 @@ def cmd_texture(args) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``sfm`` and ``texture`` to the ``mvrecon`` sub-parsers."""
-    from ..sfm import MAPPERS, MATCHERS
+    from ..sfm import CAMERA_MODELS, MAPPERS, MATCHERS
 
     help = "structure from motion (pycolmap, CPU): a COLMAP workspace from plain photos"
     with command(sub, "sfm", help, cmd_sfm, epilog=EPILOG_SFM) as s:
@@ -105,9 +105,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         s.add_argument("--matcher", choices=MATCHERS, default="exhaustive", help="pairs to match (exhaustive)")
         s.add_argument(
             "--camera-model",
-            default="SIMPLE_RADIAL",
-            choices=("SIMPLE_RADIAL", "SIMPLE_PINHOLE", "PINHOLE", "RADIAL", "OPENCV"),
-            help="COLMAP camera model (SIMPLE_RADIAL; SIMPLE_PINHOLE for undistorted narrow lenses)",
+            default="auto",
+            choices=CAMERA_MODELS,
+            help="COLMAP camera model (auto: SIMPLE_RADIAL, or SIMPLE_PINHOLE when the lens proves narrow)",
         )
         s.add_argument(
             "--guided", action="store_true", help="guided matching: more matches, slower; can mis-join weak links"

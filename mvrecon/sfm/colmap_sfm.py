@@ -62,6 +62,16 @@ ABS_POSE_MIN_INLIER_RATIO = 0.1
 MIN_NUM_MATCHES = 10
 #: Camera models without distortion parameters: bundle adjustment refines only the focal length.
 NO_DISTORTION = ("SIMPLE_PINHOLE", "PINHOLE")
+#: ``camera_model=`` choices: ``auto`` (see :data:`NARROW_FOCAL`) or a COLMAP model.
+CAMERA_MODELS = ("auto", "SIMPLE_RADIAL", "SIMPLE_PINHOLE", "PINHOLE", "RADIAL", "OPENCV")
+#: ``camera_model="auto"`` maps with ``SIMPLE_RADIAL`` first and switches to ``SIMPLE_PINHOLE`` when
+#: that model's focal length exceeds this many times the larger image side (a field of view under
+#: 28 degrees), or when it registers nothing. Across so narrow a view a radial term bends the image by
+#: a fraction of its effect on a wide lens and trades off against the focal length and the poses: left
+#: free it drifts and the mapper fragments or mis-joins the views. The value is the physical limit
+#: above, not a fit: both Middlebury lenses (f = 2.4 and 5.2 x the width) are far beyond it, phone and
+#: zoom-out lenses (0.7 to 1.5) far below.
+NARROW_FOCAL = 2.0
 #: RANSAC threshold (pixels) of the re-verification before global SfM (COLMAP's default 4): with the
 #: focal length known, essential matrices at 2 px give dinoSparseRing relative rotations that rotation
 #: averaging closes into one ring (16 of 16 views); at 4 px and at 1 px it landed in wrong minima
@@ -103,6 +113,10 @@ class SfmReport:
         How the metric scale is (or is not) fixed.
     seconds : dict
         Wall time of each step.
+    camera_model : str
+        The COLMAP camera model of the model written.
+    camera_note : str
+        Why that model (given, a wide lens, or ``SIMPLE_RADIAL gave way: ...``).
     """
 
     workspace: Path
@@ -116,12 +130,15 @@ class SfmReport:
     scale: float = 1.0
     scale_note: str = ""
     seconds: dict = field(default_factory=dict)
+    camera_model: str = "SIMPLE_RADIAL"
+    camera_note: str = ""
 
     def summary(self) -> str:
         """One line for people: registered of N, reprojection error, points, scale."""
         return (
             f"SfM: {self.registered} of {self.images} images registered, mean reprojection error "
-            f"{self.mean_reprojection_error:.3f} px, {self.points} points ({self.mapper} mapping); {self.scale_note}"
+            f"{self.mean_reprojection_error:.3f} px, {self.points} points ({self.mapper} mapping, "
+            f"{self.camera_model} cameras); {self.scale_note}"
         )
 
     def as_dict(self) -> dict:
@@ -138,6 +155,8 @@ class SfmReport:
             "scale": self.scale,
             "scale_note": self.scale_note,
             "seconds": dict(self.seconds),
+            "camera_model": self.camera_model,
+            "camera_note": self.camera_note,
         }
 
 
@@ -204,6 +223,14 @@ def _options(
     match.sift.max_ratio = MAX_RATIO
     verify = pycolmap.TwoViewGeometryOptions()
     verify.ransac.random_seed = SEED
+    mode = pycolmap.CameraMode.SINGLE if single_camera else pycolmap.CameraMode.AUTO
+    return reader, extract, match, verify, mode
+
+
+def _mapping_options(camera_model: str):
+    """Incremental mapping's options for ``camera_model``: seeded, one thread, principal point fixed."""
+    import pycolmap
+
     mapping = pycolmap.IncrementalPipelineOptions()
     mapping.num_threads = 1  # one thread: the same model every run
     # keep the smaller models too (COLMAP drops those under 10 images): global SfM is checked against them
@@ -219,8 +246,36 @@ def _options(
     if camera_model in NO_DISTORTION:  # nothing to refine, and nothing for a narrow lens to drift into
         mapping.ba_refine_extra_params = False
         mapping.mapper.abs_pose_refine_extra_params = False
-    mode = pycolmap.CameraMode.SINGLE if single_camera else pycolmap.CameraMode.AUTO
-    return reader, extract, match, verify, mapping, mode
+    return mapping
+
+
+def _narrow_lens(parts: list) -> str | None:
+    """Why the radial model should give way to a pinhole one (see :data:`NARROW_FOCAL`), or None."""
+    if not parts:
+        return "the radial model registered no images"
+    rec = parts[0]
+    ratios = [c.focal_length / max(c.width, c.height) for c in rec.cameras.values()]
+    ratio = float(np.median(ratios))
+    if ratio <= NARROW_FOCAL:
+        return None
+    fov = float(np.degrees(2 * np.arctan(0.5 / ratio)))
+    return f"its focal length is {ratio:.1f} x the image size (a narrow lens, {fov:.0f} degree field of view)"
+
+
+def _to_pinhole(db: Path) -> None:
+    """Replace every camera of a database by a ``SIMPLE_PINHOLE`` one with the same focal guess and centre."""
+    import pycolmap
+
+    database = pycolmap.Database.open(str(db))
+    try:
+        for cam in database.read_all_cameras():
+            f, cx, cy = cam.focal_length, cam.principal_point_x, cam.principal_point_y
+            new = pycolmap.Camera(model="SIMPLE_PINHOLE", width=cam.width, height=cam.height, params=[f, cx, cy],
+                                  camera_id=cam.camera_id)  # fmt: skip
+            new.has_prior_focal_length = cam.has_prior_focal_length
+            database.update_camera(new)
+    finally:
+        database.close()
 
 
 def _by_size(models: dict) -> list:
@@ -388,7 +443,7 @@ def run_sfm(
     matcher: str = "exhaustive",
     scale: float | None = None,
     baseline: tuple[str, str, float] | None = None,
-    camera_model: str = "SIMPLE_RADIAL",
+    camera_model: str = "auto",
     single_camera: bool | None = None,
     max_features: int = 8192,
     guided_matching: bool = False,
@@ -415,9 +470,12 @@ def run_sfm(
         Fix the arbitrary scale: multiply the model by ``scale``, or make the distance between the
         centres of the two named images ``baseline = (name_a, name_b, distance)``.
     camera_model : str
-        COLMAP camera model (``SIMPLE_RADIAL`` default; the loader undistorts it). Give
-        ``SIMPLE_PINHOLE`` for undistorted images with a narrow field of view (the Middlebury rings),
-        where a free radial term is poorly constrained and drifts.
+        COLMAP camera model, or ``"auto"`` (default): ``SIMPLE_RADIAL`` (the loader undistorts it),
+        replaced by ``SIMPLE_PINHOLE`` when the radial model's focal length shows a narrow lens
+        (:data:`NARROW_FOCAL`: over 2 x the larger image side, the Middlebury rings) or when it
+        registers nothing. Across a narrow view a free radial term is poorly constrained and drifts:
+        on dinoRing SIMPLE_RADIAL leaves 40 of 48 views in 17 fragments, on dinoSparseRing it
+        registers all 16 in a model 35 degrees off the published rotations.
     single_camera : bool, optional
         One camera shared by every image; default when all images have the same size.
     max_features : int
@@ -456,6 +514,8 @@ def run_sfm(
         raise InputError(f"matcher must be one of {', '.join(MATCHERS)} (got {matcher!r})")
     if mapper not in MAPPERS:
         raise InputError(f"mapper must be one of {', '.join(MAPPERS)} (got {mapper!r})")
+    if camera_model not in CAMERA_MODELS:
+        raise InputError(f"camera_model must be one of {', '.join(CAMERA_MODELS)} (got {camera_model!r})")
     images_dir = Path(images_dir)
     files = list_images(images_dir)
     if len(files) < MIN_REGISTERED:
@@ -495,7 +555,9 @@ def _run(
         if masks is not None:
             mdir = tmp / "masks"
             _write_masks(files, masks, mdir)
-        reader, extract, match, verify, mapping, mode = _options(masks_dir=mdir, **steps)
+        model = steps["camera_model"]
+        first = "SIMPLE_RADIAL" if model == "auto" else model
+        reader, extract, match, verify, mode = _options(masks_dir=mdir, **{**steps, "camera_model": first})
         db = tmp / "database.db"
         t = time.perf_counter()
         say(f"sfm: SIFT features of {len(files)} images")
@@ -510,16 +572,27 @@ def _run(
         pair_up(db, matching_options=match, verification_options=verify, device=pycolmap.Device.cpu)
         seconds["matching"] = time.perf_counter() - t
         t = time.perf_counter()
-        say("sfm: incremental mapping")
+        say(f"sfm: incremental mapping ({first})")
         with tempfile.TemporaryDirectory(dir=tmp) as maps_dir:
-            parts = _by_size(pycolmap.incremental_mapping(db, tmp / "images", maps_dir, options=mapping))
+            options = _mapping_options(first)
+            parts = _by_size(pycolmap.incremental_mapping(db, tmp / "images", maps_dir, options=options))
+            used_model, model_note = first, "given" if model != "auto" else "a wide lens"
+            why = _narrow_lens(parts) if model == "auto" else None
+            if why is not None:
+                say(f"sfm: incremental mapping again (SIMPLE_PINHOLE: {why})")
+                _to_pinhole(db)
+                used_model, model_note = "SIMPLE_PINHOLE", f"SIMPLE_RADIAL gave way: {why}"
+                redo = Path(maps_dir) / "pinhole"
+                redo.mkdir()
+                parts = _by_size(pycolmap.incremental_mapping(db, tmp / "images", redo,
+                                                              options=_mapping_options(used_model)))  # fmt: skip
             rec, used = (parts[0] if parts else None), "incremental"
             n_reg = 0 if rec is None else rec.num_reg_images()
             seconds["mapping"] = time.perf_counter() - t
             if parts and (mapper == "global" or (mapper == "auto" and n_reg < len(files))):
                 t = time.perf_counter()
                 say(f"sfm: global mapping ({n_reg} of {len(files)} images in the largest of {len(parts)} models)")
-                g = _global_model(pycolmap, db, tmp / "images", Path(maps_dir), parts, steps["camera_model"],
+                g = _global_model(pycolmap, db, tmp / "images", Path(maps_dir), parts, used_model,
                                   steps["threads"])  # fmt: skip
                 if g is not None and g.num_reg_images() >= (n_reg if mapper == "global" else n_reg + 1):
                     rec, used, n_reg = g, "global", g.num_reg_images()
@@ -531,7 +604,7 @@ def _run(
         names = sorted(rec.images[i].name for i in rec.reg_image_ids())
         report = SfmReport(
             out, len(files), n_reg, names, float(rec.compute_mean_reprojection_error()), rec.num_points3D(),
-            len(parts), used, factor, note, seconds,
+            len(parts), used, factor, note, seconds, used_model, model_note,
         )  # fmt: skip
     return report
 
