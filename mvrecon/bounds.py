@@ -85,6 +85,26 @@ def _hull_box(ds: Dataset, lo: np.ndarray, hi: np.ndarray, n: int = 48):
     return (box_lo - size, box_hi + size), touches
 
 
+def _zoom_hull_box(ds: Dataset, box, rounds: int = 3):
+    """Tighten a hull box by coarse hulls inside it, until one no longer shrinks it by a fifth.
+
+    The first box comes from a hull of 48 voxels across the cameras' box, which for a narrow lens
+    far from a small object spans the object by a handful of voxels (dinoSparseRing: the box was 5 to
+    10 times the object's extent, and a 128^3 hull in it scored silhouette IoU 0.90 against 0.98 in
+    the published box). Each hull of a box holds the object, so the finer one's box does too.
+    """
+    for _ in range(rounds):
+        lo, hi = box
+        tighter, touches = _hull_box(ds, lo, hi)
+        if tighter is None or touches:
+            break
+        shrink = np.prod(tighter[1] - tighter[0]) / np.prod(hi - lo)
+        box = tighter
+        if shrink > 0.8:
+            break
+    return box
+
+
 def estimate_bbox(ds: Dataset):
     """Estimate the working volume of ``ds``; returns ``(box or None, source description)``."""
     if len(ds.silhouette_views()) >= 2:
@@ -94,7 +114,7 @@ def estimate_bbox(ds: Dataset):
             if box is None:
                 break
             if not touches:
-                return box, "estimated from masks"
+                return _zoom_hull_box(ds, box), "estimated from masks"
             c, r = 0.5 * (lo + hi), (hi - lo)
             lo, hi = c - r, c + r
         if box is not None:

@@ -7,8 +7,11 @@
 Prints the images registered, the mapper that made the model (``auto``: incremental, global SfM when
 incremental mapping leaves images out), the mean reprojection error, and after the best similarity (Umeyama) of
 the recovered camera centres to the published ones: the centre errors as a share of the ring's
-diameter and the rotation errors in degrees. Targets (issue 15): >= 90 % registered, centres within
-1 % of the diameter, rotations within 1 degree. Data: Seitz et al., CVPR 2006.
+diameter and the rotation errors in degrees. Then the mesh test: a 128^3 visual hull (the dino's
+default method) from the recovered cameras and from the published ones, each with the dataset's
+masks and its own box estimated from them, and the mean silhouette IoU of each mesh against the masks.
+Targets (issue 15): >= 90 % registered, centres within 1 % of the diameter, rotations within 1
+degree, hull IoU within 0.03 of the published calibration's. Data: Seitz et al., CVPR 2006.
 
 The SfM fixes the principal point at the image centre (it is not observable from images alone: refined
 freely it drifts by 100+ px), while the published calibration has it at (316.7, 200.6) on these
@@ -24,10 +27,20 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 import mvrecon as mv
+from mvrecon.evaluate.volume import silhouette_iou
+from mvrecon.io.images import write_image
 from mvrecon.sfm import CAMERA_MODELS, MAPPERS, rig_errors, run_sfm
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def hull_iou(ds) -> float:
+    """Mean silhouette IoU against the masks of the 128^3 visual hull of ``ds`` in its own box."""
+    mesh = mv.visual_hull(ds, 128).to_mesh()
+    return float(np.mean(silhouette_iou(mesh, list(ds))))
 
 
 def main() -> int:
@@ -43,19 +56,15 @@ def main() -> int:
     a = p.parse_args()
     ref = mv.load(a.dataset)
     with tempfile.TemporaryDirectory() as tmp:
-        masks = None
-        if a.masks:
-            from mvrecon.io.images import write_image
-
-            masks = Path(tmp) / "masks"
-            masks.mkdir()
-            for v in ref:
-                write_image(masks / f"{Path(v.name).stem}.png", v.mask.astype("float32"))
+        masks = Path(tmp) / "masks"
+        masks.mkdir()
+        for v in ref:
+            write_image(masks / f"{Path(v.name).stem}.png", v.mask.astype("float32"))
         t = time.perf_counter()
         rep = run_sfm(
             a.dataset,
             Path(tmp) / "ws",
-            masks=masks,
+            masks=masks if a.masks else None,
             matcher=a.matcher,
             threads=a.threads,
             camera_model=a.camera_model,
@@ -64,9 +73,11 @@ def main() -> int:
             progress=False,
         )
         secs = time.perf_counter() - t
-        rec = mv.load(Path(tmp) / "ws")
+        rec = mv.load(Path(tmp) / "ws", masks=masks)
         by_name = {Path(v.name).name: v.camera for v in ref}
         err = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec])
+        iou_sfm = hull_iou(rec)
+        iou_ref = hull_iou(mv.load(a.dataset, masks=masks))
     out = {
         "dataset": str(a.dataset),
         "matcher": a.matcher,
@@ -86,6 +97,8 @@ def main() -> int:
         "center_error_mean_fraction_of_diameter": float(err.center.mean() / err.diameter),
         "rotation_error_max_deg": float(err.rotation_deg.max()),
         "rotation_error_mean_deg": float(err.rotation_deg.mean()),
+        "hull_iou_sfm": iou_sfm,
+        "hull_iou_published": iou_ref,
         "seconds": secs,
         "seconds_by_step": rep.seconds,
     }
@@ -95,7 +108,9 @@ def main() -> int:
         f"reprojection {rep.mean_reprojection_error:.3f} px, {rep.points} points, {secs:.1f} s\n"
         f"  after the best similarity: centres max {out['center_error_max_fraction_of_diameter']:.3%} "
         f"(mean {out['center_error_mean_fraction_of_diameter']:.3%}) of the ring's diameter, "
-        f"rotations max {out['rotation_error_max_deg']:.3f} deg (mean {out['rotation_error_mean_deg']:.3f})"
+        f"rotations max {out['rotation_error_max_deg']:.3f} deg (mean {out['rotation_error_mean_deg']:.3f})\n"
+        f"  128^3 visual hull, mean silhouette IoU: {iou_sfm:.4f} from the SfM cameras, {iou_ref:.4f} from the "
+        f"published ones ({iou_sfm - iou_ref:+.4f})"
     )
     if a.json:
         a.json.write_text(json.dumps(out, indent=1))

@@ -2,7 +2,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import need_data
+from conftest import SMALL, need_data
 from PIL import Image
 
 import mvrecon as mv
@@ -241,6 +241,18 @@ def test_bbox_estimated_from_masks(small_sphere):
     # The sphere (radius 0.5 at the origin) is inside, and the box is not much larger.
     assert np.all(lo < -0.5) and np.all(hi > 0.5)
     assert np.all(hi - lo < 1.6)
+
+
+def test_box_from_masks_is_tight_for_a_narrow_lens():
+    """An 8-degree lens 12 units out: the cameras' box is 12 times the sphere's, and one coarse hull in
+    it spans the sphere by a few voxels (measured box 2.0 wide); hulls inside the box tighten it (1.16-1.27)."""
+    from mvrecon.scenes import build_scene
+
+    small = {k: v for k, v in SMALL.items() if k != "object.mesh_spacing"}
+    ds, _ = build_scene("sphere", {**small, "rig.fov": 8.0, "rig.radius": 12.0})
+    lo, hi = mv.ensure_bbox(mv.Dataset(ds.views))
+    assert np.all(lo < -0.5) and np.all(hi > 0.5)
+    assert np.all(hi - lo < 1.35)
 
 
 def test_detect_format_errors(tmp_path):
