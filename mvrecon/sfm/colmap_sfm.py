@@ -17,10 +17,10 @@ fixes the metric scale. ``scale=`` multiplies it by a factor, ``baseline=`` sets
 two named cameras.
 
 Determinism: the random seed of every RANSAC and of the mapper is fixed (``pycolmap.set_random_seed``
-and ``random_seed`` options) and the mapper and bundle adjustment run on one thread, which makes the
-model repeat bit for bit on the same machine and pycolmap build. Feature extraction and matching
-run on ``threads`` threads; each image's (or pair's) result does not depend on the thread that
-computed it. Different pycolmap, Ceres or BLAS builds may still differ in the last digits.
+and ``random_seed`` options) and the mapper and bundle adjustment run on one thread. Feature
+extraction and matching run on ``threads`` threads, and that is not quite order-free: two runs of
+dinoRing (48 views, 2 threads) gave models with 3988 and 3986 points whose largest rotation errors
+differed by 0.005 degrees. Different pycolmap, Ceres or BLAS builds may differ more.
 """
 
 from __future__ import annotations
