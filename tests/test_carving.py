@@ -207,6 +207,33 @@ def test_photo_methods_carve_concavities_the_hull_cannot(cake):
         assert g.colors[g.surface_mask()].any(axis=-1).mean() > 0.3
 
 
+def test_space_carving_rounds_from_the_hull(cake, monkeypatch):
+    """From the hull: at most two rounds; a round that erodes (carves more than half of the round
+    before) is undone, which leaves exactly the one-round result."""
+    import importlib
+
+    sc = importlib.import_module("mvrecon.carving.space_carving")
+    ds, _ = cake
+    g = mv.space_carving(ds, 32)
+    assert g.info["start"] == "visual hull" and 1 <= g.info["rounds"] <= 2
+    one = mv.space_carving(ds, 32, max_rounds=1)
+    real, counts = sc._carve_round, []
+
+    def eroding(occ, *args):
+        tested, carved, vis, slot = real(occ, *args)
+        counts.append(carved)
+        if len(counts) == 2:  # the second round also eats a slab of the object
+            idx = np.argwhere(occ)[: max(counts[0], 10)]
+            occ[tuple(idx.T)] = False
+            carved += len(idx)
+        return tested, carved, vis, slot
+
+    monkeypatch.setattr(sc, "_carve_round", eroding)
+    g = mv.space_carving(ds, 32, max_rounds=5)
+    assert len(counts) == 2 and "undone" in g.info["stopped"] and g.info["rounds"] == 1
+    assert np.array_equal(g.occupancy, one.occupancy) and np.array_equal(g.colors, one.colors)
+
+
 def test_carving_is_deterministic(cake):
     ds, _ = cake
     a = mv.space_carving(ds, 32)

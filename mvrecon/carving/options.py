@@ -94,7 +94,7 @@ class CarveOptions:
         Voxel coloring: when no plane separates all cameras from the volume, use the
         largest subset that one plane separates (default True) instead of refusing.
     max_rounds : int, optional
-        Space carving: upper bound on rounds of six sweeps (>= 1, default 10).
+        Space carving: upper bound on rounds of six sweeps (>= 1; default 2 from the visual hull, 10 from the box).
     """
 
     resolution: int = 128

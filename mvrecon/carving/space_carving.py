@@ -8,7 +8,7 @@ voxels. Surface voxels whose unoccluded footprints disagree are carved. After th
 six sweeps, every surface voxel evaluated in more than one sweep is tested again
 against the union of the cameras of those sweeps (step 3 of the paper: without it,
 cameras on opposite sides are never compared and the result is not the photo
-hull). Rounds repeat until nothing is carved.
+hull). Rounds repeat until nothing is carved, or at most :data:`HULL_ROUNDS` from the visual hull.
 """
 
 from __future__ import annotations
@@ -151,6 +151,20 @@ def surface_colors(occ, cells, lat, va, vis, slot, colors):
 
 
 SWEEPS = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
+#: Rounds from the visual hull when ``max_rounds`` is not given (from the full box: :data:`BOX_ROUNDS`).
+#: From the hull the first round removes most of the excess and later ones mostly erode: on the
+#: family's tuning seeds 0-15 (96^3) rounds 3 to 10 added 0.1 to 3 points of excess removed and 0.1
+#: to 0.8 points of object lost, and on the two seeds whose rounds never settled they took the loss
+#: from 19 % to 78 and 94 %. Each re-test of a consistent voxel is another chance of a false carve.
+HULL_ROUNDS = 2
+#: From the full box a round carves only down to what its sweeps can see, and the carving takes many
+#: rounds to settle.
+BOX_ROUNDS = 10
+#: From the hull, a round that carves more than this share of the previous round's voxels is
+#: eroding, not converging: it is undone and the carving stops. On the tuning seeds the second round
+#: carved 0.12 to 0.49 of the first, except on the two that collapsed (0.91 and 0.64; loss 4.9 %
+#: after the first round, 19 % after the second).
+RUNAWAY = 0.5
 
 
 def space_carving(
@@ -163,7 +177,7 @@ def space_carving(
     min_views: int = 6,
     agree: float = AGREE,
     max_angle: float = MAX_ANGLE,
-    max_rounds: int = 10,
+    max_rounds: int | None = None,
     use_hull: bool | None = None,
     progress: bool = False,
 ) -> VoxelGrid:
@@ -189,8 +203,11 @@ def space_carving(
         make the decision unreliable, and a wrongly carved voxel opens a pit whose
         floor, seen by few views, fails in turn: 6 stops most of that erosion (on the tuning
         seeds of the scene family; 4 lost twice as much of the object).
-    max_rounds : int
-        Upper bound on full rounds (six sweeps and the multi-sweep check).
+    max_rounds : int, optional
+        Upper bound on full rounds (six sweeps and the multi-sweep check); default
+        :data:`HULL_ROUNDS` (2) from the visual hull, :data:`BOX_ROUNDS` (10) from the box. From the
+        hull a round after the first that carves more than :data:`RUNAWAY` of the previous round's
+        voxels is undone and ends the carving (``info["stopped"]`` says so).
     use_hull : bool, optional
         Start from the visual hull (default: when reliable masks exist).
 
@@ -210,17 +227,26 @@ def space_carving(
     lat, va, test = lattice(grid), setup.views, setup.test(agree, max_angle, min_views)
     occ = grid.occupancy
     start_volume = int(occ.sum())
+    cap = max_rounds if max_rounds is not None else (HULL_ROUNDS if hull else BOX_ROUNDS)
     tested_total = carved_total = rounds = carved = 0
     vis = slot = None
-    bar = tqdm(total=max_rounds, desc="space carving", unit="round", disable=not progress, leave=False)
-    for _ in range(max_rounds):
-        rounds += 1
-        tested, carved, vis, slot = _carve_round(occ, lat, va, test)
+    stopped = "converged"
+    bar = tqdm(total=cap, desc="space carving", unit="round", disable=not progress, leave=False)
+    for r in range(cap):
+        before = occ.copy() if hull and r > 0 else None
+        tested, n, round_vis, round_slot = _carve_round(occ, lat, va, test)
+        bar.update(1)
+        if before is not None and n > RUNAWAY * carved:
+            occ[...] = before  # the previous round's visibility records still describe this occupancy
+            stopped = f"round {r + 1} carved {n} voxels after {carved}: undone (eroding, not converging)"
+            break
+        rounds, carved, vis, slot = rounds + 1, n, round_vis, round_slot
         tested_total += tested
         carved_total += carved
-        bar.update(1)
         if carved == 0:
             break
+    else:
+        stopped = f"after {cap} rounds"
     bar.close()
     surface_colors(occ, np.argwhere(grid.surface_mask()).astype(np.int64), lat, va, vis, slot, grid.colors)
     finish_sdf(grid)
@@ -236,6 +262,7 @@ def space_carving(
         voxels_tested=int(tested_total),
         voxels_carved=int(carved_total),
         converged=bool(carved == 0),
+        stopped=stopped,
         start_voxels=start_volume,
         occupied=int(occ.sum()),
         time_s=dt,
