@@ -137,9 +137,9 @@ def test_narrow_lens_rule():
     assert "registered no images" in _narrow_lens([])
 
 
-@pytest.mark.slow  # 24 renders and two mappings: about 25 s
+@pytest.mark.slow  # 24 renders and three SfM runs: about 15 s
 def test_narrow_lens_turntable_maps_with_a_pinhole(tmp_path):
-    """A 12-degree lens: SIMPLE_RADIAL leaves the ring in fragments (measured 5 of 24 views in 7 models),
+    """A 12-degree lens: SIMPLE_RADIAL leaves the ring in fragments (measured 9 of 24 views in 7 models),
     ``auto`` sees the narrow lens in that model's focal length and maps with SIMPLE_PINHOLE."""
     from mvrecon.scenes import build_scene
 
@@ -149,12 +149,14 @@ def test_narrow_lens_turntable_maps_with_a_pinhole(tmp_path):
     d.mkdir()
     for i, v in enumerate(ds):
         write_image(d / f"{i:03d}.png", v.image)
-    report = run_sfm(d, tmp_path / "ws", max_features=FEATURES, progress=False)
+    with pytest.raises(DatasetError, match="of 24 images registered"):
+        run_sfm(d, tmp_path / "radial", max_features=256, camera_model="SIMPLE_RADIAL", progress=False)
+    report = run_sfm(d, tmp_path / "ws", max_features=256, progress=False)
     assert report.camera_model == "SIMPLE_PINHOLE" and "narrow lens" in report.camera_note
     assert report.registered == 24
     rec = mv.load(tmp_path / "ws")
     err = rig_errors([v.camera for v in rec], [ds[int(v.name[:3])].camera for v in rec])
-    # measured 0.15 % and 0.20 degrees
+    # measured 0.38 % and 0.52 degrees
     assert err.max_center_fraction < 0.01 and err.rotation_deg.max() < 1.0
 
 
