@@ -69,8 +69,8 @@ CAMERA_MODELS = ("auto", "SIMPLE_RADIAL", "SIMPLE_PINHOLE", "PINHOLE", "RADIAL",
 #: 28 degrees), or when it registers nothing. Across so narrow a view a radial term bends the image by
 #: a fraction of its effect on a wide lens and trades off against the focal length and the poses: left
 #: free it drifts and the mapper fragments or mis-joins the views. The value is the physical limit
-#: above, not a fit: both Middlebury lenses (f = 2.4 and 5.2 x the width) are far beyond it, phone and
-#: zoom-out lenses (0.7 to 1.5) far below.
+#: above, not a fit: both Middlebury lenses (f = 2.4 and 5.2 x the width) are beyond it, a phone's main
+#: camera (about 0.7) and lenses up to 50 mm full-frame equivalent (1.4) below it.
 NARROW_FOCAL = 2.0
 #: RANSAC threshold (pixels) of the re-verification before global SfM (COLMAP's default 4): with the
 #: focal length known, essential matrices at 2 px give dinoSparseRing relative rotations that rotation
