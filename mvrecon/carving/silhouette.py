@@ -221,6 +221,13 @@ def hull_sdf_points(points, P, f, wh, sdts, cap=FAR):
             v = (P[k, 1, 0] * x + P[k, 1, 1] * y + P[k, 1, 2] * z + P[k, 1, 3]) / zc
             if u < -0.5 or v < -0.5 or u >= w - 0.5 or v >= h - 0.5:
                 continue  # outside this image: no evidence
+            # Bound before the bilinear sample: chamfer distances differ by at most sqrt 2 between
+            # (8-)neighbouring pixels, so where the nearest of the four taps is inside the silhouette
+            # (no far value among them: far pixels lie outside it, beyond the rectangle's margin) the
+            # sample is at most that tap + sqrt 2. A view that cannot raise the maximum is skipped.
+            s0 = sdts[k, min(int(v + 0.5), h - 1), min(int(u + 0.5), w - 1)]
+            if s0 < 0 and (s0 + 1.5) * zc / fk <= best:
+                continue
             d = _bilinear_k(sdts, k, w, h, u, v) * zc / fk
             if d > best:
                 out[i] = min(d, cap)
