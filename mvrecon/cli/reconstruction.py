@@ -289,7 +289,8 @@ def _photos_or_dataset(args):
     ds, report = sfm_dataset(
         args.dataset, workspace, masks=args.masks, overwrite=args.overwrite, progress=not args.quiet
     )
-    print(f"structure from motion: {report.summary()}")
+    if args.quiet:  # otherwise run_sfm has printed the summary as its last line
+        print(f"structure from motion: {report.summary()}")
     if args.bbox is not None:
         ds.set_bbox((args.bbox[:3], args.bbox[3:]), "given")
     return ds
