@@ -47,8 +47,16 @@ def bbox_from_points(points: np.ndarray, lo: float = 2.0, hi: float = 98.0, marg
     return a - pad, b + pad
 
 
-def _hull_box(ds: Dataset, lo: np.ndarray, hi: np.ndarray, n: int = 48):
-    """Bounding box of a coarse visual hull in ``[lo, hi]``; ``(box, touches_border)``."""
+def _outside_distances(views) -> list[np.ndarray]:
+    """Per view, each pixel's distance to its silhouette (0 inside): what :func:`_hull_box` dilates by."""
+    return [distance_transform_edt(~v.mask) for v in views]
+
+
+def _hull_box(ds: Dataset, lo: np.ndarray, hi: np.ndarray, dist: list[np.ndarray], n: int = 48):
+    """Bounding box of a coarse visual hull in ``[lo, hi]``; ``(box, touches_border)``.
+
+    ``dist``: :func:`_outside_distances` of the silhouette views (computed once for all the hulls).
+    """
     views = ds.silhouette_views()
     size = (hi - lo).max() / n
     shape = np.maximum(np.ceil((hi - lo) / size).astype(int), 1)
@@ -57,14 +65,14 @@ def _hull_box(ds: Dataset, lo: np.ndarray, hi: np.ndarray, n: int = 48):
     keep = np.ones(len(X), bool)
     seen = np.zeros(len(X), np.int32)
     half_diag = 0.5 * np.sqrt(3) * size
-    for v in views:
+    for v, dv in zip(views, dist, strict=True):
         cam, m = v.camera, v.mask
         uv, z = cam.project(X[keep])
         inside = cam.in_image(uv) & (z > 0)
         # Voxels are kept when any part could be in the silhouette: test the
         # mask dilated by the voxel's projected radius, at a conservative depth.
         rad = int(np.ceil(cam.K[0, 0] * half_diag / max(np.median(z[z > 0]) if np.any(z > 0) else 1, 1e-9)))
-        grown = distance_transform_edt(~m) <= rad + 1 if rad > 0 else m
+        grown = dv <= rad + 1 if rad > 0 else m
         ok = np.ones(len(uv), bool)
         ui = np.clip(np.round(uv[inside, 0]).astype(int), 0, cam.width - 1)
         vi = np.clip(np.round(uv[inside, 1]).astype(int), 0, cam.height - 1)
@@ -85,7 +93,7 @@ def _hull_box(ds: Dataset, lo: np.ndarray, hi: np.ndarray, n: int = 48):
     return (box_lo - size, box_hi + size), touches
 
 
-def _zoom_hull_box(ds: Dataset, box, rounds: int = 3):
+def _zoom_hull_box(ds: Dataset, box, dist, rounds: int = 3):
     """Tighten a hull box by coarse hulls inside it, until one no longer shrinks it by a fifth.
 
     The first box comes from a hull of 48 voxels across the cameras' box, which for a narrow lens
@@ -95,7 +103,7 @@ def _zoom_hull_box(ds: Dataset, box, rounds: int = 3):
     """
     for _ in range(rounds):
         lo, hi = box
-        tighter, touches = _hull_box(ds, lo, hi)
+        tighter, touches = _hull_box(ds, lo, hi, dist)
         if tighter is None or touches:
             break
         shrink = np.prod(tighter[1] - tighter[0]) / np.prod(hi - lo)
@@ -109,12 +117,13 @@ def estimate_bbox(ds: Dataset):
     """Estimate the working volume of ``ds``; returns ``(box or None, source description)``."""
     if len(ds.silhouette_views()) >= 2:
         lo, hi = bbox_from_cameras(ds)
+        dist = _outside_distances(ds.silhouette_views())  # once: every hull below dilates by them
         for _ in range(3):
-            box, touches = _hull_box(ds, lo, hi)
+            box, touches = _hull_box(ds, lo, hi, dist)
             if box is None:
                 break
             if not touches:
-                return _zoom_hull_box(ds, box), "estimated from masks"
+                return _zoom_hull_box(ds, box, dist), "estimated from masks"
             c, r = 0.5 * (lo + hi), (hi - lo)
             lo, hi = c - r, c + r
         if box is not None:

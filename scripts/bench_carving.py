@@ -9,7 +9,7 @@ volume removed, the share of the object lost, accuracy (90 %) and completeness a
 ground truth, and the time. ``--scenes`` adds the project's own dimple-box and wedding-cake.
 
     .venv/bin/python scripts/bench_carving.py [--data ../shared/datasets] [--repeat 5] [--json out.json]
-        [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--scenes]
+        [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--max-rounds N] [--scenes]
 """
 
 from __future__ import annotations
@@ -173,7 +173,7 @@ def carve_metrics(g, truth, shape, views, hull_excess: int | None) -> dict:
     )
 
 
-def bench_family(seeds, resolution: int) -> dict:
+def bench_family(seeds, resolution: int, max_rounds: int | None = None) -> dict:
     """Hull, voxel coloring and space carving on family seeds; per-seed rows and median / worst summaries."""
     import time
 
@@ -199,7 +199,7 @@ def bench_family(seeds, resolution: int) -> dict:
             ("space carving", mv.space_carving),
         ):
             t = time.perf_counter()
-            g = fn(ds, resolution)
+            g = fn(ds, resolution, max_rounds=max_rounds) if fn is mv.space_carving else fn(ds, resolution)
             dt = time.perf_counter() - t
             row = dict(seed=seed, scene=what, method=method, time_s=dt, threshold=g.info.get("threshold"))
             row.update(carve_metrics(g, truth, shape, ds.views, base))
@@ -269,6 +269,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-family", action="store_true", help="no scene-family figures")
     ap.add_argument("--seeds", type=int, nargs="+", help="family seeds (default: the report seeds)")
     ap.add_argument("--family-resolution", type=int, default=96)
+    ap.add_argument("--max-rounds", type=int, help="space carving's round cap on the family (default: its own)")
     ap.add_argument(
         "--scenes",
         nargs="*",
@@ -286,7 +287,7 @@ def main(argv=None) -> int:
     if not args.skip_family:
         from mvrecon.scenes.family import REPORT_SEEDS
 
-        out["family"] = bench_family(args.seeds or REPORT_SEEDS, args.family_resolution)
+        out["family"] = bench_family(args.seeds or REPORT_SEEDS, args.family_resolution, args.max_rounds)
     if args.scenes is not None:
         from bench_photo import bench_photo  # noqa: PLC0415 (beside this script)
 
