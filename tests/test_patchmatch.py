@@ -5,6 +5,7 @@ import numba
 import numpy as np
 import pytest
 import trimesh
+from scipy.ndimage import binary_erosion
 
 import mvrecon as mv
 from mvrecon.errors import InputError
@@ -308,6 +309,19 @@ def test_components_hull_trim_and_poisson(tight_box):
     both = trimesh.util.concatenate([mesh.copy(), floater])
     trimmed = hull_trim(both, ds, 2.0)
     assert len(trimmed.faces) >= 0.97 * len(mesh.faces) and trimmed.bounds[1][2] < ds.bbox[1][2] + 0.01
+    # one view's mask cut 6 px into the object (a segmentation error): the one-view rule loses surface
+    # there, the default two-view rule keeps it and still trims the floater, which is outside them all
+    cut = mv.Dataset(
+        [
+            mv.View(v.name, v.camera, image=v.image, mask=binary_erosion(v.mask, iterations=6) if i == 0 else v.mask)
+            for i, v in enumerate(ds.views)
+        ],
+        bbox=ds.bbox,
+    )
+    one = hull_trim(both.copy(), cut, 2.0, min_views=1)
+    two = hull_trim(both.copy(), cut, 2.0, min_views=ConsistentFuseOptions().hull_views)
+    assert len(one.faces) < 0.97 * len(mesh.faces), len(one.faces) / len(mesh.faces)
+    assert len(two.faces) >= 0.97 * len(mesh.faces) and two.bounds[1][2] < ds.bbox[1][2] + 0.01
     # Poisson on exact oriented points of a sphere
     pts, fid = trimesh.sample.sample_surface(trimesh.creation.icosphere(4, 0.5), 20000, seed=0)
     m = poisson_mesh(pts, pts / 0.5, depth=7, density_quantile=0.0)

@@ -14,8 +14,12 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
   confidence alone. Normal maps read from a depth folder are used exactly as in-memory ones, so
   ``mvrecon fuse`` of a PatchMatch folder gives the mesh of ``reconstruct --method patchmatch``;
 - **masks**: with reliable masks, depths outside the view's mask are dropped, and mesh faces that project
-  outside any reliable mask (more than ``hull_tolerance`` pixels from it) are removed: nothing survives
-  outside the visual hull;
+  outside the reliable masks (more than ``hull_tolerance`` pixels from them) of ``hull_views`` views are
+  removed: nothing survives outside the visual hull. Two views, not one, because real masks have
+  boundary errors of a few pixels that cut into the object here and there: a face that one mask
+  alone excludes is usually true surface at that mask's error (on the photo-cake scene, whose masks
+  err by 2 px, the one-view rule cut 0.8 % of the surface away), while a floater outside the hull
+  lies outside the masks of most views;
 - **components**: components with fewer than ``keep_share`` of the largest component's faces (or
   ``min_component`` of all faces) are dropped (:func:`mvrecon.fusion.meshing.keep_components`).
 """
@@ -69,6 +73,8 @@ class ConsistentFuseOptions:
         Floor of the cosine term of the TSDF weight (0.1).
     hull_tolerance : float
         Pixels a face may project outside a reliable mask before it is removed (2; negative: no trim).
+    hull_views : int
+        Views whose masks must exclude a face before it is removed (2: one mask's error does not cut).
     keep_share : float
         Components with fewer than this share of the largest one's faces are dropped (0.1).
     min_component : float
@@ -90,6 +96,7 @@ class ConsistentFuseOptions:
     rel_depth: float = 0.01
     min_weight_cos: float = 0.1
     hull_tolerance: float = 2.0
+    hull_views: int = 2
     keep_share: float = 0.1
     min_component: float = 0.0
     poisson_depth: int = 8
@@ -108,6 +115,7 @@ class ConsistentFuseOptions:
         check_range("rel_depth", self.rel_depth, 0, None, open_lo=True)
         check_range("min_weight_cos", self.min_weight_cos, 0, 1)
         check_range("hull_tolerance", self.hull_tolerance, None, None)
+        check_positive_int("hull_views", self.hull_views, 1)
         check_range("keep_share", self.keep_share, 0, 1)
         check_range("min_component", self.min_component, 0, 1)
         check_positive_int("poisson_depth", self.poisson_depth, 4)
@@ -135,11 +143,13 @@ def consistent_depths(ds: Dataset, res: DepthResult, o: ConsistentFuseOptions) -
 
 
 @njit(cache=True, parallel=True)
-def _outside_masks(points, Ps, masks, wh, out):
-    """``out[i]``: point ``i`` projects, in front of some camera and inside its image, outside its mask."""
+def _outside_masks(points, Ps, masks, wh, min_views, out):
+    """``out[i]``: point ``i`` projects, in front of the camera and inside the image, outside the mask
+    of at least ``min_views`` views."""
     for i in prange(points.shape[0]):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
         bad = False
+        count = 0
         for n in range(Ps.shape[0]):
             P = Ps[n]
             w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
@@ -148,14 +158,17 @@ def _outside_masks(points, Ps, masks, wh, out):
             u = int(np.floor((P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / w + 0.5))
             v = int(np.floor((P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / w + 0.5))
             if 0 <= u < wh[n, 0] and 0 <= v < wh[n, 1] and not masks[n, v, u]:
-                bad = True
-                break
+                count += 1
+                if count >= min_views:
+                    bad = True
+                    break
         out[i] = bad
 
 
-def hull_trim(mesh: trimesh.Trimesh, ds: Dataset, tolerance: float = 2.0) -> trimesh.Trimesh:
-    """Remove faces whose centroid projects outside a reliable mask (dilated by ``tolerance`` pixels)
-    in any view that sees it inside the image: the mesh is kept within the visual hull."""
+def hull_trim(mesh: trimesh.Trimesh, ds: Dataset, tolerance: float = 2.0, min_views: int = 2) -> trimesh.Trimesh:
+    """Remove faces whose centroid projects outside the reliable masks (dilated by ``tolerance`` pixels)
+    of at least ``min_views`` of the views that see it inside the image: the mesh is kept within the
+    visual hull (``min_views`` 1: the exact hull; 2 tolerates one mask's error)."""
     views = [v for v in ds.views if v.mask is not None and v.mask_reliable]
     if tolerance < 0 or not views or len(mesh.faces) == 0:
         return mesh
@@ -167,7 +180,7 @@ def hull_trim(mesh: trimesh.Trimesh, ds: Dataset, tolerance: float = 2.0) -> tri
         masks[i, : v.camera.height, : v.camera.width] = binary_dilation(v.mask, iterations=r) if r > 0 else v.mask
     wh = np.array([(v.camera.width, v.camera.height) for v in views], np.int64)
     out = np.zeros(len(mesh.faces), np.bool_)
-    _outside_masks(mesh.triangles_center, np.stack([v.camera.P for v in views]), masks, wh, out)
+    _outside_masks(mesh.triangles_center, np.stack([v.camera.P for v in views]), masks, wh, min_views, out)
     if out.any():
         mesh.update_faces(~out)
         mesh.remove_unreferenced_vertices()
@@ -260,7 +273,7 @@ def fuse_consistent(
         info.update(truncation=vol.truncation, blocks=vol.n_blocks, time_integrate_s=time.perf_counter() - t)
         t = time.perf_counter()
         mesh = vol.extract_mesh()
-    mesh = hull_trim(mesh, ds, o.hull_tolerance)
+    mesh = hull_trim(mesh, ds, o.hull_tolerance, o.hull_views)
     mesh = keep_components(mesh, min_share=o.min_component, share_of_largest=o.keep_share)
     info["time_extract_s"] = time.perf_counter() - t
     return mesh, info
