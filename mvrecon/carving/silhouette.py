@@ -55,27 +55,27 @@ def _chamfer_sdt(m, out):
     half = np.float32(0.5)
     one = np.float32(1.0)
     sq2 = np.float32(_SQ2)
-    buf = np.full((h + 2, w + 2), big, np.float32)
-    for y in range(h):
-        for x in range(w - 1):
-            if m[y, x] != m[y, x + 1]:
-                buf[y + 1, x + 1] = half
-                buf[y + 1, x + 2] = half
-    for y in range(h - 1):
-        for x in range(w):
-            if m[y, x] != m[y + 1, x]:
-                buf[y + 1, x + 1] = half
-                buf[y + 2, x + 1] = half
-    # Pixels that touch the other label only at a corner are sqrt(2)/2 from it.
-    corner = np.float32(np.sqrt(0.5))
-    for y in range(h - 1):
-        for x in range(w - 1):
-            if m[y, x] != m[y + 1, x + 1]:
-                buf[y + 1, x + 1] = min(buf[y + 1, x + 1], corner)
-                buf[y + 2, x + 2] = min(buf[y + 2, x + 2], corner)
-            if m[y, x + 1] != m[y + 1, x]:
-                buf[y + 1, x + 2] = min(buf[y + 1, x + 2], corner)
-                buf[y + 2, x + 1] = min(buf[y + 2, x + 1], corner)
+    corner = np.float32(np.sqrt(0.5))  # touching the other label only at a corner
+    # The mask with its edge pixels repeated once around: a comparison across the image edge then
+    # never differs except where a 4-neighbour inside the image differs too (which wins), so one
+    # branch-free pass over the pixels marks the boundary as pairwise tests inside the image would.
+    pm = np.empty((h + 2, w + 2), np.uint8)
+    for y in range(h + 2):
+        yy = min(max(y - 1, 0), h - 1)
+        for x in range(w + 2):
+            pm[y, x] = m[yy, min(max(x - 1, 0), w - 1)]
+    buf = np.empty((h + 2, w + 2), np.float32)
+    buf[0, :] = big
+    buf[h + 1, :] = big
+    for y in range(1, h + 1):
+        up, row, dn = pm[y - 1], pm[y], pm[y + 1]
+        buf[y, 0] = big
+        buf[y, w + 1] = big
+        for x in range(1, w + 1):
+            c = row[x]
+            four = (row[x - 1] ^ c) | (row[x + 1] ^ c) | (up[x] ^ c) | (dn[x] ^ c)
+            diag = (up[x - 1] ^ c) | (up[x + 1] ^ c) | (dn[x - 1] ^ c) | (dn[x + 1] ^ c)
+            buf[y, x] = half if four else (corner if diag else big)
     # Each pass: the terms from the previous row vectorise; only the in-row scan is serial.
     for y in range(1, h + 1):
         prev = buf[y - 1]
