@@ -33,7 +33,9 @@ __all__ = ["bp_energy", "bp_optimise", "edge_truncations"]
 #   k = 0: from above, 1: from below, 2: from the left, 3: from the right
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+# reassociation lets the loops over d vectorise; no "no-infinities" or "no-NaN" assumption, which
+# would make any infinite cost (or start value) undefined behaviour
+@njit(cache=True, parallel=True, fastmath={"reassoc", "nsz", "contract", "arcp"})
 def _bp_iterations(C, M, Kh, Kv, s, iterations):
     """Checkerboard min-sum updates of the messages ``M`` (4, H, W, D) in place.
 
@@ -45,12 +47,13 @@ def _bp_iterations(C, M, Kh, Kv, s, iterations):
     four independent dependency chains, which the CPU overlaps, on one pixel's costs in L1 cache.
     """
     H, W, D = C.shape
+    big = np.float32(1e30)  # start of the running minima
     for t in range(iterations):
         for y in prange(H):
             o = np.empty((4, D), np.float32)  # to the pixel below, above, right, left
             for x in range((y + t) % 2, W, 2):
-                m0 = m1 = m2 = m3 = np.float32(np.inf)
-                a0 = a1 = a2 = a3 = np.float32(np.inf)
+                m0 = m1 = m2 = m3 = big
+                a0 = a1 = a2 = a3 = big
                 c, up, dn, lf, rt = C[y, x], M[0, y, x], M[1, y, x], M[2, y, x], M[3, y, x]
                 for d in range(D):
                     u, v, w, z = np.float32(up[d]), np.float32(dn[d]), np.float32(lf[d]), np.float32(rt[d])
@@ -65,7 +68,7 @@ def _bp_iterations(C, M, Kh, Kv, s, iterations):
                 c1 = m1 + (Kv[y - 1, x] if y > 0 else s)
                 c2 = m2 + (Kh[y, x] if x + 1 < W else s)
                 c3 = m3 + (Kh[y, x - 1] if x > 0 else s)
-                a0 = a1 = a2 = a3 = np.float32(np.inf)
+                a0 = a1 = a2 = a3 = big
                 for d in range(D - 1, -1, -1):
                     a0, a1 = min(o[0, d], a0 + s), min(o[1, d], a1 + s)
                     a2, a3 = min(o[2, d], a2 + s), min(o[3, d], a3 + s)
