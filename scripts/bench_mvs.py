@@ -12,6 +12,10 @@ scenes are family seeds 100 and 101 (never tuned on).
 
     .venv/bin/python scripts/bench_mvs.py [--scenes family-100 family-101 wedding-cake] [--no-real] [--json out.json]
                                           [--set rig.width=640 ...] [--mesher tsdf|poisson]
+                                          [--pm window=7 ...] [--fuse hull_views=1 ...] [--skip-sweep]
+
+The window and hull-trim comparisons of the README: ``--scenes family-0 ... family-7 --no-real --pm window=7``
+(tune seeds) and ``--scenes photo-cake family-0 family-1 family-2 family-3 --no-real --fuse hull_views=1``.
 """
 
 from __future__ import annotations
@@ -45,12 +49,12 @@ def run_sweep(ds):
     return mesh, dict(depth_s=t_depth, fuse_s=time.perf_counter() - t, extract_s=info["time_extract_s"])
 
 
-def run_patchmatch(ds, mesher="tsdf"):
+def run_patchmatch(ds, mesher="tsdf", pm=None, fuse=None):
     t = time.perf_counter()
-    res = patchmatch_all(ds, PatchMatchOptions(), progress=False)
+    res = patchmatch_all(ds, PatchMatchOptions(**(pm or {})), progress=False)
     t_depth = time.perf_counter() - t
     t = time.perf_counter()
-    mesh, info = fuse_consistent(ds, res, ConsistentFuseOptions(mesher=mesher), progress=False)
+    mesh, info = fuse_consistent(ds, res, ConsistentFuseOptions(mesher=mesher, **(fuse or {})), progress=False)
     return mesh, dict(
         depth_s=t_depth, fuse_s=time.perf_counter() - t, extract_s=info["time_extract_s"], kept_share=info["kept_share"]
     )
@@ -112,23 +116,29 @@ def main(argv=None):
     )
     ap.add_argument("--set", action="append", help="scene spec override key=value (all scenes)")
     ap.add_argument("--no-real", action="store_true", help="skip dinoSparseRing")
+    ap.add_argument("--pm", action="append", help="PatchMatchOptions override key=value (e.g. window=7)")
+    ap.add_argument("--fuse", action="append", help="ConsistentFuseOptions override key=value (e.g. hull_views=1)")
+    ap.add_argument("--skip-sweep", action="store_true", help="PatchMatch only")
     ap.add_argument("--mesher", default="tsdf", choices=["tsdf", "poisson"], help="PatchMatch route's mesher")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", "2")
     warm_up()
+    pm, fuse = parse_set(a.pm), parse_set(a.fuse)
+    methods = [] if a.skip_sweep else [("plane sweep + TSDF", run_sweep)]
+    methods.append(("PatchMatch + fusion", lambda ds: run_patchmatch(ds, a.mesher, pm, fuse)))
     rows = []
     for name in a.scenes:
         ds, truth = load_scene(name, parse_set(a.set))
-        for method, fn in (("plane sweep + TSDF", run_sweep), ("PatchMatch + fusion", run_patchmatch)):
-            mesh, times = fn(ds) if fn is run_sweep else fn(ds, a.mesher)
+        for method, fn in methods:
+            mesh, times = fn(ds)
             rows.append(dict(input=name, method=method, views=len(ds), **score(ds, mesh, times, truth)))
             print(json.dumps(rows[-1]), flush=True)
     dino = ROOT.parent / "shared" / "datasets" / "middlebury-mvs" / "dinoSparseRing"
     if not a.no_real and dino.is_dir():
         ds = mv.load(dino)
-        for method, fn in (("plane sweep + TSDF", run_sweep), ("PatchMatch + fusion", run_patchmatch)):
-            mesh, times = fn(ds) if fn is run_sweep else fn(ds, a.mesher)
+        for method, fn in methods:
+            mesh, times = fn(ds)
             rows.append(dict(input="dinoSparseRing", method=method, views=len(ds), **score(ds, mesh, times)))
             print(json.dumps(rows[-1]), flush=True)
     print()

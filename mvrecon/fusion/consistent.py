@@ -148,7 +148,6 @@ def _outside_masks(points, Ps, masks, wh, min_views, out):
     of at least ``min_views`` views."""
     for i in prange(points.shape[0]):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        bad = False
         count = 0
         for n in range(Ps.shape[0]):
             P = Ps[n]
@@ -160,9 +159,8 @@ def _outside_masks(points, Ps, masks, wh, min_views, out):
             if 0 <= u < wh[n, 0] and 0 <= v < wh[n, 1] and not masks[n, v, u]:
                 count += 1
                 if count >= min_views:
-                    bad = True
                     break
-        out[i] = bad
+        out[i] = count >= min_views
 
 
 def hull_trim(mesh: trimesh.Trimesh, ds: Dataset, tolerance: float = 2.0, min_views: int = 2) -> trimesh.Trimesh:
