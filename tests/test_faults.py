@@ -154,10 +154,18 @@ def test_ctrl_c_at_any_time_exits_130_and_leaves_nothing(data, tmp_path, delay):
 def test_after_sigkill_the_same_command_succeeds_without_overwrite(data, tmp_path):
     out = tmp_path / "rec"
     argv = ["reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "32", "-o", str(out), "--quiet"]
-    rc, _ = _signal_at(argv, signal.SIGKILL, 5.0)
-    if rc == 0:
-        pytest.skip("the run finished within 5 s: nothing was killed")
-    assert rc == -signal.SIGKILL
+    # killed as soon as the staging folder appears, so the kill lands mid-write on fast and slow machines
+    p = subprocess.Popen([*CLI, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while p.poll() is None and not list(tmp_path.glob(".rec.*.part")) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    p.send_signal(signal.SIGKILL)
+    p.communicate(timeout=300)
+    if p.returncode == 0 or out.exists():
+        # the rename that publishes the folder came first: then the folder must be complete
+        assert (out / "mesh.ply").is_file() and (out / "run.json").is_file()
+        pytest.skip("the run published its output before the kill: nothing half-written to check")
+    assert p.returncode == -signal.SIGKILL
     assert not out.exists()  # no half-written output under the final name; stale .part names may remain
     r = subprocess.run([*CLI, *argv], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
