@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
+from ..kernels.wta import winner
 
 __all__ = ["bp_energy", "bp_optimise", "edge_truncations"]
 
@@ -36,54 +37,69 @@ __all__ = ["bp_energy", "bp_optimise", "edge_truncations"]
 # reassociation lets the loops over d vectorise; no "no-infinities" or "no-NaN" assumption, which
 # would make any infinite cost (or start value) undefined behaviour
 @njit(cache=True, parallel=True, fastmath={"reassoc", "nsz", "contract", "arcp"})
-def _bp_iterations(C, M, Kh, Kv, s, iterations):
+def _bp_iterations(C, M, Kh, Kv, s, iterations, start):
     """Checkerboard min-sum updates of the messages ``M`` (4, H, W, D) in place.
 
     ``Kh`` (H, W): truncation of the edge between (y, x) and (y, x + 1); ``Kv`` (H, W): between (y, x)
     and (y + 1, x). A pixel sends to each neighbour ``min_t h(t) + min(s |t - d|, K)``, ``h`` = its data
     cost plus the messages from its three other neighbours: the two-pass distance transform, then the
     truncation at ``min h + K`` (FH 2006, sec. 3); the minimum of the result is ``min h``, which the
-    normalisation subtracts. The four messages' recurrences run interleaved in one loop over ``d``:
-    four independent dependency chains, which the CPU overlaps, on one pixel's costs in L1 cache.
+    normalisation subtracts.
+
+    The arithmetic runs in the type of ``start`` (1,), whose value starts the running minima (above
+    every message and cost): int32
+    for integer costs and penalties, whose messages are then exact and whose recurrences (an add and a
+    min per step) are shorter dependency chains than float32's (1.75 times faster on teddy); float32
+    otherwise. The sums and the minima are vectorised loops over ``d``; the two distance-transform
+    passes, recurrences over ``d``, run the four messages' chains interleaved, which the CPU overlaps.
     """
     H, W, D = C.shape
-    big = np.float32(1e30)  # start of the running minima
+    T = start.dtype.type
+    big = start[0]
+    s = T(s)
     for t in range(iterations):
         for y in prange(H):
-            o = np.empty((4, D), np.float32)  # to the pixel below, above, right, left
+            o = np.empty((4, D), start.dtype)
             for x in range((y + t) % 2, W, 2):
-                m0 = m1 = m2 = m3 = big
-                a0 = a1 = a2 = a3 = big
                 c, up, dn, lf, rt = C[y, x], M[0, y, x], M[1, y, x], M[2, y, x], M[3, y, x]
+                m0 = m1 = m2 = m3 = big
                 for d in range(D):
-                    u, v, w, z = np.float32(up[d]), np.float32(dn[d]), np.float32(lf[d]), np.float32(rt[d])
-                    tot = np.float32(c[d]) + u + v + w + z
+                    u, v, w, z = T(up[d]), T(dn[d]), T(lf[d]), T(rt[d])
+                    # (each sum cast back: numba widens int32 + int32 to int64, half the vector width)
+                    tot = T(T(T(c[d]) + u) + T(v + w)) + z
                     # leave out what the receiver sent: below sent dn, above up, right rt, left lf
-                    h0, h1, h2, h3 = tot - v, tot - u, tot - z, tot - w
+                    h0, h1, h2, h3 = T(tot - v), T(tot - u), T(tot - z), T(tot - w)
+                    o[0, d], o[1, d], o[2, d], o[3, d] = h0, h1, h2, h3
                     m0, m1, m2, m3 = min(m0, h0), min(m1, h1), min(m2, h2), min(m3, h3)
-                    a0, a1, a2, a3 = min(h0, a0 + s), min(h1, a1 + s), min(h2, a2 + s), min(h3, a3 + s)
+                a0 = a1 = a2 = a3 = big
+                for d in range(D):
+                    a0, a1 = min(o[0, d], T(a0 + s)), min(o[1, d], T(a1 + s))
+                    a2, a3 = min(o[2, d], T(a2 + s)), min(o[3, d], T(a3 + s))
                     o[0, d], o[1, d], o[2, d], o[3, d] = a0, a1, a2, a3
-                # the caps min h + K (a missing neighbour's K is unused)
-                c0 = m0 + (Kv[y, x] if y + 1 < H else s)
-                c1 = m1 + (Kv[y - 1, x] if y > 0 else s)
-                c2 = m2 + (Kh[y, x] if x + 1 < W else s)
-                c3 = m3 + (Kh[y, x - 1] if x > 0 else s)
                 a0 = a1 = a2 = a3 = big
                 for d in range(D - 1, -1, -1):
-                    a0, a1 = min(o[0, d], a0 + s), min(o[1, d], a1 + s)
-                    a2, a3 = min(o[2, d], a2 + s), min(o[3, d], a3 + s)
-                    o[0, d], o[1, d] = min(a0, c0) - m0, min(a1, c1) - m1
-                    o[2, d], o[3, d] = min(a2, c2) - m2, min(a3, c3) - m3
-                # the receiver stores it: from above (k = 0), from below (1), from the left (2), the right (3);
+                    a0, a1 = min(o[0, d], T(a0 + s)), min(o[1, d], T(a1 + s))
+                    a2, a3 = min(o[2, d], T(a2 + s)), min(o[3, d], T(a3 + s))
+                    o[0, d], o[1, d], o[2, d], o[3, d] = a0, a1, a2, a3
+                # the receiver stores the message capped at min h + K and normalised (a missing
+                # neighbour's K is unused): from above (k = 0), below (1), the left (2), the right (3);
                 # uint16 messages hold the integer values exactly (see bp_optimise)
                 if y + 1 < H:
-                    M[0, y + 1, x, :] = o[0]
+                    _send(o[0], m0, T(m0 + T(Kv[y, x])), M[0, y + 1, x])
                 if y > 0:
-                    M[1, y - 1, x, :] = o[1]
+                    _send(o[1], m1, T(m1 + T(Kv[y - 1, x])), M[1, y - 1, x])
                 if x + 1 < W:
-                    M[2, y, x + 1, :] = o[2]
+                    _send(o[2], m2, T(m2 + T(Kh[y, x])), M[2, y, x + 1])
                 if x > 0:
-                    M[3, y, x - 1, :] = o[3]
+                    _send(o[3], m3, T(m3 + T(Kh[y, x - 1])), M[3, y, x - 1])
+
+
+@njit(cache=True, inline="always")
+def _send(a, m, cap, dst):
+    """``dst = min(a, cap) - m`` in ``dst``'s type (a vectorised loop)."""
+    T, A = dst.dtype.type, a.dtype.type
+    for d in range(a.shape[0]):
+        dst[d] = T(A(min(a[d], cap) - m))
 
 
 @njit(cache=True, parallel=True)
@@ -99,11 +115,14 @@ def _as_float32(C):
 
 
 @njit(cache=True, parallel=True)
-def _downsample_costs(C):
-    """Data costs of the next coarser level: sums over 2x2 blocks (odd sizes: the last block is smaller)."""
+def _downsample_costs(C, out):
+    """Data costs of the next coarser level: sums over 2x2 blocks (odd sizes: the last block is smaller).
+
+    ``out`` (ceil(H / 2), ceil(W / 2), D), zeros: int32 for 8- and 16-bit integer costs (exact: the sums
+    of five levels stay below 2^25), else float32.
+    """
     H, W, D = C.shape
-    h, w = (H + 1) // 2, (W + 1) // 2
-    out = np.zeros((h, w, D), np.float32)
+    h, w = out.shape[:2]
     for y in prange(h):
         for x in range(w):
             for yy in range(2 * y, min(2 * y + 2, H)):
@@ -125,26 +144,28 @@ def _upsample_messages(Mc, M):
 
 
 @njit(cache=True, parallel=True)
-def _beliefs_argmin(C, M):
-    """Label (H, W) int32 minimising each pixel's belief, the belief there, and the parabola offset."""
+def _beliefs_argmin(C, M, start):
+    """Label (H, W) int32 minimising each pixel's belief, the belief there, and the parabola offset.
+
+    The beliefs are summed in ``start``'s type (as :func:`_bp_iterations`). Ties go to the smaller
+    label; the sums and the argmin (:func:`~mvrecon.kernels.wta.winner`) are vectorised loops over ``d``.
+    """
+    T = start.dtype.type
     H, W, D = C.shape
     lab = np.empty((H, W), np.int32)
     best = np.empty((H, W), np.float32)
     off = np.zeros((H, W), np.float32)
     for y in prange(H):
-        b = np.empty(D, np.float32)
+        b = np.empty(D, start.dtype)
         for x in range(W):
+            c, m0, m1, m2, m3 = C[y, x], M[0, y, x], M[1, y, x], M[2, y, x], M[3, y, x]
             for d in range(D):
-                b[d] = np.float32(C[y, x, d]) + np.float32(M[0, y, x, d]) + np.float32(M[1, y, x, d])
-                b[d] += np.float32(M[2, y, x, d]) + np.float32(M[3, y, x, d])
-            k = 0
-            for d in range(1, D):
-                if b[d] < b[k]:
-                    k = d
+                b[d] = T(T(T(T(c[d]) + T(m0[d])) + T(T(m1[d]) + T(m2[d]))) + T(m3[d]))
+            k, bk = winner(b)
             lab[y, x] = k
-            best[y, x] = b[k]
+            best[y, x] = bk
             if 0 < k < D - 1:
-                den = b[k - 1] - 2 * b[k] + b[k + 1]
+                den = b[k - 1] - 2 * bk + b[k + 1]
                 if den > 0:
                     off[y, x] = 0.5 * (b[k - 1] - b[k + 1]) / den
     return lab, best, off
@@ -228,15 +249,21 @@ def bp_optimise(
     if s < 0 or K < s:
         raise InputError(f"BP needs 0 <= slope <= truncation (got {s}, {K})")
     # integer costs and penalties: every message is an integer in [0, max K], held exactly in uint16
-    # (half the memory traffic of float32; the kernels compute in float32, exact below 2^24)
+    # (half the memory traffic of float32), computed in int32 for 8- and 16-bit costs, else in
+    # float32 (exact below 2^24)
     exact = C.dtype.kind in "ui" and float(s).is_integer() and float(K).is_integer() and K < 2**16
     mtype = np.uint16 if exact else np.float32
+    # integer arithmetic where the sums of costs and messages cannot come near int32's range
+    small = exact and C.dtype.itemsize <= 2
+    start = np.array([2**30], np.int32) if small else np.array([1e30], np.float32)
     if not exact and (C.dtype != np.float32 or not C.flags.c_contiguous):
         C = _as_float32(np.ascontiguousarray(C))
     C = np.ascontiguousarray(C)
     pyramid, guides = [C], [np.asarray(guide, np.float32)]
     while len(pyramid) < levels and min(pyramid[-1].shape[:2]) > 1:
-        pyramid.append(_downsample_costs(pyramid[-1]))
+        H, W, D = pyramid[-1].shape
+        coarse = np.zeros(((H + 1) // 2, (W + 1) // 2, D), np.int32 if small else np.float32)
+        pyramid.append(_downsample_costs(pyramid[-1], coarse))
         guides.append(_guide_down(guides[-1]))
     M = None
     alloc = alloc or (lambda name, shape, dtype: np.empty(shape, dtype))
@@ -255,8 +282,8 @@ def bp_optimise(
             Kh, Kv = np.round(Kh), np.round(Kv)
         # halved towards full resolution, where a round costs the most: 8, ..., 8, 4 at half size, 2
         n = fine_iterations if lv == 0 else (max(1, iterations // 2) if lv == 1 else iterations)
-        _bp_iterations(Cl, M, Kh, Kv, np.float32(s), int(n))
-    return _beliefs_argmin(C, M)
+        _bp_iterations(Cl, M, Kh, Kv, np.float32(s), int(n), start)
+    return _beliefs_argmin(C, M, start)
 
 
 def bp_energy(C: np.ndarray, labels: np.ndarray, Kh: np.ndarray, Kv: np.ndarray, s: float) -> float:
