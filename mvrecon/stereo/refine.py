@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
-from ..kernels.wta import parabola, runner_up, subpixel_at, winner
+from ..kernels.wta import parabola, runner_up_inplace, subpixel_at, winner
 
 __all__ = [
     "fill_background",
@@ -54,8 +54,9 @@ def wta_row(row, p, dl, dr):
     left pixel lands, i.e. pixels occluded in the left view). With ``subpixel`` a parabola
     through the costs at ``d - 1, d, d + 1`` refines both. Ties go to the smaller disparity.
 
-    The shared kernels (:func:`~mvrecon.kernels.wta.winner`, :func:`~mvrecon.kernels.wta.runner_up`)
-    run as 16-bit reductions over d, which vectorise at full width.
+    The shared kernels (:func:`~mvrecon.kernels.wta.winner`, :func:`~mvrecon.kernels.wta.runner_up_inplace`)
+    run as 16-bit reductions over d, which vectorise at full width; ``row`` must be writable (the
+    runner-up masks three costs and restores them).
     """
     uniqueness, min_curv, subpixel = p
     W, D = row.shape
@@ -69,7 +70,7 @@ def wta_row(row, p, dl, dr):
         if t >= 0 and (cb < rcost[t] or (cb == rcost[t] and b < rdisp[t])):
             rcost[t] = cb
             rdisp[t] = b
-        if uniqueness < 1.0 and cb > uniqueness * runner_up(c, b, top, False):
+        if uniqueness < 1.0 and cb > uniqueness * runner_up_inplace(c, b, top):
             dl[x] = np.inf
             continue
         if min_curv > 0 and D > 1:
