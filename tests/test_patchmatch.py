@@ -110,7 +110,9 @@ def test_geometric_pass_removes_an_injected_outlier(slanted):
 
 def test_outlier_view_fails_the_agreement_filter(slanted):
     ds, _ = slanted
-    res = P.patchmatch_all(ds, P.PatchMatchOptions(**FAST, geom_iterations=1), progress=False)
+    # the filter under test, on good maps: this plane's pixel-scale white-noise texture is matched best
+    # with wide colour weights (median depth error 0.23 % at sigma_color 0.1, 0.30 % at the default 0.05)
+    res = P.patchmatch_all(ds, P.PatchMatchOptions(**FAST, geom_iterations=1, sigma_color=0.1), progress=False)
     gt = [v.depth for v in ds.views]
     res.depths[0] = (gt[0] * 1.05).astype(np.float32)  # a view whose depth is off everywhere
     res.neighbors = [[j for j in range(len(ds)) if j != i] for i in range(len(ds))]
@@ -196,7 +198,7 @@ def test_cost_kernels_match_numpy(slanted):
         q = src.camera.K @ (pb.Rs[0] @ X + pb.ts[0])
         assert np.allclose(Hm @ [x, y, 1.0] / (Hm @ [x, y, 1.0])[2], q / q[2], atol=1e-6)
         got = K.source_cost(pb.ref, pb.stats, pb.weights, pb.offsets, y, x, pb.srcs[0], 96, 72, Hm)
-        want = _numpy_cost(ref.gray.astype(float), src.gray.astype(float), Hm, x, y, pb.offsets, 0.1, 5.5)
+        want = _numpy_cost(ref.gray.astype(float), src.gray.astype(float), Hm, x, y, pb.offsets, o.sigma_color, 5.5)
         assert abs(got - want) < 1e-4, (got, want)
 
 
@@ -338,7 +340,8 @@ SMALL_PM = dict(iterations=2, geom_iterations=1, seed=5)  # scale 0.5 and the hu
 @pytest.fixture(scope="module")
 def ring6():
     ds, _ = build_scene("sphere", {"rig.views": 6, "rig.second_ring_views": 0, "rig.width": 64, "rig.height": 48})
-    o = P.PatchMatchOptions(**SMALL_PM)
+    # 64x48 views: the wider colour weights keep a surface of a few hundred faces for the comparisons
+    o = P.PatchMatchOptions(**SMALL_PM, sigma_color=0.1)
     return ds, o, P.patchmatch_all(ds, o, progress=False)
 
 

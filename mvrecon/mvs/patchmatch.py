@@ -84,7 +84,15 @@ class PatchMatchOptions:
     window_step : int
         Window sampled every ``window_step`` pixels (2: 36 of the 121 samples, as Gipuma).
     sigma_color : float
-        Bilateral weight's intensity scale (0.1, images in [0, 1]).
+        Bilateral weight's intensity scale (0.05, images in [0, 1]): a sample that differs from the
+        window's centre by 0.07 weighs 0.37. With 0.1 the weights hardly separated a cake tier's top
+        from the wall next to it, and the window took the wall's plane there. Chosen on the family's tune
+        seeds 0-7: 0.05 was more accurate on all eight and more complete on seven (mean completeness
+        99.47 % against 99.12 %; the eighth level at 99.99 %), and stayed better on both with the image
+        noise raised to 0.03 (seeds 0 and 5, signal-to-noise ratios 25 and 21, below any of the family's
+        seeds). Gipuma's weight, ``exp(-dI / 10)`` on 0..255, falls to 0.37 at 0.04. On texture that is
+        white noise at the pixel scale (the unit tests' 96x72 slanted plane) 0.1 is better: median depth
+        error 0.23 % against 0.30 %; there the intensity steps inside a window carry no structure.
     sigma_space : float, optional
         Bilateral weight's spatial scale in pixels (default half the window).
     iterations : int
@@ -114,7 +122,7 @@ class PatchMatchOptions:
     k_best: int = 2
     window: int = 11
     window_step: int = 2
-    sigma_color: float = 0.1
+    sigma_color: float = 0.05
     sigma_space: float | None = None
     iterations: int = 3
     geom_iterations: int = 2
