@@ -148,7 +148,11 @@ def test_ctrl_c_at_any_time_exits_130_and_leaves_nothing(data, tmp_path, delay):
         return
     assert rc == 130, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err
-    assert list(tmp_path.iterdir()) == []
+    left = list(tmp_path.iterdir())
+    if left == [out]:  # the signal came after the one rename that publishes the folder: complete
+        assert (out / "report.html").is_file() and (out / "mesh.ply").is_file() and (out / "run.json").is_file()
+    else:
+        assert left == []
 
 
 def test_after_sigkill_the_same_command_succeeds_without_overwrite(data, tmp_path):

@@ -62,9 +62,25 @@ def _quiet_warnings() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one ``mvrecon`` command; returns the exit status (0, 2 for bad input, 130 when interrupted)."""
+    """Run one ``mvrecon`` command; returns the exit status (0, 2 for bad input, 130 when interrupted).
+
+    As the process's entry (``argv`` None) a Ctrl-C that comes after the command has finished is
+    ignored: the outputs are complete, and an interrupt during the interpreter's shutdown would
+    otherwise end the process by the signal, with no message.
+    """
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    argv = sys.argv[1:] if argv is None else list(argv)
+    entry = argv is None
+    try:
+        return _main(sys.argv[1:] if entry else list(argv))
+    except KeyboardInterrupt:  # while the parser is built, before a command runs
+        print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
+        return 130
+    finally:
+        if entry:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _main(argv: list[str]) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
