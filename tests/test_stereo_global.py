@@ -60,12 +60,18 @@ def test_bp_coarse_to_fine_lowers_the_energy_of_few_rounds():
     assert e[4] < e[1] < wta, (e, wta)
 
 
-def test_bp_integer_messages_match_the_float_ones():
+@pytest.mark.parametrize(
+    "dtype, lo, hi, s, K",
+    [(np.uint8, 0, 255, 12, 60), (np.uint16, 0, 20000, 900, 4500), (np.int16, -3000, 3000, 150, 700)],
+)
+def test_bp_integer_messages_match_the_float_ones(dtype, lo, hi, s, K):
+    """int32 arithmetic and uint16 messages (8- and 16-bit costs, signed too; the coarse levels' sums of
+    large 16-bit costs) give what float32 gives, exact below 2^24."""
     rng = np.random.default_rng(11)
-    C = rng.integers(0, 255, (20, 26, 9)).astype(np.uint8)
+    C = rng.integers(lo, hi, (20, 26, 9)).astype(dtype)
     guide = np.zeros((20, 26), np.float32)  # uniform truncation: no rounding of K_pq in either path
-    exact = bp_optimise(C, guide, 12, 60)  # integer costs and penalties: uint16 messages
-    ref = bp_optimise(C.astype(np.float32), guide, 12.0, 60.0)  # float32 messages
+    exact = bp_optimise(C, guide, s, K)  # integer costs and penalties: uint16 messages
+    ref = bp_optimise(C.astype(np.float32), guide, float(s), float(K))  # float32 messages
     for a, b in zip(exact, ref, strict=True):
         np.testing.assert_array_equal(a, b)
 

@@ -2,7 +2,9 @@
 
 Every command: ``--help``; progress bars on long steps (``--quiet`` hides them); on bad input
 one line on stderr naming the input and what to do, exit status 2, no traceback unless
-``--debug``; Ctrl-C leaves no partial output and exits 130.
+``--debug``; Ctrl-C leaves no partial output and exits 130 (one that lands after the outputs are
+published leaves them complete; once the command has returned, Ctrl-C is ignored while the process
+exits).
 """
 
 from __future__ import annotations

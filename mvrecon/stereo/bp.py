@@ -47,11 +47,12 @@ def _bp_iterations(C, M, Kh, Kv, s, iterations, start):
     normalisation subtracts.
 
     The arithmetic runs in the type of ``start`` (1,), whose value starts the running minima (above
-    every message and cost): int32
-    for integer costs and penalties, whose messages are then exact and whose recurrences (an add and a
-    min per step) are shorter dependency chains than float32's (1.75 times faster on teddy); float32
-    otherwise. The sums and the minima are vectorised loops over ``d``; the two distance-transform
-    passes, recurrences over ``d``, run the four messages' chains interleaved, which the CPU overlaps.
+    every sum of a cost and messages): int32 for 8- and 16-bit integer costs and integer penalties,
+    whose messages are then exact and whose recurrences (an add and a min per step) are shorter
+    dependency chains than float32's (on teddy these updates took 1.75 times less time; BP as a whole
+    216 -> 158 ms); float32 otherwise. The sums and the minima are vectorised loops over ``d``; the two
+    distance-transform passes, recurrences over ``d``, run the four messages' chains interleaved, which
+    the CPU overlaps.
     """
     H, W, D = C.shape
     T = start.dtype.type
@@ -66,7 +67,7 @@ def _bp_iterations(C, M, Kh, Kv, s, iterations, start):
                 for d in range(D):
                     u, v, w, z = T(up[d]), T(dn[d]), T(lf[d]), T(rt[d])
                     # (each sum cast back: numba widens int32 + int32 to int64, half the vector width)
-                    tot = T(T(T(c[d]) + u) + T(v + w)) + z
+                    tot = T(T(T(T(c[d]) + u) + T(v + w)) + z)
                     # leave out what the receiver sent: below sent dn, above up, right rt, left lf
                     h0, h1, h2, h3 = T(tot - v), T(tot - u), T(tot - z), T(tot - w)
                     o[0, d], o[1, d], o[2, d], o[3, d] = h0, h1, h2, h3
@@ -118,8 +119,8 @@ def _as_float32(C):
 def _downsample_costs(C, out):
     """Data costs of the next coarser level: sums over 2x2 blocks (odd sizes: the last block is smaller).
 
-    ``out`` (ceil(H / 2), ceil(W / 2), D), zeros: int32 for 8- and 16-bit integer costs (exact: the sums
-    of five levels stay below 2^25), else float32.
+    ``out`` (ceil(H / 2), ceil(W / 2), D), zeros: int32 for 8- and 16-bit integer costs (exact while
+    :func:`bp_optimise`'s bound holds: at five levels the sums stay below 2^25), else float32.
     """
     H, W, D = C.shape
     h, w = out.shape[:2]
@@ -162,6 +163,7 @@ def _beliefs_argmin(C, M, start):
             for d in range(D):
                 b[d] = T(T(T(T(c[d]) + T(m0[d])) + T(T(m1[d]) + T(m2[d]))) + T(m3[d]))
             k, bk = winner(b)
+            k = min(k, D - 1)  # all-NaN beliefs (infinite float costs): winner finds no index
             lab[y, x] = k
             best[y, x] = bk
             if 0 < k < D - 1:
@@ -254,7 +256,12 @@ def bp_optimise(
     exact = C.dtype.kind in "ui" and float(s).is_integer() and float(K).is_integer() and K < 2**16
     mtype = np.uint16 if exact else np.float32
     # integer arithmetic where the sums of costs and messages cannot come near int32's range
+    # int32 while the coarsest level's block sums plus four messages stay below the minima's start
+    # (2^30): any 8- or 16-bit costs at the default five levels (256 x 65535 + 4 K < 2^25)
     small = exact and C.dtype.itemsize <= 2
+    if small:
+        info = np.iinfo(C.dtype)
+        small = 4 ** (max(levels, 1) - 1) * max(abs(int(info.min)), int(info.max)) + 4 * int(K) < 2**30
     start = np.array([2**30], np.int32) if small else np.array([1e30], np.float32)
     if not exact and (C.dtype != np.float32 or not C.flags.c_contiguous):
         C = _as_float32(np.ascontiguousarray(C))
