@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     entry = argv is None
     try:
         return _main(sys.argv[1:] if entry else list(argv))
-    except KeyboardInterrupt:  # while the parser is built, before a command runs
+    except KeyboardInterrupt:  # in the command, or while the parser is built
         print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
         return 130
     finally:
@@ -100,9 +100,6 @@ def _main(argv: list[str]) -> int:
         if not debug:
             _quiet_warnings()
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
-        return 130
     except MvreconError as e:
         if debug:
             raise

@@ -49,8 +49,8 @@ def _bp_iterations(C, M, Kh, Kv, s, iterations, start):
     The arithmetic runs in the type of ``start`` (1,), whose value starts the running minima (above
     every sum of a cost and messages): int32 for 8- and 16-bit integer costs and integer penalties,
     whose messages are then exact and whose recurrences (an add and a min per step) are shorter
-    dependency chains than float32's (on teddy these updates took 1.75 times less time; BP as a whole
-    216 -> 158 ms); float32 otherwise. The sums and the minima are vectorised loops over ``d``; the two
+    dependency chains than float32's (teddy's BP: 216 -> 158 ms, ``scripts/bench_stereo.py``); float32
+    otherwise. The sums and the minima are vectorised loops over ``d``; the two
     distance-transform passes, recurrences over ``d``, run the four messages' chains interleaved, which
     the CPU overlaps.
     """
@@ -255,13 +255,14 @@ def bp_optimise(
     # float32 (exact below 2^24)
     exact = C.dtype.kind in "ui" and float(s).is_integer() and float(K).is_integer() and K < 2**16
     mtype = np.uint16 if exact else np.float32
-    # integer arithmetic where the sums of costs and messages cannot come near int32's range
     # int32 while the coarsest level's block sums plus four messages stay below the minima's start
     # (2^30): any 8- or 16-bit costs at the default five levels (256 x 65535 + 4 K < 2^25)
-    small = exact and C.dtype.itemsize <= 2
-    if small:
-        info = np.iinfo(C.dtype)
-        small = 4 ** (max(levels, 1) - 1) * max(abs(int(info.min)), int(info.max)) + 4 * int(K) < 2**30
+    small = (
+        exact
+        and C.dtype.itemsize <= 2
+        and 4 ** (max(levels, 1) - 1) * max(-int(np.iinfo(C.dtype).min), int(np.iinfo(C.dtype).max)) + 4 * int(K)
+        < 2**30
+    )
     start = np.array([2**30], np.int32) if small else np.array([1e30], np.float32)
     if not exact and (C.dtype != np.float32 or not C.flags.c_contiguous):
         C = _as_float32(np.ascontiguousarray(C))
