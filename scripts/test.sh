@@ -4,4 +4,6 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 export NUMBA_NUM_THREADS="${NUMBA_NUM_THREADS:-2}"
 ruff check mvrecon tests scripts
-exec python -m pytest -q "$@"
+# Two worker processes (pytest-xdist): most of a fresh clone's run is numba compiling the kernels
+# and processes starting, one core each; MVRECON_TEST_WORKERS=0 runs the suite in this process.
+exec python -m pytest -q -n "${MVRECON_TEST_WORKERS:-2}" --dist worksteal "$@"

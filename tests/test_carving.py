@@ -52,7 +52,7 @@ def test_hull_kernel_matches_numpy_reference(small_sphere):
     pts = rng.uniform(-0.6, 0.6, size=(3000, 3))
     P, f, wh = projection_stack(views)
     sdts = np.stack([silhouette_sdt(v.mask) for v in views])
-    got = hull_sdf_points(pts, P, f, wh, sdts)
+    got = hull_sdf_points(pts, P, f, wh, sdts, FAR)
     ref = _numpy_hull_sdf(pts, views)
     assert np.allclose(got, ref, atol=1e-5)
 

@@ -199,7 +199,7 @@ def test_sample_views_matches_numpy_reference(jittered_box):
     hull = mv.visual_hull(ds, 24)
     s = photo_setup(ds, "robust", None, True)
     lat, va = lattice(hull), s.views
-    cells = np.argwhere(on_surface_mask(hull.occupancy))[::7].astype(np.int64)
+    cells = np.ascontiguousarray(np.argwhere(on_surface_mask(hull.occupancy))[::7], np.int64)
     N, V = len(cells), len(ds)
     means, counts, var, wts = np.zeros((N, V, 3)), np.zeros((N, V)), np.zeros((N, V)), np.ones((N, V))
     cos_min = np.cos(np.radians(60))

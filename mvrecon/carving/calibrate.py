@@ -249,7 +249,7 @@ def calibrate(
     seed : int
         Seed of the sample choice.
     """
-    cells = np.argwhere(on_surface_mask(grid.occupancy)).astype(np.int64)
+    cells = np.ascontiguousarray(np.argwhere(on_surface_mask(grid.occupancy)), np.int64)  # argwhere: F order
     rng = np.random.default_rng(seed)
     if len(cells) > SAMPLES:
         cells = cells[np.sort(rng.choice(len(cells), SAMPLES, replace=False))]

@@ -237,8 +237,8 @@ def hull_sdf_points(points, P, f, wh, sdts, cap=FAR):
 def hull_sdf_dense(grid_origin, size, shape, P, f, wh, sdts):
     """Reference: the hull distance at every voxel centre (no hierarchy)."""
     ijk = np.indices(shape).reshape(3, -1).T
-    pts = grid_origin + (ijk + 0.5) * size
-    return hull_sdf_points(pts, P, f, wh, sdts).reshape(shape)
+    pts = np.ascontiguousarray(grid_origin + (ijk + 0.5) * size)
+    return hull_sdf_points(pts, P, f, wh, sdts, FAR).reshape(shape)
 
 
 @njit(cache=True, parallel=True)

@@ -248,7 +248,8 @@ def space_carving(
     else:
         stopped = f"after {cap} rounds"
     bar.close()
-    surface_colors(occ, np.argwhere(grid.surface_mask()).astype(np.int64), lat, va, vis, slot, grid.colors)
+    surf = np.ascontiguousarray(np.argwhere(grid.surface_mask()), np.int64)
+    surface_colors(occ, surf, lat, va, vis, slot, grid.colors)
     finish_sdf(grid)
     dt = time.perf_counter() - t0
     grid.info.update(
@@ -273,7 +274,7 @@ def space_carving(
 
 def _carve_round(occ, lat, va, test):
     """Six sweeps and the multi-sweep check; returns (tested, carved, visibility bitmasks, slot map)."""
-    cells = np.argwhere(occ).astype(np.int64)
+    cells = np.ascontiguousarray(np.argwhere(occ), np.int64)
     slot = np.full(occ.shape, -1, np.int32)
     slot[cells[:, 0], cells[:, 1], cells[:, 2]] = np.arange(len(cells), dtype=np.int32)
     vis = np.zeros((len(cells), -(-va.P.shape[0] // 64)), np.uint64)

@@ -20,6 +20,7 @@ from numba import njit, prange
 from ..camera import Camera
 from ..errors import InputError
 from ..isosurface import clean_mesh
+from ..kernels.arrays import read_only
 from ..memory import array_bytes, check_memory
 
 BLOCK = 8
@@ -277,7 +278,7 @@ class TSDFVolume:
         :meth:`integrate` updates exactly these blocks; a chunk calls this first to skip (without
         loading its image) a view that sees nothing of it.
         """
-        depth = np.asarray(depth, dtype=np.float32)
+        depth = read_only(depth, np.float32)
         if depth.shape != (camera.height, camera.width):
             raise InputError(
                 f"depth map is {depth.shape[1]}x{depth.shape[0]}, the camera {camera.width}x{camera.height}"
@@ -314,7 +315,7 @@ class TSDFVolume:
         touched : bool array, optional
             :meth:`touched_blocks` of this depth map, when already computed.
         """
-        depth = np.asarray(depth, dtype=np.float32)
+        depth = read_only(depth, np.float32)
         if image is not None and np.asarray(image).shape[:2] != depth.shape:
             raise InputError("image and depth map sizes differ")
         if weight is None:
@@ -328,7 +329,7 @@ class TSDFVolume:
         if touched is None:
             touched = self.touched_blocks(depth, camera, stride)
         active = self._activate(touched)
-        img = np.zeros((1, 1, 3), np.float32) if image is None else np.ascontiguousarray(image, np.float32)
+        img = read_only(np.zeros((1, 1, 3), np.float32) if image is None else image, np.float32)
         _integrate(
             active,
             self.order,
@@ -336,7 +337,7 @@ class TSDFVolume:
             self.voxel_size,
             self.truncation,
             depth,
-            wmap,
+            read_only(wmap),
             img,
             image is not None,
             camera.P,

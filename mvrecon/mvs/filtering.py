@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..camera import Camera
+from ..kernels.arrays import read_only
 
 
 @njit(cache=True, parallel=True)
@@ -102,7 +103,7 @@ def agreement_count(
         wh[i] = (c.width, c.height)
     cams = [c for _, c in neighbors]
     _agreement(
-        np.ascontiguousarray(depth, np.float32),
+        read_only(depth, np.float32),
         np.linalg.inv(camera.K),
         camera.R,
         camera.t,

@@ -498,7 +498,14 @@ def view_maps(
         n = np.zeros((camera.height, camera.width, 3), np.float32)
         c = np.zeros((camera.height, camera.width), np.float32)
         K.upsample_planes(
-            state.depth, state.normal, state.cost, np.linalg.inv(work.K), np.linalg.inv(camera.K), d, n, c
+            state.depth,
+            np.ascontiguousarray(state.normal),
+            state.cost,
+            np.linalg.inv(work.K),
+            np.linalg.inv(camera.K),
+            d,
+            n,
+            c,
         )
     conf = np.clip(1.0 - c, 0.0, 1.0).astype(np.float32)
     d = np.where(d > 0, d, 0).astype(np.float32)

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..dataset import Dataset
 from ..errors import InputError
+from ..kernels.arrays import read_only
 from ..kernels.checks import check_odd_window, check_positive_int, check_range, option
 from ..kernels.costs import accepted_names, canonical_cost, cost_params, reference_census
 from ..kernels.sweep import SweepInputs, sweep_volume
@@ -106,7 +107,7 @@ def _sweep_inputs(ds: Dataset, r: int, nbr: list[int], inv: np.ndarray, cost: st
         v = ds.views[i]
         imgs[j, : v.camera.height, : v.camera.width] = v.image
         wh[j] = (v.camera.width, v.camera.height)
-    ref = np.ascontiguousarray(rv.image, np.float32)
+    ref = read_only(rv.image, np.float32)
     # samples stay valid up to the pixel edges, half a pixel beyond the outer centres
     return SweepInputs(ref, reference_census(ref, cost), imgs, wh, Hs, 0.5)
 

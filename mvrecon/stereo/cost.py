@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import InputError
+from ..kernels.arrays import read_only
 from ..kernels.costs import accepted_names, canonical_cost, census_cost_row, census_transform, popcount, zncc_cost
 from ..kernels.windows import box_sum
 
@@ -209,7 +210,7 @@ def to_gray(img: np.ndarray) -> np.ndarray:
         a = np.asarray(a, np.float32)
         scale = 1.0 / 255 if a.size and a.max() > 1.5 else 1.0
     if a.ndim == 3:
-        return _luma(a, scale)
+        return _luma(read_only(a), scale)
     if a.dtype == np.float32 and scale == 1.0:
         return np.ascontiguousarray(a)
     return np.ascontiguousarray(a * np.float32(scale), np.float32)

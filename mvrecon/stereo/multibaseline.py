@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import InputError
+from ..kernels.arrays import read_only
 from ..kernels.checks import check_odd_window, check_positive_int, check_range, option
 from ..kernels.costs import INVALID, accepted_names, canonical_cost, cost_params, reference_census
 from ..kernels.sweep import SweepInputs, sweep_volume
@@ -182,8 +183,9 @@ def _sweep(stack: np.ndarray, ref: int, b: np.ndarray, disps: np.ndarray, cost: 
     vol = np.empty((len(disps), H, W), np.float32)
     wh = np.tile(np.array([W, H], np.int64), (len(others), 1))
     # samples only between the outer pixel centres (margin 0): the SSSD of Okutomi & Kanade
+    ref_img = read_only(stack[ref])
     inp = SweepInputs(
-        stack[ref], reference_census(stack[ref], cost), stack[others], wh, shift_homographies(disps, b[others]), 0.0
+        ref_img, reference_census(ref_img, cost), stack[others], wh, shift_homographies(disps, b[others]), 0.0
     )
     sweep_volume(inp, p, k, vol)
     return vol
