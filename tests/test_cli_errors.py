@@ -187,13 +187,21 @@ def test_memory_message_names_the_limit_it_applied(env, tmp_path):
 
 
 @pytest.mark.parametrize("name,args,message", CASES, ids=[c[0] for c in CASES])
-def test_cli_bad_input(env, tmp_path, name, args, message):
+def test_cli_bad_input(env, tmp_path, capsys, name, args, message):
+    """In this process (``main`` is what ``python -m mvrecon.cli`` exits with): forty interpreter starts
+    would take longer than the checks; the tests above and below run the command as a process."""
+    from mvrecon.cli import main
+
     argv = [a.format(d=env, scene=env / "scene", out=tmp_path) for a in args]
-    r = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1, r.stderr
-    assert "Traceback" not in r.stderr
+    try:
+        rc = main(argv)
+    except SystemExit as e:  # argparse's usage errors: the process's exit status
+        rc = e.code
+    err = capsys.readouterr().err
+    assert rc == 2, (rc, err)
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
     assert message in lines[0], lines[0]
     # nothing half-written
     assert list(tmp_path.iterdir()) == []

@@ -11,6 +11,7 @@ from __future__ import annotations
 import builtins
 import errno
 import io
+import json
 import os
 import signal
 import subprocess
@@ -179,24 +180,25 @@ def test_after_sigkill_the_same_command_succeeds_without_overwrite(data, tmp_pat
 def test_results_are_identical_at_one_and_two_threads(data, tmp_path):
     """Meshes, depth maps and disparities do not depend on the thread count (report.html and run.json
     differ: they hold timings and the thread count)."""
-    files = {}
+    runs = []
     for threads in ("1", "2"):
         out = tmp_path / threads
-        for argv in _commands(data, out).values():
-            r = subprocess.run([*CLI, *argv, "--threads", threads, "--quiet"], capture_output=True, text=True)
-            assert r.returncode == 0, (argv, r.stderr)
-        r = subprocess.run(
-            [*CLI, "reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "16", "-o", str(out / "tsdf")]
-            + ["--threads", threads],
-            capture_output=True,
-            text=True,
-        )
-        assert r.returncode == 0, r.stderr
-        files[threads] = {
-            p.relative_to(out): p.read_bytes()
-            for p in out.rglob("*")
+        tsdf = ["reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "16", "-o", str(out / "tsdf")]
+        argvs = [*_commands(data, out).values(), tsdf]
+        runs += [[*argv, "--threads", threads, "--quiet"] for argv in argvs]
+    # one process runs every command (each sets its own thread count, as --threads does): twelve
+    # interpreter starts would take longer than the commands
+    code = "import json, sys; from mvrecon.cli import main; sys.exit(max(main(a) for a in json.loads(sys.argv[1])))"
+    r = subprocess.run([sys.executable, "-c", code, json.dumps(runs)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    files = {
+        threads: {
+            p.relative_to(tmp_path / threads): p.read_bytes()
+            for p in (tmp_path / threads).rglob("*")
             if p.is_file() and p.suffix in (".ply", ".glb", ".obj", ".pfm", ".npz")
         }
+        for threads in ("1", "2")
+    }
     assert len(files["1"]) >= 10 and files["1"].keys() == files["2"].keys()
     differ = [str(k) for k in files["1"] if files["1"][k] != files["2"][k]]
     assert not differ, f"outputs differ between 1 and 2 threads: {differ}"

@@ -29,6 +29,10 @@ if "--quiet" in sys.argv[1:]:
     # so that every bar (the library's included) stays hidden. Each command also passes progress=False.
     os.environ["TQDM_DISABLE"] = "1"
 
+# Open3D loads here, under the handler above, and not where it is first used: a Ctrl-C during its
+# initialisation surfaces as an ImportError with a traceback, not as a KeyboardInterrupt.
+import open3d  # noqa: E402, F401
+
 from ..errors import InputError, MvreconError  # noqa: E402
 from ..versions import __version__  # noqa: E402
 from . import datasets, photos, reconstruction, stereo  # noqa: E402

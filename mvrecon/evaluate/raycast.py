@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import open3d as o3d
 import trimesh
 
 from ..camera import Camera
@@ -12,8 +13,6 @@ class MeshCaster:
     """Casts rays from :class:`Camera` pixel centres against a triangle mesh."""
 
     def __init__(self, mesh: trimesh.Trimesh) -> None:
-        import open3d as o3d  # loaded where rays are cast: it takes a second, and most commands never need it
-
         self.mesh = mesh
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(
@@ -25,8 +24,6 @@ class MeshCaster:
         """``depth`` (H, W) camera-z (0 = miss), ``face`` (H, W) triangle index (-1 = miss), ``normal`` (H, W, 3)."""
         o, d = camera.rays()
         rays = np.concatenate([o, d], axis=1).astype(np.float32)
-        import open3d as o3d
-
         r = self.scene.cast_rays(o3d.core.Tensor(rays))
         t = r["t_hit"].numpy()
         hit = np.isfinite(t)

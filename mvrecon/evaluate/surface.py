@@ -12,14 +12,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import open3d as o3d
 import trimesh
 
 from ..dataset import View
 
 
 def _distance_to(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
-    import open3d as o3d  # loaded where rays are cast: it takes a second, and most commands never need it
-
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import open3d as o3d
 import trimesh
 
 from ..camera import Camera
@@ -61,8 +62,6 @@ class Renderer:
         shininess=40.0,
     ):
         self.surfaces = list(surfaces)
-        import open3d as o3d  # loaded where rays are cast: it takes a second, and most commands never need it
-
         self.scene = o3d.t.geometry.RaycastingScene()
         self._ids = []
         for s in self.surfaces:
@@ -80,8 +79,6 @@ class Renderer:
         self.shininess = float(shininess)
 
     def _cast(self, origins: np.ndarray, dirs: np.ndarray):
-        import open3d as o3d
-
         rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
         r = self.scene.cast_rays(o3d.core.Tensor(rays))
         return (
