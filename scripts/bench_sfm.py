@@ -7,7 +7,8 @@
 Prints the images registered, the mapper that made the model (``auto``: incremental, global SfM when
 incremental mapping leaves images out), the mean reprojection error, and after the best similarity (Umeyama) of
 the recovered camera centres to the published ones: the centre errors as a share of the ring's
-diameter and the rotation errors in degrees. Then the mesh test: a 128^3 visual hull (the dino's
+diameter and the rotation errors in degrees; the same after the similarity whose rotation best aligns the
+orientations (``rig_errors(align="rotations")``). Then the mesh test: a 128^3 visual hull (the dino's
 default method) from the recovered cameras and from the published ones, each with the dataset's
 masks and its own box estimated from them, and the mean silhouette IoU of each mesh against the masks.
 Targets (issue 15): >= 90 % registered, centres within 1 % of the diameter, rotations within 1
@@ -76,6 +77,7 @@ def main() -> int:
         rec = mv.load(Path(tmp) / "ws", masks=masks)
         by_name = {Path(v.name).name: v.camera for v in ref}
         err = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec])
+        err_rot = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec], align="rotations")
         iou_sfm = hull_iou(rec)
         iou_ref = hull_iou(mv.load(a.dataset, masks=masks))
     out = {
@@ -97,6 +99,11 @@ def main() -> int:
         "center_error_mean_fraction_of_diameter": float(err.center.mean() / err.diameter),
         "rotation_error_max_deg": float(err.rotation_deg.max()),
         "rotation_error_mean_deg": float(err.rotation_deg.mean()),
+        "rotation_aligned": {
+            "center_error_max_fraction_of_diameter": err_rot.max_center_fraction,
+            "rotation_error_max_deg": float(err_rot.rotation_deg.max()),
+            "rotation_error_mean_deg": float(err_rot.rotation_deg.mean()),
+        },
         "hull_iou_sfm": iou_sfm,
         "hull_iou_published": iou_ref,
         "seconds": secs,
@@ -109,6 +116,8 @@ def main() -> int:
         f"  after the best similarity: centres max {out['center_error_max_fraction_of_diameter']:.3%} "
         f"(mean {out['center_error_mean_fraction_of_diameter']:.3%}) of the ring's diameter, "
         f"rotations max {out['rotation_error_max_deg']:.3f} deg (mean {out['rotation_error_mean_deg']:.3f})\n"
+        f"  after the similarity that best aligns the orientations: centres max {err_rot.max_center_fraction:.3%}, "
+        f"rotations max {err_rot.rotation_deg.max():.3f} deg (mean {err_rot.rotation_deg.mean():.3f})\n"
         f"  128^3 visual hull, mean silhouette IoU: {iou_sfm:.4f} from the SfM cameras, {iou_ref:.4f} from the "
         f"published ones ({iou_sfm - iou_ref:+.4f})"
     )

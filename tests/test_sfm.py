@@ -62,6 +62,23 @@ def test_similarity_exact():
     assert s == pytest.approx(2.5) and np.allclose(R2, R) and np.allclose(t, [1.0, -2.0, 0.5])
 
 
+@pytest.mark.parametrize("align", ["centers", "rotations"])
+def test_rig_errors_vanish_under_an_exact_similarity(align):
+    """A rig moved by a known similarity (and noise-free) is aligned back exactly by either rule."""
+    rng = np.random.default_rng(3)
+    ref = mv.scenes.turntable(8, 3.0, 20.0, width=64, height=48)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R = q * np.sign(np.linalg.det(q))
+    s, t = 0.4, np.array([0.3, -1.0, 2.0])
+    # the recovered model's X_rec = (R^T (X - t)) / s: centres map so, world-to-camera rotations become R_c R
+    moved = [mv.Camera(c.K, c.R @ R, -(c.R @ R) @ (R.T @ (c.center - t) / s), c.width, c.height) for c in ref]
+    err = rig_errors(moved, ref, align=align)
+    assert err.scale == pytest.approx(s)
+    assert err.center.max() < 1e-9 * err.diameter and err.rotation_deg.max() < 1e-5
+    with pytest.raises(InputError, match="align must be one of"):
+        rig_errors(moved, ref, align="points")
+
+
 def test_sfm_recovers_the_turntable(turntable, workspace):
     ws, report = workspace
     assert report.registered == report.images == 24

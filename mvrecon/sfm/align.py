@@ -68,17 +68,36 @@ class RigErrors:
         return float(self.center.max() / self.diameter)
 
 
-def rig_errors(recovered: list[Camera], reference: list[Camera]) -> RigErrors:
-    """Align ``recovered`` to ``reference`` by the similarity of their centres and measure what is left.
+#: ``rig_errors(align=...)`` choices.
+ALIGNMENTS = ("centers", "rotations")
+
+
+def rig_errors(recovered: list[Camera], reference: list[Camera], align: str = "centers") -> RigErrors:
+    """Align ``recovered`` to ``reference`` by a similarity and measure what is left.
 
     A world point ``X`` of the recovered model is ``s R X + t`` in the reference frame, so a
     recovered world-to-camera rotation ``R_c`` becomes ``R_c R^T`` there.
+
+    ``align="centers"``: the similarity of the camera centres (:func:`similarity`).
+    ``align="rotations"``: ``R`` the rotation closest to the orientations' differences (the chordal
+    L2 mean of ``R_ref^T R_c`` projected onto SO(3), Hartley et al., IJCV 2013), then ``s`` and ``t``
+    the least-squares fit of the centres under that ``R``. On a ring the centres fix the ring's tilt
+    poorly: a common camera-frame rotation (a principal point the images cannot observe) then moves
+    into the centres' alignment.
     """
     if len(recovered) != len(reference):
         raise InputError(f"rig_errors: {len(recovered)} recovered cameras but {len(reference)} reference ones")
+    if align not in ALIGNMENTS:
+        raise InputError(f"rig_errors: align must be one of {', '.join(ALIGNMENTS)} (got {align!r})")
     src = np.array([c.center for c in recovered])
     dst = np.array([c.center for c in reference])
     s, R, t = similarity(src, dst)
+    if align == "rotations":
+        U, _, Vt = np.linalg.svd(sum(b.R.T @ a.R for a, b in zip(recovered, reference, strict=True)))
+        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt
+        a, b = src - src.mean(axis=0), dst - dst.mean(axis=0)
+        s = float(np.sum(b * (a @ R.T)) / max(np.sum(a**2), 1e-300))
+        t = dst.mean(axis=0) - s * R @ src.mean(axis=0)
     err_c = np.linalg.norm((s * src @ R.T + t) - dst, axis=1)
     ang = []
     for a, b in zip(recovered, reference, strict=True):

@@ -212,7 +212,10 @@ def _options(
     if masks_dir is not None:
         reader.mask_path = str(masks_dir)
     extract = pycolmap.FeatureExtractionOptions()
-    extract.num_threads = threads
+    # one thread: with a pool the result varied between identical runs (dinoSparseRing at two threads:
+    # 10 to 16 views registered, rotations 1.05 to 1.38 degrees off); on one thread three runs gave
+    # the same model, at 3 to 7 s of extraction. Matching keeps ``threads``.
+    extract.num_threads = 1
     extract.use_gpu = False
     extract.sift.peak_threshold = PEAK_THRESHOLD
     extract.sift.max_num_features = int(features)
@@ -493,7 +496,7 @@ def run_sfm(
         ``incremental``: never global. ``global``: try global SfM even when every image registered
         (kept under the same checks when it registers at least as many).
     threads : int
-        Threads for extraction and matching (the mapper uses one, for determinism).
+        Threads for matching (extraction and the mappers use one, for determinism).
     overwrite : bool
         Replace an existing workspace.
     progress : bool
