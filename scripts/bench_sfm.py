@@ -8,7 +8,7 @@ Prints the images registered, the mapper that made the model (``auto``: incremen
 incremental mapping leaves images out), the mean reprojection error, and after the best similarity (Umeyama) of
 the recovered camera centres to the published ones: the centre errors as a share of the ring's
 diameter and the rotation errors in degrees; the same after the similarity whose rotation best aligns the
-orientations (``rig_errors(align="rotations")``). Then the mesh test: a 128^3 visual hull (the dino's
+orientations (``rig_errors(align="rotations")``), and after the joint one (``align="joint"``). Then the mesh test: a 128^3 visual hull (the dino's
 default method) from the recovered cameras and from the published ones, each with the dataset's
 masks and its own box estimated from them, and the mean silhouette IoU of each mesh against the masks.
 Targets (issue 15): >= 90 % registered, centres within 1 % of the diameter, rotations within 1
@@ -78,6 +78,7 @@ def main() -> int:
         by_name = {Path(v.name).name: v.camera for v in ref}
         err = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec])
         err_rot = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec], align="rotations")
+        err_joint = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec], align="joint")
         iou_sfm = hull_iou(rec)
         iou_ref = hull_iou(mv.load(a.dataset, masks=masks))
     out = {
@@ -104,6 +105,11 @@ def main() -> int:
             "rotation_error_max_deg": float(err_rot.rotation_deg.max()),
             "rotation_error_mean_deg": float(err_rot.rotation_deg.mean()),
         },
+        "joint": {
+            "center_error_max_fraction_of_diameter": err_joint.max_center_fraction,
+            "rotation_error_max_deg": float(err_joint.rotation_deg.max()),
+            "rotation_error_mean_deg": float(err_joint.rotation_deg.mean()),
+        },
         "hull_iou_sfm": iou_sfm,
         "hull_iou_published": iou_ref,
         "seconds": secs,
@@ -118,6 +124,9 @@ def main() -> int:
         f"rotations max {out['rotation_error_max_deg']:.3f} deg (mean {out['rotation_error_mean_deg']:.3f})\n"
         f"  after the similarity that best aligns the orientations: centres max {err_rot.max_center_fraction:.3%}, "
         f"rotations max {err_rot.rotation_deg.max():.3f} deg (mean {err_rot.rotation_deg.mean():.3f})\n"
+        f"  after the joint similarity (1 % of the diameter weighs as 1 deg): centres max "
+        f"{err_joint.max_center_fraction:.3%}, rotations max {err_joint.rotation_deg.max():.3f} deg "
+        f"(mean {err_joint.rotation_deg.mean():.3f})\n"
         f"  128^3 visual hull, mean silhouette IoU: {iou_sfm:.4f} from the SfM cameras, {iou_ref:.4f} from the "
         f"published ones ({iou_sfm - iou_ref:+.4f})"
     )

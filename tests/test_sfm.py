@@ -7,6 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 pytest.importorskip("pycolmap")
 
@@ -62,7 +63,7 @@ def test_similarity_exact():
     assert s == pytest.approx(2.5) and np.allclose(R2, R) and np.allclose(t, [1.0, -2.0, 0.5])
 
 
-@pytest.mark.parametrize("align", ["centers", "rotations"])
+@pytest.mark.parametrize("align", ["centers", "rotations", "joint"])
 def test_rig_errors_vanish_under_an_exact_similarity(align):
     """A rig moved by a known similarity (and noise-free) is aligned back exactly by either rule."""
     rng = np.random.default_rng(3)
@@ -77,6 +78,25 @@ def test_rig_errors_vanish_under_an_exact_similarity(align):
     assert err.center.max() < 1e-9 * err.diameter and err.rotation_deg.max() < 1e-5
     with pytest.raises(InputError, match="align must be one of"):
         rig_errors(moved, ref, align="points")
+
+
+def test_joint_alignment_balances_centres_and_rotations():
+    """With noisy centres and a common camera-frame tilt, the joint similarity has the lowest combined
+    cost of the three rules (each rule minimises a different cost; the joint one minimises this one)."""
+    rng = np.random.default_rng(5)
+    ref = mv.scenes.turntable(12, 3.0, 20.0, width=64, height=48)
+    tilt = Rotation.from_rotvec([np.radians(0.8), 0.0, 0.0]).as_matrix()
+    moved = [
+        mv.Camera(c.K, tilt @ c.R, -(tilt @ c.R) @ (c.center + rng.normal(scale=0.02, size=3)), c.width, c.height)
+        for c in ref
+    ]
+
+    def cost(e):
+        return np.sum((e.center / (0.01 * e.diameter)) ** 2) + np.sum(e.rotation_deg**2)
+
+    costs = {a: cost(rig_errors(moved, ref, align=a)) for a in ("centers", "rotations", "joint")}
+    assert costs["joint"] <= min(costs["centers"], costs["rotations"]) + 1e-9
+    assert costs["joint"] < 0.99 * max(costs["centers"], costs["rotations"])
 
 
 def test_sfm_recovers_the_turntable(turntable, workspace):

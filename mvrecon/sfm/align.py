@@ -33,12 +33,20 @@ def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.
         raise InputError(f"similarity needs two (N, 3) arrays with N >= 3 (got {src.shape} and {dst.shape})")
     ms, md = src.mean(axis=0), dst.mean(axis=0)
     a, b = src - ms, dst - md
-    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
-    R = U @ D @ Vt
+    R, D, S = _nearest_rotation(b.T @ a / len(src))
     var = (a**2).sum() / len(src)
     s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
     return s, R, md - s * R @ ms
+
+
+def _nearest_rotation(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rotation maximising ``trace(R^T M)``: ``U D V^T`` of ``M``'s SVD, ``D`` fixing det +1.
+
+    Returns ``R``, ``D`` and the singular values (Umeyama's scale needs both).
+    """
+    U, S, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    return U @ D @ Vt, D, S
 
 
 @dataclass
@@ -69,7 +77,12 @@ class RigErrors:
 
 
 #: ``rig_errors(align=...)`` choices.
-ALIGNMENTS = ("centers", "rotations")
+ALIGNMENTS = ("centers", "rotations", "joint")
+
+#: ``align="joint"`` weighs a centre error of this share of the ring's diameter ...
+JOINT_CENTER_UNIT = 0.01
+#: ... as much as a rotation error of this many degrees.
+JOINT_ROTATION_UNIT_DEG = 1.0
 
 
 def rig_errors(recovered: list[Camera], reference: list[Camera], align: str = "centers") -> RigErrors:
@@ -84,6 +97,10 @@ def rig_errors(recovered: list[Camera], reference: list[Camera], align: str = "c
     the least-squares fit of the centres under that ``R``. On a ring the centres fix the ring's tilt
     poorly: a common camera-frame rotation (a principal point the images cannot observe) then moves
     into the centres' alignment.
+    ``align="joint"``: the similarity minimising the sum of squared centre errors, in units of
+    :data:`JOINT_CENTER_UNIT` of the diameter, plus squared rotation errors (the angle-axis vector of
+    each difference), in units of :data:`JOINT_ROTATION_UNIT_DEG`: the best similarity for both at
+    once (Levenberg-Marquardt from the centres' alignment).
     """
     if len(recovered) != len(reference):
         raise InputError(f"rig_errors: {len(recovered)} recovered cameras but {len(reference)} reference ones")
@@ -92,16 +109,38 @@ def rig_errors(recovered: list[Camera], reference: list[Camera], align: str = "c
     src = np.array([c.center for c in recovered])
     dst = np.array([c.center for c in reference])
     s, R, t = similarity(src, dst)
+    diam = float(max(np.linalg.norm(dst[:, None] - dst[None], axis=2).max(), 1e-12))
     if align == "rotations":
-        U, _, Vt = np.linalg.svd(sum(b.R.T @ a.R for a, b in zip(recovered, reference, strict=True)))
-        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt
+        R = _nearest_rotation(sum(b.R.T @ a.R for a, b in zip(recovered, reference, strict=True)))[0]
         a, b = src - src.mean(axis=0), dst - dst.mean(axis=0)
         s = float(np.sum(b * (a @ R.T)) / max(np.sum(a**2), 1e-300))
         t = dst.mean(axis=0) - s * R @ src.mean(axis=0)
+    elif align == "joint":
+        s, R, t = _joint(recovered, reference, src, dst, s, R, t, diam)
     err_c = np.linalg.norm((s * src @ R.T + t) - dst, axis=1)
     ang = []
     for a, b in zip(recovered, reference, strict=True):
         d = (a.R @ R.T) @ b.R.T
         ang.append(np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))))
-    diam = float(max(np.linalg.norm(dst[:, None] - dst[None], axis=2).max(), 1e-12))
     return RigErrors(err_c, np.array(ang), diam, s)
+
+
+def _joint(recovered, reference, src, dst, s, R, t, diam):
+    """Refine the similarity ``(s, R, t)`` on centre and rotation residuals together (see rig_errors)."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    rc = np.array([c.R for c in recovered])
+    rr = np.array([c.R for c in reference])
+    cu, ru = JOINT_CENTER_UNIT * diam, np.radians(JOINT_ROTATION_UNIT_DEG)
+
+    def residuals(p):
+        Rp = Rotation.from_rotvec(p[:3]).as_matrix()
+        sp = np.exp(p[3])
+        ec = (sp * src @ Rp.T + p[4:] - dst) / cu
+        er = Rotation.from_matrix(rc @ Rp.T @ rr.transpose(0, 2, 1)).as_rotvec() / ru
+        return np.concatenate([ec.ravel(), er.ravel()])
+
+    p0 = np.concatenate([Rotation.from_matrix(R).as_rotvec(), [np.log(max(s, 1e-300))], t])
+    p = least_squares(residuals, p0, method="lm", xtol=1e-12, ftol=1e-12).x
+    return float(np.exp(p[3])), Rotation.from_rotvec(p[:3]).as_matrix(), p[4:]
