@@ -8,9 +8,10 @@ Prints the images registered, the mapper that made the model (``auto``: incremen
 incremental mapping leaves images out), the mean reprojection error, and after the best similarity (Umeyama) of
 the recovered camera centres to the published ones: the centre errors as a share of the ring's
 diameter and the rotation errors in degrees; the same after the similarity whose rotation best aligns the
-orientations (``rig_errors(align="rotations")``), and after the joint one (``align="joint"``). Then the mesh test: a 128^3 visual hull (the dino's
-default method) from the recovered cameras and from the published ones, each with the dataset's
-masks and its own box estimated from them, and the mean silhouette IoU of each mesh against the masks.
+orientations (``rig_errors(align="rotations")``), and after the joint one (``align="joint"``).
+Then the mesh test: a 128^3 visual hull (the dino's default method) from the recovered cameras and
+from the published ones, each with the dataset's masks and its own box estimated from them, and the
+mean silhouette IoU of each mesh against the masks.
 Targets (issue 15): >= 90 % registered, centres within 1 % of the diameter, rotations within 1
 degree, hull IoU within 0.03 of the published calibration's. Data: Seitz et al., CVPR 2006.
 
