@@ -167,11 +167,12 @@ def reconstruct(
         metrics=res.metrics,
         faces=int(len(res.mesh.faces)),
         distributed=distributed_record(res.distributed),
+        **({"sfm": ds.meta["sfm"]} if "sfm" in ds.meta else {}),
     )
     with atomic_dir(out, overwrite) as tmp:
         write_result_meshes(res, tmp, ds, up=up, recenter=recenter)
         if textured is not None:
             save_mesh(textured, tmp / "mesh_textured.glb", up=ds.up if up is None else up, recenter=recenter)
-        write_report(tmp / "report.html", ds, [res], record, dataset_label=label, progress=progress)
+        write_report(tmp / "report.html", ds, [res], record, dataset_label=label, textured=textured, progress=progress)
         write_run(tmp / "run.json", record)
     return res, reason

@@ -179,16 +179,20 @@ def _depth_section(ds: Dataset, res: Result, sel: list[int]) -> list[str]:
 VIEWER_FACES = 60_000
 
 
-def _viewer(ds: Dataset, res: Result, first: bool) -> str:
-    """The mesh in the vendored three.js viewer, Y-up and centred, decimated to :data:`VIEWER_FACES`."""
-    mesh = decimate(res.mesh, VIEWER_FACES)
+def _viewer(ds: Dataset, mesh, first: bool) -> str:
+    """A mesh in the vendored three.js viewer, Y-up and centred, decimated to :data:`VIEWER_FACES`.
+
+    A textured mesh is shown as it is (texturing already decimated it; its atlas would not survive).
+    """
+    if getattr(mesh.visual, "kind", None) != "texture":
+        mesh = decimate(mesh, VIEWER_FACES)
     glb = mesh_files(mesh, Path("mesh.glb"), up=ds.up, recenter=True)[Path("mesh.glb")]
     return "<p>3D view: drag to orbit, wheel to zoom</p>" + viewer_html(glb, height=420, include_library=first)
 
 
 def _mesh_section(ds: Dataset, res: Result, first: bool = True) -> list[str]:
     """The interactive 3D view, renders from four viewpoints and the method's parameters."""
-    parts = [f"<h2>{html.escape(res.title)}: mesh</h2>", _viewer(ds, res, first), "<div class='grid'>"]
+    parts = [f"<h2>{html.escape(res.title)}: mesh</h2>", _viewer(ds, res.mesh, first), "<div class='grid'>"]
     box = ds.bbox if ds.bbox is not None else res.mesh.bounds
     for k, cam in enumerate(mesh_views(box)):
         parts.append(_figure(png_uri(render_mesh(res.mesh, cam)), f"{res.title} view {k + 1}"))
@@ -196,6 +200,20 @@ def _mesh_section(ds: Dataset, res: Result, first: bool = True) -> list[str]:
     params = sorted((k, v) for k, v in res.params.items() if not isinstance(v, dict | list))
     parts.append(f"<h3>{html.escape(res.title)}: parameters</h3>" + _table(params, ("parameter", "value")))
     return parts
+
+
+def _sfm_section(sfm: dict) -> str:
+    """The cameras' origin: what structure from motion registered, its error and the scale caveat."""
+    rows = [
+        ("images registered", f"{sfm.get('registered')} / {sfm.get('images')}"),
+        ("mapper", sfm.get("mapper")),
+        ("camera model", sfm.get("camera_model")),
+        ("mean reprojection error (px)", sfm.get("mean_reprojection_error_px")),
+        ("3D points", sfm.get("points")),
+        ("scale", sfm.get("scale_note")),
+        ("workspace", sfm.get("workspace")),
+    ]
+    return "<h2>Structure from motion</h2>" + _table(rows, ("", "value"))
 
 
 def _summary_tables(results: Sequence[Result]) -> str:
@@ -232,6 +250,7 @@ def write_report(
     run: dict,
     *,
     dataset_label: str | None = None,
+    textured=None,
     max_views: int = 12,
     progress: bool = True,
 ) -> Path:
@@ -245,6 +264,10 @@ def write_report(
         ``run.json`` content (command, versions, ...).
     dataset_label : str, optional
         The dataset as the user named it (default ``ds.root``).
+    textured : trimesh.Trimesh, optional
+        The texture-mapped mesh (``reconstruct --texture``), shown in a 3D view of its own.
+
+    ``run["sfm"]`` (cameras from structure from motion) adds a section with its report.
     """
     from tqdm import tqdm
 
@@ -255,6 +278,8 @@ def write_report(
         f"{html.escape(ds.mask_source)}.</p>",
         _summary_tables(results),
     ]
+    if run.get("sfm"):
+        parts.append(_sfm_section(run["sfm"]))
     step = max(1, len(ds) // max_views)
     sel = list(range(0, len(ds), step))[:max_views]
     parts += _inputs_section(ds, sel)
@@ -262,6 +287,8 @@ def write_report(
         if r.depths is not None:
             parts += _depth_section(ds, r, sel)
         parts += _mesh_section(ds, r, first=k == 0)
+    if textured is not None:
+        parts += ["<h2>Texture-mapped mesh (mesh_textured.glb)</h2>", _viewer(ds, textured, first=not results)]
     parts.append("<h2>Versions</h2>" + _table(sorted(run.get("versions", {}).items()), ("package", "version")))
     if run.get("command"):
         parts.append(f"<h2>Command</h2><pre>{html.escape(' '.join(run['command']))}</pre>")

@@ -47,3 +47,8 @@ def test_demo_writes_meshes_report_and_replaces_its_folder(tmp_path):
     assert "accuracy" in r.stdout and "best:" in r.stdout and "report.html" in r.stdout
     m = trimesh.load(out / "mesh.glb", force="mesh")
     assert len(m.faces) > 1000
+    report = (out / "report.html").read_text()
+    # the dataset line names the published folder, never the staging one it was written in
+    assert f"Dataset <code>{out}/scene</code>" in report and ".part" not in report
+    assert report.count('class="mvrecon-viewer"') == 3  # one 3D view per method
+    assert len(report.encode()) < 20e6

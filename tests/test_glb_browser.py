@@ -52,10 +52,35 @@ def _browser() -> str:
     pytest.skip("Chromium not installed (Debian: apt-get install chromium; scripts/setup.sh does it as root)")
 
 
+#: Injected first into every page: counts console.error calls, uncaught errors, failed resources and
+#: unhandled rejections on the root element, where ``--dump-dom`` shows them.
+CONSOLE_PROBE = """<script>(function () {
+  var root = document.documentElement, msgs = [];
+  root.setAttribute("data-console-errors", "0");
+  function note(m) {
+    msgs.push(String(m).slice(0, 200).replace(/"/g, "'"));
+    root.setAttribute("data-console-errors", String(msgs.length));
+    root.setAttribute("data-console-messages", msgs.join(" | "));
+  }
+  var error = console.error;
+  console.error = function () { note([].join.call(arguments, " ")); error.apply(console, arguments); };
+  window.addEventListener("error", function (e) {
+    note(e.message || "failed to load " + ((e.target && (e.target.src || e.target.href)) || "a resource"));
+  }, true);
+  window.addEventListener("unhandledrejection", function (e) { note("unhandled rejection: " + e.reason); });
+})();</script>"""
+
+
 def render(page_html: str, tmp_path: Path, status: str = "rendered") -> list[dict]:
-    """Open a page in headless Chromium; the data attributes of each viewer after its first frame."""
+    """Open a page in headless Chromium; the data attributes of each viewer after its first frame.
+
+    Asserts each viewer reached ``status``; for ``"rendered"`` also that every viewer holds a canvas
+    and that the page logged no console error, uncaught exception or failed resource.
+    """
     page = tmp_path / "viewer.html"
-    page.write_text(page_html)
+    head = re.search(r"<head[^>]*>", page_html)
+    at = head.end() if head else 0
+    page.write_text(page_html[:at] + CONSOLE_PROBE + page_html[at:])
     r = subprocess.run(
         [_browser(), *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom", page.as_uri()],
         capture_output=True,
@@ -67,6 +92,12 @@ def render(page_html: str, tmp_path: Path, status: str = "rendered") -> list[dic
     views = [dict(re.findall(r'data-([a-z-]+)="([^"]*)"', t)) for t in tags]
     for v in views:
         assert v.get("status") == status, f"viewer status is not {status!r}: {v}\n{r.stderr[-2000:]}"
+    if status == "rendered":
+        html_tag = re.search(r"<html[^>]*>", r.stdout)
+        root = dict(re.findall(r'data-(console-[a-z]+)="([^"]*)"', html_tag.group(0) if html_tag else ""))
+        assert root.get("console-errors") == "0", f"console errors: {root.get('console-messages')}"
+        blocks = re.split(r'<div id="[^"]+" class="mvrecon-viewer"', r.stdout)[1:]
+        assert len(blocks) == len(views) and all("<canvas" in b for b in blocks), "a viewer has no canvas"
     return views
 
 
@@ -183,6 +214,21 @@ def test_viewer_page_of_a_synthetic_sphere_matches_its_colour(tmp_path):
     assert read_gltf(p)[0]["materials"][0]["pbrMetallicRoughness"]["metallicFactor"] == 0
     (view,) = render(viewer_page(p.read_bytes(), height=300, ground=(1, 1, 1)), tmp_path)
     assert np.allclose(mean_rgb(view), [200, 120, 60], atol=1.5), view
+
+
+def test_viewer_shows_a_texture_map(tmp_path):
+    """A sphere whose texture is one colour renders that colour: the viewer reads the GLB's PNG and UVs."""
+    from PIL import Image
+
+    from mvrecon.io.mesh import save_mesh
+
+    sphere = trimesh.creation.uv_sphere(count=[32, 32])
+    uv = np.c_[(sphere.vertices[:, 0] + 1) / 2, (sphere.vertices[:, 2] + 1) / 2]
+    image = Image.fromarray(np.tile(np.array([60, 140, 200], np.uint8), (64, 64, 1)))
+    sphere.visual = trimesh.visual.TextureVisuals(uv=uv, image=image)
+    p = save_mesh(sphere, tmp_path / "textured.glb")
+    (view,) = render(viewer_page(p.read_bytes(), height=300, ground=(1, 1, 1)), tmp_path)
+    assert np.allclose(mean_rgb(view), [60, 140, 200], atol=3), view
 
 
 def test_viewer_reports_a_bad_file_on_the_page(tmp_path):

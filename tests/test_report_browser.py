@@ -97,11 +97,13 @@ def test_report_states_metrics(recon):
 
 
 def test_report_3d_viewer_renders_in_chromium(recon, tmp_path):
-    """The report's interactive viewer (vendored three.js, no network) draws the mesh: canvas and object pixels."""
+    """The report's interactive viewer (vendored three.js, no network) draws the mesh: a canvas, object pixels,
+    no console error; the page stays under the issue's 20 MB."""
     from test_glb_browser import render
 
     html = (recon / "report.html").read_text()
-    assert "<canvas" in html or "mvrecon-viewer" in html
-    views = render(html, tmp_path)  # asserts each viewer reached data-status="rendered" (no error)
+    assert 'class="mvrecon-viewer"' in html
+    # asserts each viewer reached data-status="rendered" and holds a canvas, and no console error
+    views = render(html, tmp_path)
     assert len(views) == 1 and int(views[0]["object-pixels"]) > 1000
     assert len(html) < 20e6

@@ -274,8 +274,13 @@ def test_reconstruct_plain_photos_runs_sfm_first_and_textures(turntable, tmp_pat
     assert (tmp_path / "rec_sfm" / "sparse" / "0").is_dir()
     rec = json.loads((out / "run.json").read_text())
     assert rec["metrics"]["silhouette_iou"] > 0.8 and "texture" in rec["timings_s"]
+    assert rec["sfm"]["registered"] == rec["sfm"]["images"] == 24 and rec["sfm"]["mean_reprojection_error_px"] < 1
     tm = trimesh.load(out / "mesh_textured.glb", force="mesh")
     assert tm.visual.kind == "texture" and tm.visual.uv is not None and len(tm.visual.uv) == len(tm.vertices)
+    report = (out / "report.html").read_text()
+    assert "Structure from motion" in report and "24 / 24" in report
+    # the method's mesh and the texture-mapped one each get a 3D view
+    assert report.count('class="mvrecon-viewer"') == 2 and "Texture-mapped mesh" in report
 
 
 @pytest.mark.slow  # re-verification and global SfM of the turntable's pairs: about 9 s on 2 busy cores

@@ -41,7 +41,9 @@ from .parser import Parser, apply_config, explicit_options  # noqa: E402
 
 def build_parser() -> Parser:
     """The ``mvrecon`` parser with every command."""
-    p = Parser(prog="mvrecon", description="Multi-view volumetric 3D reconstruction from calibrated images.")
+    p = Parser(
+        prog="mvrecon", description="Multi-view volumetric 3D reconstruction from calibrated images or plain photos."
+    )
     p.add_argument("--version", action="version", version=f"mvrecon {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     datasets.register(sub)

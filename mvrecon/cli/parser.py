@@ -88,9 +88,13 @@ def print_distributed(info: dict) -> None:
     print(f"scheduler {info['scheduler']}: {len(info.get('workers', []))} workers, tasks per worker (port: n) {counts}")
 
 
-def dataset_args(p: argparse.ArgumentParser) -> None:
+#: the dataset positional's help
+DATASET_HELP = "dataset folder (Middlebury, NeRF, COLMAP, 7-Scenes RGB-D, native scene.json)"
+
+
+def dataset_args(p: argparse.ArgumentParser, help: str = DATASET_HELP) -> None:
     """The dataset positional and the options of every command that reads a dataset."""
-    p.add_argument("dataset", help="dataset folder (Middlebury, NeRF, COLMAP, 7-Scenes RGB-D, native scene.json)")
+    p.add_argument("dataset", help=help)
     p.add_argument("--masks", metavar="DIR", help="folder of masks named like the images (any format)")
     p.add_argument(
         "--bbox",
@@ -128,16 +132,26 @@ def mesh_args(p: argparse.ArgumentParser) -> None:
 
 
 @contextlib.contextmanager
-def command(sub, name: str, help: str, func, *, epilog: str | None = None, dataset: bool = False, mesh: bool = False):
+def command(
+    sub,
+    name: str,
+    help: str,
+    func,
+    *,
+    epilog: str | None = None,
+    dataset: bool | str = False,
+    mesh: bool = False,
+):
     """Add sub-command ``name``: yields its parser for the command's own options, then adds the shared ones.
 
-    ``dataset`` adds the dataset positional with ``--masks``/``--bbox`` first; ``mesh`` the mesh-writing
+    ``dataset`` adds the dataset positional with ``--masks``/``--bbox`` first (a string: the positional's
+    help instead of :data:`DATASET_HELP`); ``mesh`` the mesh-writing
     options (``--up``, ``--recenter``, ``--decimate``); every command gets ``--debug``, ``--quiet``,
     ``--threads`` and ``--config``.
     """
     s = sub.add_parser(name, help=help, epilog=epilog)
     if dataset:
-        dataset_args(s)
+        dataset_args(s, dataset if isinstance(dataset, str) else DATASET_HELP)
     yield s
     if mesh:
         mesh_args(s)

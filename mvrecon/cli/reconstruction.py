@@ -17,6 +17,7 @@ from ..methods import REGISTRY, DepthFusionOptions, Method, PatchMatchFusionOpti
 from ..mvs.plane_sweep import COSTS, SweepOptions
 from ..provenance import command_line, distributed_record, run_record, sidecar, write_run
 from .parser import (
+    DATASET_HELP,
     cluster,
     command,
     load_dataset,
@@ -339,7 +340,8 @@ def _fuse_parser(sub) -> None:
 
 def _reconstruct_parser(sub) -> None:
     help = "full pipeline: mesh.ply, mesh.glb, report.html"
-    with command(sub, "reconstruct", help, cmd_reconstruct, epilog=EPILOG_RECON, dataset=True, mesh=True) as s:
+    dataset = DATASET_HELP[:-1] + "), or a folder of plain photos (structure from motion runs first)"
+    with command(sub, "reconstruct", help, cmd_reconstruct, epilog=EPILOG_RECON, dataset=dataset, mesh=True) as s:
         output_args(s, "output folder")
         s.add_argument("--method", choices=tuple(REGISTRY), help="default: chosen from the data (printed)")
         s.add_argument("--resolution", type=positive_int, default=128, help="carving: voxels along the longest side")
