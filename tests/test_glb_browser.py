@@ -11,6 +11,7 @@ skipped without it.
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import struct
@@ -44,12 +45,16 @@ FLAGS = [
 ]
 
 
-def _browser() -> str:
+def browser() -> str:
+    """Chromium's path; skips without it, unless ``MVRECON_REQUIRE_BROWSER=1`` (CI) makes that a failure."""
     for name in ("chromium", "chromium-browser", "google-chrome"):
         p = shutil.which(name)
         if p:
             return p
-    pytest.skip("Chromium not installed (Debian: apt-get install chromium; scripts/setup.sh does it as root)")
+    why = "Chromium not installed (Debian: apt-get install chromium; scripts/setup.sh does it as root)"
+    if os.environ.get("MVRECON_REQUIRE_BROWSER") == "1":
+        pytest.fail(why + "; MVRECON_REQUIRE_BROWSER=1 requires the browser tests to run")
+    pytest.skip(why)
 
 
 #: Injected first into every page: counts console.error calls, uncaught errors, failed resources and
@@ -82,7 +87,7 @@ def render(page_html: str, tmp_path: Path, status: str = "rendered") -> list[dic
     at = head.end() if head else 0
     page.write_text(page_html[:at] + CONSOLE_PROBE + page_html[at:])
     r = subprocess.run(
-        [_browser(), *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom", page.as_uri()],
+        [browser(), *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom", page.as_uri()],
         capture_output=True,
         text=True,
         timeout=180,

@@ -4,7 +4,6 @@ Needs Chromium (Debian: ``apt-get install chromium``); skipped without it.
 """
 
 import json
-import shutil
 import struct
 import subprocess
 import sys
@@ -12,6 +11,7 @@ import sys
 import pytest
 import trimesh
 from conftest import TINY_CLI, render_scene
+from test_glb_browser import browser
 
 CLI = [sys.executable, "-m", "mvrecon.cli"]
 
@@ -29,18 +29,8 @@ def recon(tmp_path_factory):
     return d / "r"
 
 
-def _browser():
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        p = shutil.which(name)
-        if p:
-            return p
-    return None
-
-
 def test_report_images_load_in_headless_chromium(recon, tmp_path):
-    exe = _browser()
-    if exe is None:
-        pytest.skip("Chromium not installed (Debian: apt-get install chromium)")
+    exe = browser()
     html = (recon / "report.html").read_text()
     probe = (
         "<script>window.addEventListener('load', () => { const imgs = [...document.images];"
