@@ -80,7 +80,9 @@ class PatchMatchOptions:
         tier's top seen from 20 degrees), where it takes the next face's plane; 7 was more accurate on
         all eight of the family's tune seeds and took 39 % less time, but less accurate on the noisier,
         glossier held-out seed 101 (0.0047 against 0.0032), whose signal-to-noise ratio is below every
-        tune seed's (``scripts/bench_mvs.py --pm window=7``; measured with ``sigma_color`` 0.1).
+        tune seed's (``scripts/bench_mvs.py --pm window=7``; measured with ``sigma_color`` 0.1). With
+        0.05, 7 was more accurate on six tune seeds but no more complete on average, and worse on both
+        numbers on seed 4.
     window_step : int
         Window sampled every ``window_step`` pixels (2: 36 of the 121 samples, as Gipuma).
     sigma_color : float
