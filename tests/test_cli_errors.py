@@ -257,3 +257,12 @@ def test_info_check_decodes_every_file(env, tmp_path):
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert "2 unreadable or mis-sized" in lines[0] and first.name in lines[0] and "7x5" in lines[0], lines[0]
+    # every bad file is listed on stdout, one line each, however many there are
+    for f in sorted((scene / "images").iterdir())[1:4]:
+        f.write_bytes(f.read_bytes()[:200])
+    r = subprocess.run([*CLI, "info", str(scene), "--check", "--quiet"], capture_output=True, text=True)
+    listed = [ln for ln in r.stdout.splitlines() if ln.startswith("bad file")]
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert len(listed) == 5 and "5 unreadable" in r.stderr and "3 more, each listed above" in r.stderr
+    for f in sorted((scene / "images").iterdir())[:4]:
+        assert any(f.stem in ln for ln in listed), (f, listed)

@@ -83,9 +83,10 @@ def cmd_info(args) -> int:
     print("\n".join(lines))
     bad = check_files(ds, progress=not args.quiet)
     if bad:
-        raise DatasetError(
-            f"{len(bad)} unreadable or mis-sized file(s): {'; '.join(bad[:5])}" + (" ..." if len(bad) > 5 else "")
-        )
+        # every bad file on its own line here; the error stays one line, however many there are
+        print("\n".join(f"bad file     {line}" for line in bad))
+        shown = "; ".join(bad[:2]) + (f"; and {len(bad) - 2} more, each listed above" if len(bad) > 2 else "")
+        raise DatasetError(f"{len(bad)} unreadable or mis-sized file(s): {shown}")
     print(f"files        every image, mask and depth map of the {len(ds)} views decodes at its camera's size")
     return 0
 
