@@ -68,11 +68,14 @@ def test_distributed_fusion_equals_single_volume(client, ring, tmp_path):
     assert_same_mesh(single, merged)
 
 
-def test_patchmatch_tasks_equal_patchmatch_all(client, tmp_path):
+@pytest.mark.parametrize("fine", [0, 1])
+def test_patchmatch_tasks_equal_patchmatch_all(client, tmp_path, fine):
+    """Bit for bit, also with the full-resolution wave (half-resolution working scale, ``fine_iterations``)."""
     from mvrecon.mvs.patchmatch import PatchMatchOptions, patchmatch_all
 
     ds, _ = build_scene("sphere", {"rig.views": 6, "rig.second_ring_views": 0, "rig.width": 64, "rig.height": 48})
-    o = PatchMatchOptions(scale=1.0, iterations=2, geom_iterations=1, hull_range=False)
+    scale = 0.5 if fine else 1.0
+    o = PatchMatchOptions(scale=scale, iterations=2, geom_iterations=1, hull_range=False, fine_iterations=fine)
     ref = patchmatch_all(ds, o, progress=False)
     log = D.new_log(client, "local:2")
     got = D.patchmatch_depths(ds, client, o, tmp_path / "pm", work=tmp_path / "work", progress=False, log=log)
@@ -86,6 +89,7 @@ def test_patchmatch_tasks_equal_patchmatch_all(client, tmp_path):
     assert names == sorted(f"{v.stem}.normal.pfm" for v in ds.views)
     assert not list((tmp_path / "work").rglob("*.npz")) and not list((tmp_path / "work").rglob("*.npy"))
     assert sum(log.record()["tasks"]["PatchMatch"].values()) == len(ds)
+    assert sum(log.record()["tasks"].get("full resolution", {}).values()) == (len(ds) if fine else 0)
     back = read_depths(ds, write_depths(ds, got, tmp_path / "folder"))
     assert all(np.array_equal(a, b) for a, b in zip(ref.normals, back.normals, strict=True))
 

@@ -70,6 +70,25 @@ def test_slanted_plane_depth_and_normal_where_fronto_parallel_cannot(slanted):
     assert np.allclose(nf[..., 2], -1)
 
 
+def test_full_resolution_iterations_recover_what_half_resolution_blurs(slanted):
+    """At half resolution the plane's fine noise texture blurs; one full-resolution iteration from the
+    half-resolution planes (``fine_iterations``) brings the depth error down (measured 0.50 % -> 0.32 %)."""
+    ds, _ = slanted
+    o = P.PatchMatchOptions(scale=0.5, iterations=3, geom_iterations=1, hull_range=False, sigma_color=0.1)
+    coarse = P.patchmatch_all(ds, o, progress=False)
+    fine = P.patchmatch_all(ds, P.PatchMatchOptions(**{**o.__dict__, "fine_iterations": 1}), progress=False)
+    gt = ds.views[2].depth
+    err = [np.median(_inner(np.abs(r.depths[2] - gt) / np.maximum(gt, 1e-6))) for r in (coarse, fine)]
+    assert err[1] < 0.75 * err[0], err
+    assert fine.options["fine_iterations"] == 1 and fine.depths[2].shape == gt.shape
+    # without a coarser working scale there is nothing to refine: the same maps
+    same = P.patchmatch_all(ds, P.PatchMatchOptions(**{**FAST, "iterations": 1, "fine_iterations": 1}), progress=False)
+    base = P.patchmatch_all(ds, P.PatchMatchOptions(**{**FAST, "iterations": 1}), progress=False)
+    assert all(np.array_equal(a, b) for a, b in zip(same.depths, base.depths, strict=True))
+    with pytest.raises(InputError, match="fine_window"):
+        P.PatchMatchOptions(fine_window=4)
+
+
 def test_propagation_and_refinement_reduce_the_cost_monotonically(slanted):
     ds, _ = slanted
     o = P.PatchMatchOptions(**{**FAST, "iterations": 4})

@@ -128,14 +128,15 @@ def sweep_depths(
 def patchmatch_depths(
     ds: Dataset, client: Client, options=None, folder: str | Path | None = None, *, work=None, progress=True, log=None
 ):
-    """PatchMatch of every view in two waves (photometric, then geometric reading the sources' maps).
+    """PatchMatch of every view in two waves (photometric, then geometric reading the sources' maps), and a
+    third for the full-resolution iterations when the options ask for them (``fine_iterations``).
 
     Depth, confidence and normal maps go to ``folder`` (default a temporary folder in ``work`` that lives
     as long as the result); the planes between the waves to a temporary folder in ``work``, removed at
     the end. Returns a :class:`~mvrecon.mvs.patchmatch.PatchMatchResult` equal to
     :func:`~mvrecon.mvs.patchmatch.patchmatch_all`'s (its maps read from ``folder`` on access).
     """
-    from ..mvs.patchmatch import PatchMatchOptions, folder_result, hull_mesh
+    from ..mvs.patchmatch import PatchMatchOptions, folder_result, has_fine_pass, hull_mesh
 
     o = options or PatchMatchOptions()
     t0 = time.perf_counter()
@@ -152,9 +153,18 @@ def patchmatch_depths(
     with work_folder(work, "mvrecon-pm-state-") as states:
         todo = [(i, srcs[i], o, hull_f, states) for i in range(len(ds))]
         run_wave(client, tasks.patchmatch_photometric_task, todo, data, desc="PatchMatch", progress=progress, log=log)
-        args = [(i, srcs, o, hull_f, states, str(folder)) for i in range(len(ds))]
+        fine = has_fine_pass(o)
+        # with full-resolution iterations the geometric pass's maps stay with the states: the fine wave reads
+        # every source's coarse maps, so it must not find them overwritten by its own outputs
+        coarse = str(Path(states) / "coarse") if fine else str(folder)
+        Path(coarse).mkdir(parents=True, exist_ok=True)
+        args = [(i, srcs, o, hull_f, states, coarse) for i in range(len(ds))]
         out = run_wave(client, tasks.patchmatch_geometric_task, args, data, desc="geometric pass", progress=progress,
                        log=log)  # fmt: skip
+        if fine:
+            args = [(i, srcs, o, hull_f, coarse, str(folder)) for i in range(len(ds))]
+            run_wave(client, tasks.patchmatch_fine_task, args, data, desc="full resolution", progress=progress,
+                     log=log)  # fmt: skip
     res = folder_result(ds, folder, o, time.perf_counter() - t0, [r["history"] for r in out])
     res._scratch = scratch
     return res

@@ -19,8 +19,9 @@ from ..dataset import Dataset
 from ..fusion.chunked import ChunkPiece, FrameFiles, FusionGrid, chunks_touched, fuse_chunk, write_frame
 from ..fusion.depth_fusion import FuseOptions, fusion_frame
 from ..io.atomic import atomic_path
+from ..io.images import read_pfm
 from ..mvs import patchmatch as pm
-from ..mvs.depthmaps import DepthResult, sweep_view, write_view_maps
+from ..mvs.depthmaps import NORMAL_SUFFIX, DepthResult, sweep_view, write_view_maps
 from ..mvs.patchmatch import PatchMatchOptions
 from ..mvs.plane_sweep import SweepOptions
 
@@ -108,6 +109,25 @@ def patchmatch_geometric_task(
     write_view_maps(folder, v, d, c, n)
     v.release()
     return summary(i, t0, c0, history=hist, valid=int((d > 0).sum()))
+
+
+def patchmatch_fine_task(
+    ds: Dataset, i: int, srcs: list[list[int]], options: PatchMatchOptions, hull, coarse: str, folder: str
+) -> dict:
+    """PatchMatch's full-resolution iterations of view ``i`` (:func:`~mvrecon.mvs.patchmatch.fine_view`),
+    from the geometric pass's maps in ``coarse``; writes the view's maps into ``folder``. A view without
+    sources keeps its maps."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    v, mine = ds.views[i], srcs[i]
+    stem = Path(coarse) / v.stem
+    d, c = read_pfm(f"{stem}.pfm"), read_pfm(f"{stem}.conf.pfm")
+    n = read_pfm(f"{stem}{NORMAL_SUFFIX}")
+    if mine:
+        geo = [read_pfm(Path(coarse) / f"{ds.views[s].stem}.pfm") for s in mine]
+        d, n, c = pm.fine_view(ds, i, mine, options, hull, (d, n), geo)
+    write_view_maps(folder, v, d, c, n)
+    v.release()
+    return summary(i, t0, c0, valid=int((d > 0).sum()))
 
 
 def filter_task(ds: Dataset, i: int, maps: tuple | None, o: FuseOptions, grid: FusionGrid, work: str) -> dict:

@@ -17,7 +17,8 @@ The per-view steps are public so that the in-process loop and the Dask tasks
   pass, or with ``source_depths`` the geometric pass continuing from a :class:`PlaneState`;
 - :func:`empty_state`: the state of a view without sources (no depth);
 - :func:`view_maps`: a state's depth, normal and confidence at the view's own size (the maps a depth
-  folder holds, :mod:`mvrecon.mvs.depthmaps`: normals in the camera frame, 0 where no depth).
+  folder holds, :mod:`mvrecon.mvs.depthmaps`: normals in the camera frame, 0 where no depth);
+- :func:`fine_view`: the optional full-resolution iterations of one view from those maps.
 
 References
 ----------
@@ -52,6 +53,7 @@ __all__ = [
     "PlaneState",
     "PreparedView",
     "empty_state",
+    "fine_view",
     "folder_result",
     "patchmatch",
     "patchmatch_all",
@@ -117,6 +119,15 @@ class PatchMatchOptions:
         Keep every normal facing the camera straight on (a fronto-parallel baseline; False).
     seed : int
         Seed of every random draw (results are identical for a seed, whatever the thread count).
+    fine_iterations : int
+        Iterations at the images' own resolution after the geometric pass, when ``scale`` < 1 (0: none):
+        each view's planes, brought to full size (:func:`view_maps`), are propagated and refined again
+        with the geometric term through the sources' full-size depth and the perturbation schedule
+        continued (:func:`fine_view`), as coarse-to-fine PatchMatch does (Xu & Tao, ACMM, CVPR 2019).
+        Recovers detail that half resolution blurs.
+    fine_window : int
+        Matching window of the full-resolution iterations, odd (7: at full size it spans what 3.5
+        working pixels do).
     """
 
     neighbors: int = 4
@@ -135,6 +146,8 @@ class PatchMatchOptions:
     hull_range: bool = True
     fronto_parallel: bool = False
     seed: int = 0
+    fine_iterations: int = 0
+    fine_window: int = 7
 
     def __post_init__(self) -> None:
         check_positive_int("neighbors", self.neighbors)
@@ -153,6 +166,10 @@ class PatchMatchOptions:
         check_range("max_reproj_error", self.max_reproj_error, 0, None, open_lo=True)
         check_range("scale", self.scale, 0, 1, open_lo=True)
         check_positive_int("seed", self.seed, 0)
+        check_positive_int("fine_iterations", self.fine_iterations, 0)
+        check_odd_window("fine_window", self.fine_window, 31)
+        if self.window_step > self.fine_window // 2 + 1 and self.fine_window > 1:
+            raise InputError(f"window_step must be at most half the fine_window + 1 (got {self.window_step!r})")
         for name in ("use_mask", "hull_range", "fronto_parallel"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} must be true or false (got {getattr(self, name)!r})")
@@ -423,10 +440,12 @@ def _solve(
     init: PlaneState | None = None,
     geo: list[np.ndarray] | None = None,
     iterations: int | None = None,
+    start: int | None = None,
 ) -> tuple[PlaneState, list[float]]:
     """Propagation + refinement from random planes (or ``init``); with ``geo`` (the sources' depth maps at
-    the working resolution) the geometric term joins the cost. Returns the planes and the mean cost of the
-    active pixels before the first and after every iteration."""
+    the working resolution) the geometric term joins the cost. ``start``: the first iteration's place in
+    the perturbation schedule (default ``o.iterations`` with ``geo``, else 0). Returns the planes and the
+    mean cost of the active pixels before the first and after every iteration."""
     h, w = view.active.shape
     iters = o.iterations if iterations is None else iterations
     shape = (max(pb.swh[:, 1]), max(pb.swh[:, 0]))
@@ -444,7 +463,7 @@ def _solve(
     n_act = max(int(view.active.sum()), 1)
     history = [float(cost[view.active].sum() / n_act)]
     # Geometric iterations continue the photometric pass's schedule of perturbation sizes.
-    first = o.iterations if use_geo else 0
+    first = (o.iterations if use_geo else 0) if start is None else start
     for it in range(iters):
         step = 0.5 ** (first + it + 1)
         for parity in (0, 1):
@@ -515,6 +534,57 @@ def view_maps(
     # the depth folder's convention: no normal where there is no depth
     n = np.where((d > 0)[..., None], n, 0).astype(np.float32)
     return d, n, conf
+
+
+def fine_options(o: PatchMatchOptions) -> PatchMatchOptions:
+    """The options of the full-resolution iterations: scale 1, ``fine_window``."""
+    return replace(o, scale=1.0, window=o.fine_window)
+
+
+def has_fine_pass(o: PatchMatchOptions) -> bool:
+    """Whether :func:`patchmatch_all` runs full-resolution iterations after the geometric pass."""
+    return o.fine_iterations > 0 and o.scale < 1
+
+
+def fine_view(
+    ds: Dataset,
+    i: int,
+    sources: list[int],
+    options: PatchMatchOptions,
+    hull,
+    maps: tuple[np.ndarray, np.ndarray],
+    source_depths: list[np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Full-resolution iterations of view ``i`` (``options.fine_iterations``, see :class:`PatchMatchOptions`).
+
+    Parameters
+    ----------
+    maps : ((H, W), (H, W, 3)) float32
+        The view's depth and normal after the geometric pass, at its own size (:func:`view_maps`).
+        Pixels to solve that have no depth there start from random planes.
+    source_depths : list of (H, W) float32
+        The sources' depth after the geometric pass, at their own sizes.
+
+    Returns
+    -------
+    depth, normal, confidence at the view's size, as :func:`view_maps`.
+    """
+    of = fine_options(options)
+    view = prepare_view(ds, i, of, hull)
+    srcs = [prepare_view(ds, s, of, source=True) for s in sources]
+    depth = np.where(view.active, maps[0], 0).astype(np.float32)
+    normal = np.ascontiguousarray(maps[1], np.float32).copy()
+    empty = view.active & (depth <= 0)
+    if empty.any():
+        d0 = np.zeros_like(depth)
+        n0 = np.zeros_like(normal)
+        K.initialize(empty, view.near, view.far, np.linalg.inv(view.camera.K), options.seed, of.fronto_parallel, d0, n0)
+        depth[empty], normal[empty] = d0[empty], n0[empty]
+    init = PlaneState(depth, normal, np.zeros_like(depth))
+    pb = _problem(view, srcs, of)
+    start = options.iterations + options.geom_iterations
+    state, _ = _solve(pb, view, of, init=init, geo=source_depths, iterations=options.fine_iterations, start=start)
+    return view_maps(state, ds.views[i].camera, of)
 
 
 def _sources(ds: Dataset, ref: int, sources, o: PatchMatchOptions) -> list[int]:
@@ -605,18 +675,23 @@ def patchmatch_all(
             geo = [photometric[s] for s in srcs[i]]
             states[i], hist = solve_view(views[i], [plain[s] for s in srcs[i]], o, init=states[i], source_depths=geo)
             history[i] += hist
+    maps = [view_maps(st, ds.views[i].camera, o) for i, st in enumerate(states)]
+    if has_fine_pass(o):
+        coarse = maps
+        maps = []
+        for i in tqdm(range(len(ds)), desc="full resolution", unit="view", disable=not progress):
+            if srcs[i]:
+                geo = [coarse[s][0] for s in srcs[i]]
+                maps.append(fine_view(ds, i, srcs[i], o, hull, coarse[i][:2], geo))
+            else:
+                maps.append(coarse[i])
+            ds.views[i].release()
     if folder is not None:
         Path(folder).mkdir(parents=True, exist_ok=True)
-        for i, st in enumerate(states):
-            d, n, c = view_maps(st, ds.views[i].camera, o)
+        for i, (d, n, c) in enumerate(maps):
             write_view_maps(folder, ds.views[i], d, c, n)
         return folder_result(ds, folder, o, time.perf_counter() - t0, history)
-    depths, normals, confs = [], [], []
-    for i, st in enumerate(states):
-        d, n, c = view_maps(st, ds.views[i].camera, o)
-        depths.append(d)
-        normals.append(n)
-        confs.append(c)
+    depths, normals, confs = (list(m) for m in zip(*maps, strict=True))
     seconds = time.perf_counter() - t0
     nbrs = _check_neighbors(ds, o)
     return PatchMatchResult(depths, confs, nbrs, _record(o), seconds, normals=normals, cost_history=history)
