@@ -353,7 +353,7 @@ def test_components_hull_trim_and_poisson(tight_box):
 
 # -- the per-view API and depth folders ------------------------------------------------------------
 
-SMALL_PM = dict(iterations=2, geom_iterations=1, seed=5)  # scale 0.5 and the hull range: every step runs
+SMALL_PM = dict(iterations=2, geom_iterations=1, seed=5, fine_iterations=0)  # scale 0.5 and the hull range
 
 
 @pytest.fixture(scope="module")
@@ -368,7 +368,10 @@ def test_per_view_api_is_patchmatch_all_bit_for_bit(ring6, tmp_path):
     from mvrecon.mvs.depthmaps import DepthMaps
     from mvrecon.mvs.neighbors import select_neighbors
 
-    ds, o, ref = ring6
+    ds, o_coarse, ref_coarse = ring6
+    # with the full-resolution iterations too: every step runs
+    o = P.PatchMatchOptions(**{**o_coarse.__dict__, "fine_iterations": 1})
+    ref = P.patchmatch_all(ds, o, progress=False)
     hull = P.hull_mesh(ds)
     srcs = [select_neighbors(ds, i, o.neighbors, max_angle=o.max_angle) for i in range(len(ds))]
     assert all(srcs)
@@ -377,10 +380,14 @@ def test_per_view_api_is_patchmatch_all_bit_for_bit(ring6, tmp_path):
         return P.prepare_view(ds, i, o, hull), [P.prepare_view(ds, s, o, source=True) for s in srcs[i]]
 
     photo = [P.solve_view(*sources(i), o)[0] for i in range(len(ds))]
+    coarse = []
     for i in range(len(ds)):
         geo = [photo[s].depth for s in srcs[i]]
         state, _ = P.solve_view(*sources(i), o, init=photo[i], source_depths=geo)
-        d, n, c = P.view_maps(state, ds.views[i].camera, o)
+        coarse.append(P.view_maps(state, ds.views[i].camera, o))
+    assert P.has_fine_pass(o)  # the full-resolution iterations run too
+    for i in range(len(ds)):
+        d, n, c = P.fine_view(ds, i, srcs[i], o, hull, coarse[i][:2], [coarse[s][0] for s in srcs[i]])
         assert np.array_equal(d, ref.depths[i]) and np.array_equal(c, ref.confs[i])
         assert np.array_equal(n, ref.normals[i]) and not n[d <= 0].any()
         assert np.allclose(np.linalg.norm(n[d > 0], axis=1), 1, atol=1e-5) and (n[d > 0][:, 2] < 0).mean() > 0.99
