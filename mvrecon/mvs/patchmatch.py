@@ -127,7 +127,7 @@ class PatchMatchOptions:
         with the geometric term through the sources' full-size depth and the perturbation schedule
         continued (:func:`fine_view`), as coarse-to-fine PatchMatch does (Xu & Tao, ACMM, CVPR 2019).
         Recovers detail that half resolution blurs: on the family's eight tune seeds (24 views, 640x480)
-        more accurate on all eight (mean 90 % distance 0.0019 -> 0.0015) for 1.7-3.5 s more a view, but
+        more accurate on all eight (mean 90 % distance 0.0018 -> 0.0014) for 1.7-3.5 s more a view, but
         less complete on two (seed 4 by 0.6 %) and on a 64x48 ring it halved the fused surface, so it is
         off by default (README, PatchMatch section).
     fine_window : int
