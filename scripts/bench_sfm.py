@@ -77,9 +77,8 @@ def main() -> int:
         secs = time.perf_counter() - t
         rec = mv.load(Path(tmp) / "ws", masks=masks)
         by_name = {Path(v.name).name: v.camera for v in ref}
-        err = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec])
-        err_rot = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec], align="rotations")
-        err_joint = rig_errors([v.camera for v in rec], [by_name[Path(v.name).name] for v in rec], align="joint")
+        got, published = [v.camera for v in rec], [by_name[Path(v.name).name] for v in rec]
+        err, err_rot, err_joint = (rig_errors(got, published, align=al) for al in ("centers", "rotations", "joint"))
         iou_sfm = hull_iou(rec)
         iou_ref = hull_iou(mv.load(a.dataset, masks=masks))
     out = {
