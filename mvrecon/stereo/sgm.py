@@ -26,7 +26,7 @@ __all__ = ["SgmPenalties", "SgmWork", "p2_table", "path_directions", "sgm_aggreg
 
 #: the path-cost penalties, packed for the kernels: ``p1`` (int) and ``P2`` by grey step (256,) uint16
 SgmPenalties = namedtuple("SgmPenalties", ["p1", "p2_lut"])
-#: the passes' arrays: the sums (2, H, W, D), the last three rows of path costs (2, K, 3, W, D)
+#: the passes' arrays: the sums (2, H, W, D), the last three rows of path costs (2, K, 3, W, D + 2)
 #: and their minima (2, K, 3, W), all uint16
 SgmWork = namedtuple("SgmWork", ["sums", "rows", "row_minima"])
 
@@ -46,25 +46,22 @@ def path_directions(paths: int) -> tuple[np.ndarray, np.ndarray]:
 def _path_step(c, prev, mprev, p1, p2, cur):
     """One step of a path: ``cur = c + min(prev, prev(d +- 1) + p1, mprev + p2) - mprev``; returns min(cur).
 
-    The casts keep the arithmetic in the array's 16-bit type, so the loop over d vectorises at full
-    width. Needs ``D >= 2``.
+    ``prev`` and ``cur`` (D + 2,) hold the path costs at 1..D between two sentinels of
+    ``0xFFFF - p1`` (:func:`_set_sentinels`), so that one loop over all D disparities has no
+    boundary case: its trip count is D, a multiple of the vector width for the usual disparity
+    ranges, where the interior of 1..D-2 left a scalar remainder at every step. The casts keep
+    the arithmetic in the array's 16-bit type, so the loop vectorises at full width.
     """
     T = c.dtype.type
     D = c.shape[0]
     lo = T(mprev + p2)
-    v = min(min(prev[0], T(prev[1] + p1)), lo)
-    v = T(T(c[0] + v) - mprev)
-    cur[0] = v
-    best = v
-    for d in range(1, D - 1):
-        v = min(min(prev[d], lo), T(min(prev[d - 1], prev[d + 1]) + p1))
+    best = T(0xFFFF)
+    for d in range(D):
+        v = min(min(prev[d + 1], lo), T(min(prev[d], prev[d + 2]) + p1))
         v = T(T(c[d] + v) - mprev)
-        cur[d] = v
+        cur[d + 1] = v
         best = min(best, v)
-    v = min(min(prev[D - 1], T(prev[D - 2] + p1)), lo)
-    v = T(T(c[D - 1] + v) - mprev)
-    cur[D - 1] = v
-    return min(best, v)
+    return best
 
 
 @njit(cache=True)
@@ -72,8 +69,9 @@ def _sgm_pass(C, guide, pen, dirs, down, S, buf, mbuf):
     """Sum into ``S`` (H, W, D) of the path costs along ``dirs``; rows top-down (``down``) or bottom-up.
 
     ``pen``: :class:`SgmPenalties`.
-    ``buf`` (K, 3, W, D) and ``mbuf`` (K, 3, W): the path costs of the last three rows (steps are
-    at most two rows long) and their minima; every entry is written before it is read.
+    ``buf`` (K, 3, W, D + 2) and ``mbuf`` (K, 3, W): the path costs of the last three rows (steps
+    are at most two rows long; the costs at 1..D between sentinels) and their minima; every
+    entry is written before it is read.
     """
     H, W, D = C.shape
     K = dirs.shape[0]
@@ -96,7 +94,7 @@ def _sgm_pass(C, guide, pen, dirs, down, S, buf, mbuf):
                 if yp < 0 or yp >= H or xp < 0 or xp >= W:
                     m = c[0]
                     for d in range(D):
-                        cur[d] = c[d]
+                        cur[d + 1] = c[d]
                         m = min(m, c[d])
                     mbuf[k, s, x] = m
                 else:
@@ -104,7 +102,7 @@ def _sgm_pass(C, guide, pen, dirs, down, S, buf, mbuf):
                     p2 = p2_lut[abs(guide[y, x] - guide[yp, xp])]
                     mbuf[k, s, x] = _path_step(c, buf[k, sp, xp], mbuf[k, sp, xp], p1, p2, cur)
                 for d in range(D):
-                    acc[d] = T(acc[d] + cur[d])
+                    acc[d] = T(acc[d] + cur[d + 1])
 
 
 @njit(cache=True, parallel=True)
@@ -173,7 +171,9 @@ def sgm_aggregate(
         raise InputError(f"SGM buffer must be a contiguous {(2, *C.shape)} uint16 array")
     alloc = alloc or (lambda name, shape, dtype: np.empty(shape, dtype))
     H, W, D = C.shape
-    bufs = alloc("sgm rows", (2, len(down), 3, W, D), np.uint16)
+    bufs = alloc("sgm rows", (2, len(down), 3, W, D + 2), np.uint16)
+    # the sentinels around each row of path costs: adding P1 to them gives 0xFFFF, never a minimum
+    bufs[..., 0] = bufs[..., D + 1] = 0xFFFF - P1
     mbufs = alloc("sgm row minima", (2, len(down), 3, W), np.uint16)
     pen = SgmPenalties(P1, p2_table(P1, P2, edge))
     return _sgm_two_passes(np.ascontiguousarray(C), g8, pen, down, up, SgmWork(out, bufs, mbufs))
