@@ -57,7 +57,8 @@ def test_weighted_median_matches_numpy():
 
 @pytest.mark.parametrize("measure", list(MEASURES))
 def test_pass_thresholds_agree_with_the_kernel(measure):
-    """The numpy pass threshold of a sample is where the numba measure switches from carve to keep."""
+    """The numpy pass threshold of a sample is where the numba measure switches from carve to keep
+    (the measure without setting highlights aside, as the calibration takes it)."""
     rng = np.random.default_rng(6)
     V = 9
     for _ in range(50):
@@ -71,6 +72,25 @@ def test_pass_thresholds_agree_with_the_kernel(measure):
         code = MEASURES[measure]
         assert not inconsistent(means, counts, var, wts, code, t + 1e-9, 0.6)
         assert inconsistent(means, counts, var, wts, code, t - 1e-6, 0.6)
+
+
+def test_highlight_views_leave_the_robust_vote():
+    """Dichromatic model: views that add white to a surface's colour neither agree nor disagree, so a
+    point with a highlight in 45 % of its views stays; a darker or differently hued excess still counts."""
+    rng = np.random.default_rng(8)
+    V, code = 11, MEASURES["robust"]
+    counts, var, wts = np.full(V, 4.0), np.zeros(V), np.ones(V)
+    body = np.array([0.6, 0.35, 0.2])
+    means = body + rng.normal(0, 0.005, (V, 3))
+    means[:5] += 0.25  # highlights: the light's (white) colour added
+    assert inconsistent(means, counts, var, wts, code, 0.05, 0.6, -1.0, -1.0)
+    assert not inconsistent(means, counts, var, wts, code, 0.05, 0.6, -1.0, 2.0)
+    hued = means.copy()
+    hued[:5] = body + np.array([0.25, 0.0, 0.25])  # brighter, but not by white: a different surface point
+    assert inconsistent(hued, counts, var, wts, code, 0.05, 0.6, -1.0, 2.0)
+    dark = means.copy()
+    dark[:5] = body - 0.15  # darker by a common amount: no highlight does that
+    assert inconsistent(dark, counts, var, wts, code, 0.05, 0.6, -1.0, 2.0)
 
 
 @pytest.mark.parametrize("measure", list(MEASURES))

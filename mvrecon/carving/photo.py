@@ -18,7 +18,9 @@ those pixels, their count and their colour variance; the measures compare them:
     seen as one face by some views and as the other face by the rest; the pooled
     measures call it inconsistent, carving erodes the edge, and every carved edge
     voxel exposes another. The robust measure keeps such voxels while voxels in
-    free space, whose views see unrelated surface points, still disagree.
+    free space, whose views see unrelated surface points, still disagree. Views that see a
+    highlight (brighter than the median by a common, white amount) leave the vote
+    (:func:`inconsistent`, :data:`HIGHLIGHT_MARGIN`).
 
 Every measure scales its threshold with the voxel's brightness: ``threshold * (b + c) /
 (0.5 + c)``, with ``b`` the views' mean footprint colour and ``c`` :data:`SHADE_OFFSET`
@@ -55,6 +57,12 @@ FOOTPRINT = 1.0
 SHADE_OFFSET = 0.3
 #: Points tested outwards from an inconsistent voxel's centre, up to half a voxel (0: the centre only).
 DEPTH_SEARCH = 1
+#: Per method, the robust measure sets aside views that exceed the median by more than this many
+#: thresholds in every channel, by a white excess (a highlight; see :func:`inconsistent`); negative:
+#: it does not. Chosen on the family's tuning seeds 0-15 at 96^3: for voxel coloring it cut the
+#: worst object loss from 16.1 % to 3.4 % (seed 11, glossy) at a median 60.0 % of the hull's excess
+#: removed (60.2 % without); space carving lost more with it on that seed (6.6 % against 4.9 %).
+HIGHLIGHT_MARGIN = {"voxel-coloring": 1.0, "space-carving": -1.0}
 
 
 class ViewArrays(NamedTuple):
@@ -83,7 +91,9 @@ class PhotoTest(NamedTuple):
     ``agree`` (robust share), ``cos_min`` (cosine of the largest view angle from the normal),
     ``min_views`` (views needed before a voxel can be carved), ``shade`` (offset of the threshold's
     brightness scaling, :data:`SHADE_OFFSET`; negative: a constant threshold) and ``search``
-    (points tested outwards from an inconsistent centre, :data:`DEPTH_SEARCH`)."""
+    (points tested outwards from an inconsistent centre, :data:`DEPTH_SEARCH`) and ``highlights``
+    (the margin by which the robust measure recognises highlight views, :data:`HIGHLIGHT_MARGIN`;
+    negative: none)."""
 
     measure: int
     threshold: float
@@ -92,6 +102,7 @@ class PhotoTest(NamedTuple):
     min_views: int
     shade: float
     search: int
+    highlights: float
 
 
 class Lattice(NamedTuple):
@@ -281,7 +292,7 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
         return 0, means, counts
     if seen < test.min_views:
         return few, means, counts
-    if not inconsistent(means, counts, var, wts, test.measure, test.threshold, test.agree, test.shade):
+    if not inconsistent(means, counts, var, wts, test.measure, test.threshold, test.agree, test.shade, test.highlights):
         return 1, means, counts
     if test.search > 0:
         # the rare path (inconsistent voxels): normal and facing views again rather than carried out
@@ -296,7 +307,7 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
             px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
             if voxel_views(px, py, pz, 0.5 * lat.size, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
                 continue
-            if not inconsistent(m2, c2, v2, wts, test.measure, test.threshold, test.agree, test.shade):
+            if not inconsistent(m2, c2, v2, wts, test.measure, test.threshold, test.agree, test.shade, test.highlights):
                 return 1, m2, c2
     return 2, means, counts
 
@@ -337,12 +348,22 @@ def shade_scale(means, counts, shade):
 
 
 @njit(cache=True)
-def inconsistent(means, counts, var, wts, measure, threshold, agree=AGREE, shade=-1.0):
+def inconsistent(means, counts, var, wts, measure, threshold, agree=AGREE, shade=-1.0, highlights=-1.0):
     """Whether the views' footprint statistics disagree (see the module docstring for the measures).
 
     ``wts`` (V,) are the views' foreshortening weights; the ``"robust"`` measure takes the
     weighted median colour and the weighted share of agreeing views. With ``shade >= 0`` the
     threshold scales with the brightness (:func:`shade_scale`).
+
+    With ``highlights >= 0`` the robust measure sets aside the views that see a highlight, under
+    the dichromatic model (Shafer 1985): a highlight adds the light's colour (white, once the
+    images are divided by their white-balance gains) to the surface's. A view that disagrees with
+    the median, is brighter than it in every channel by more than ``highlights`` thresholds, and
+    agrees with it within the threshold once that common excess is taken away, neither agrees nor
+    disagrees: it leaves the vote. Views darker than the median, or differing in hue, still count
+    against the voxel, so free space in front of a textured surface still fails. (The calibration
+    measures the threshold without this rule: it measures how far the diffuse views of one point
+    scatter.)
     """
     V = counts.shape[0]
     if shade >= 0.0:
@@ -390,15 +411,25 @@ def inconsistent(means, counts, var, wts, measure, threshold, agree=AGREE, shade
         ref[c] = weighted_median(vals, w)
     n_agree = 0
     w_agree = 0.0
+    w_vote = 0.0
     for k in range(V):
         if counts[k] > 0:
             d = 0.0
+            s = means[k, 0] - ref[0]
             for c in range(3):
                 d = max(d, abs(means[k, c] - ref[c]))
+                s = min(s, means[k, c] - ref[c])
             if d <= threshold:
                 n_agree += 1
                 w_agree += wts[k]
-    return n_agree < 2 or w_agree < agree * w.sum()
+            elif highlights >= 0.0 and s > highlights * threshold:
+                dh = 0.0
+                for c in range(3):
+                    dh = max(dh, abs(means[k, c] - ref[c] - s))
+                if dh <= threshold:
+                    continue  # a highlight: out of the vote
+            w_vote += wts[k]
+    return n_agree < 2 or w_agree < agree * w_vote
 
 
 @njit(cache=True, inline="always")

@@ -28,13 +28,23 @@ class PhotoSetup:
     threshold: float
     names: list[str]
     info: dict
+    method: str = "space-carving"
 
     def test(self, agree: float, max_angle: float, min_views: int) -> PhotoTest:
         """The kernels' :class:`PhotoTest` (scalars typed so that numba compiles one signature)."""
         cos_min = float(np.cos(np.radians(max_angle)))
         shade = float(photo.SHADE_OFFSET)
         search = int(photo.DEPTH_SEARCH)
-        return PhotoTest(int(self.measure), float(self.threshold), float(agree), cos_min, int(min_views), shade, search)
+        return PhotoTest(
+            int(self.measure),
+            float(self.threshold),
+            float(agree),
+            cos_min,
+            int(min_views),
+            shade,
+            search,
+            float(photo.HIGHLIGHT_MARGIN[self.method]),
+        )
 
 
 def lattice(grid: VoxelGrid) -> Lattice:
@@ -59,7 +69,8 @@ def photo_setup(
     and, unless ``threshold`` is given, the threshold are estimated from it
     (:mod:`mvrecon.carving.calibrate`) and the images are divided by the gains. Otherwise
     the threshold is ``threshold``, else ``fallback``, else the measure's default.
-    ``method`` picks the factor of the estimated threshold (:data:`~.calibrate.SPREAD_FACTOR`);
+    ``method`` picks the factor of the estimated threshold (:data:`~.calibrate.SPREAD_FACTOR`) and
+    whether highlights are set aside (:data:`~.photo.HIGHLIGHT_MARGIN`);
     the statistics use the views within ``max_angle`` of a voxel's normal, as the method's test does.
     """
     code = measure_code(measure)
@@ -92,7 +103,8 @@ def photo_setup(
         source = "default (no visual hull to measure on)"
     info = {} if cal is None else cal.info()
     info["threshold_source"] = source
-    return PhotoSetup(va, code, thr, [v.name for v in views], info)
+    info["highlight_margin"] = float(photo.HIGHLIGHT_MARGIN[method])
+    return PhotoSetup(va, code, thr, [v.name for v in views], info, method)
 
 
 def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> tuple[VoxelGrid, bool]:

@@ -223,7 +223,7 @@ def space_carving(
     CarveOptions.validate_arguments(locals())
     t0 = time.perf_counter()
     grid, hull = starting_grid(ds, resolution, bbox, use_hull)
-    setup = photo_setup(ds, measure, threshold, hull, grid, agree, max_angle=max_angle)
+    setup = photo_setup(ds, measure, threshold, hull, grid, agree, method="space-carving", max_angle=max_angle)
     lat, va, test = lattice(grid), setup.views, setup.test(agree, max_angle, min_views)
     occ = grid.occupancy
     start_volume = int(occ.sum())
