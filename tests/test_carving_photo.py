@@ -76,21 +76,23 @@ def test_pass_thresholds_agree_with_the_kernel(measure):
 
 def test_highlight_views_leave_the_robust_vote():
     """Dichromatic model: views that add white to a surface's colour neither agree nor disagree, so a
-    point with a highlight in 45 % of its views stays; a darker or differently hued excess still counts."""
+    point with a highlight in 4 of its 11 views (and one stray view) stays; a darker or differently
+    hued excess still counts."""
     rng = np.random.default_rng(8)
-    V, code = 11, MEASURES["robust"]
+    V, code, margin = 11, MEASURES["robust"], 1.0
     counts, var, wts = np.full(V, 4.0), np.zeros(V), np.ones(V)
     body = np.array([0.6, 0.35, 0.2])
     means = body + rng.normal(0, 0.005, (V, 3))
-    means[:5] += 0.25  # highlights: the light's (white) colour added
+    means[:4] += 0.25  # highlights: the light's (white) colour added
+    means[4] = [0.1, 0.5, 0.3]  # a stray view (occlusion, a mask error)
     assert inconsistent(means, counts, var, wts, code, 0.05, 0.6, -1.0, -1.0)
-    assert not inconsistent(means, counts, var, wts, code, 0.05, 0.6, -1.0, 2.0)
+    assert not inconsistent(means, counts, var, wts, code, 0.05, 0.6, -1.0, margin)
     hued = means.copy()
-    hued[:5] = body + np.array([0.25, 0.0, 0.25])  # brighter, but not by white: a different surface point
-    assert inconsistent(hued, counts, var, wts, code, 0.05, 0.6, -1.0, 2.0)
+    hued[:4] = body + np.array([0.25, 0.0, 0.25])  # brighter, but not by white: a different surface point
+    assert inconsistent(hued, counts, var, wts, code, 0.05, 0.6, -1.0, margin)
     dark = means.copy()
-    dark[:5] = body - 0.15  # darker by a common amount: no highlight does that
-    assert inconsistent(dark, counts, var, wts, code, 0.05, 0.6, -1.0, 2.0)
+    dark[:4] = body - 0.15  # darker by a common amount: no highlight does that
+    assert inconsistent(dark, counts, var, wts, code, 0.05, 0.6, -1.0, margin)
 
 
 @pytest.mark.parametrize("measure", list(MEASURES))

@@ -411,7 +411,7 @@ def inconsistent(means, counts, var, wts, measure, threshold, agree=AGREE, shade
         ref[c] = weighted_median(vals, w)
     n_agree = 0
     w_agree = 0.0
-    w_vote = 0.0
+    w_lit = 0.0  # the weight of the highlight views
     for k in range(V):
         if counts[k] > 0:
             d = 0.0
@@ -427,9 +427,8 @@ def inconsistent(means, counts, var, wts, measure, threshold, agree=AGREE, shade
                 for c in range(3):
                     dh = max(dh, abs(means[k, c] - ref[c] - s))
                 if dh <= threshold:
-                    continue  # a highlight: out of the vote
-            w_vote += wts[k]
-    return n_agree < 2 or w_agree < agree * w_vote
+                    w_lit += wts[k]
+    return n_agree < 2 or w_agree < agree * (w.sum() - w_lit)
 
 
 @njit(cache=True, inline="always")

@@ -85,8 +85,6 @@ def _sgm_pass(C, guide, pen, dirs, down, S, buf, mbuf):
             x = j if down else W - 1 - j
             c = C[y, x]
             acc = S[y, x]
-            for d in range(D):
-                acc[d] = 0
             for k in range(K):
                 yp = y - dirs[k, 0]
                 xp = x - dirs[k, 1]
@@ -101,8 +99,12 @@ def _sgm_pass(C, guide, pen, dirs, down, S, buf, mbuf):
                     sp = yp % 3
                     p2 = p2_lut[abs(guide[y, x] - guide[yp, xp])]
                     mbuf[k, s, x] = _path_step(c, buf[k, sp, xp], mbuf[k, sp, xp], p1, p2, cur)
-                for d in range(D):
-                    acc[d] = T(acc[d] + cur[d + 1])
+                if k == 0:  # the first path's costs start the sum: no zeroing pass over it
+                    for d in range(D):
+                        acc[d] = cur[d + 1]
+                else:
+                    for d in range(D):
+                        acc[d] = T(acc[d] + cur[d + 1])
 
 
 @njit(cache=True, parallel=True)
