@@ -55,8 +55,13 @@ MAX_ANGLE = 70.0
 FOOTPRINT = 1.0
 #: Offset of the brightness scaling of the threshold (colour values; see the module docstring).
 SHADE_OFFSET = 0.3
-#: Points tested outwards from an inconsistent voxel's centre, up to half a voxel (0: the centre only).
-DEPTH_SEARCH = 1
+#: Points tested outwards from an inconsistent voxel's centre, half a voxel apart (0: the centre only).
+#: On the family's tuning seeds 0-15 at 96^3, reaching 1.5 voxels (3) instead of 0.5 (1) took the
+#: worst object loss from 3.4 % to 1.3 % (voxel coloring) and from 4.9 % to 3.0 % (space carving) at
+#: about one point less of the hull's excess removed (medians 58.9 and 52.0 %), and made both more
+#: accurate (median 0.0166 against 0.0192, 0.0196 against 0.0212); reaching 2.5 voxels (5), space
+#: carving lost 8.9 and 10.6 % of seeds 11 and 15.
+DEPTH_SEARCH = 3
 #: Per method, the robust measure sets aside views that exceed the median by more than this many
 #: thresholds in every channel, by a white excess (a highlight; see :func:`inconsistent`); negative:
 #: it does not. Chosen on the family's tuning seeds 0-15 at 96^3: for voxel coloring it cut the
@@ -279,11 +284,12 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
 
     A voxel seen by at least one but fewer than ``test.min_views`` views gets ``few``
     (1: keep and colour it, 0: leave it undecided). A voxel inconsistent at its centre is
-    tested again at ``test.search`` points outwards along its normal, up to half a voxel
+    tested again at ``test.search`` points outwards along its normal, half a voxel apart
     (:data:`DEPTH_SEARCH`): a voxel of the object whose centre lies below the surface sees,
     at grazing angles, surface points a voxel or two apart from view to view, and carving it
-    exposes the next. Only outwards: inwards, a voxel of free space would come closer to the
-    surface beneath it and pass.
+    exposes the next, deeper one (a sweep cascades down a top face seen from 35° above). Only
+    outwards: inwards, a voxel of free space would come closer to the surface beneath it and
+    pass; outwards it only moves further from the surface.
     """
     seen, means, counts, var, wts = grid_voxel_views(
         occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active
@@ -303,7 +309,7 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
         facing_views(x, y, z, nrm, va.centers, test.cos_min, active, use, np.empty(V))
         m2, c2, v2 = np.empty((V, 3)), np.zeros(V), np.empty(V)
         for step in range(1, test.search + 1):
-            d = 0.5 * lat.size * step / test.search
+            d = 0.5 * lat.size * step
             px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
             if voxel_views(px, py, pz, 0.5 * lat.size, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
                 continue
