@@ -76,23 +76,33 @@ def test_pass_thresholds_agree_with_the_kernel(measure):
 
 def test_highlight_views_leave_the_robust_vote():
     """Dichromatic model: views that add white to a surface's colour neither agree nor disagree, so a
-    point with a highlight in 4 of its 11 views (and one stray view) stays; a darker or differently
-    hued excess still counts."""
+    point with a highlight in 4 of its 11 views (and one stray view) stays; a brighter view of another
+    hue, a darker one, and a white excess within the margin still count against it."""
     rng = np.random.default_rng(8)
-    V, code, margin = 11, MEASURES["robust"], 1.0
+    V, code, thr, margin = 11, MEASURES["robust"], 0.05, 2.0
     counts, var, wts = np.full(V, 4.0), np.zeros(V), np.ones(V)
     body = np.array([0.6, 0.35, 0.2])
     means = body + rng.normal(0, 0.005, (V, 3))
     means[:4] += 0.25  # highlights: the light's (white) colour added
     means[4] = [0.1, 0.5, 0.3]  # a stray view (occlusion, a mask error)
-    assert inconsistent(means, counts, var, wts, code, 0.05, 0.6, -1.0, -1.0)
-    assert not inconsistent(means, counts, var, wts, code, 0.05, 0.6, -1.0, margin)
-    hued = means.copy()
-    hued[:4] = body + np.array([0.25, 0.0, 0.25])  # brighter, but not by white: a different surface point
-    assert inconsistent(hued, counts, var, wts, code, 0.05, 0.6, -1.0, margin)
-    dark = means.copy()
-    dark[:4] = body - 0.15  # darker by a common amount: no highlight does that
-    assert inconsistent(dark, counts, var, wts, code, 0.05, 0.6, -1.0, margin)
+    assert inconsistent(means, counts, var, wts, code, thr, 0.6, -1.0, -1.0)
+    assert not inconsistent(means, counts, var, wts, code, thr, 0.6, -1.0, margin)
+    for label, excess in (
+        ("brighter in two channels only", [0.25, 0.0, 0.25]),
+        ("brighter in all, but not by a common amount", [0.35, 0.25, 0.25]),
+        ("darker by a common amount", [-0.15, -0.15, -0.15]),
+        ("white, but within the margin", [0.07, 0.07, 0.07]),
+        ("the common excess (the smallest channel's) within the margin", [0.12, 0.08, 0.08]),
+    ):
+        other = means.copy()
+        other[:4] = body + np.array(excess)
+        assert inconsistent(other, counts, var, wts, code, thr, 0.6, -1.0, margin), label
+    # views set aside leave the vote: 4 agreeing of 4 + 3 strays fails, 7 of 11 (were they agreeing) passes
+    vote = body + rng.normal(0, 0.005, (V, 3))
+    vote[:3] += 0.25
+    vote[3:6] = [[0.1, 0.5, 0.3], [0.9, 0.1, 0.1], [0.2, 0.2, 0.7]]
+    vote[6] = body - 0.2
+    assert inconsistent(vote, counts, var, wts, code, thr, 0.6, -1.0, margin)
 
 
 @pytest.mark.parametrize("measure", list(MEASURES))
@@ -129,6 +139,8 @@ def test_carving_leaves_no_interior_cavity_or_inner_shell(jittered_box):
     for fn in (mv.voxel_coloring, mv.space_carving):
         g = fn(ds, RES)
         assert _no_cavities(g), fn.__name__
+        # the highlight rule is voxel coloring's only (HIGHLIGHT_MARGIN, chosen on the tuning seeds)
+        assert g.info["highlight_margin"] == (1.0 if fn is mv.voxel_coloring else -1.0), fn.__name__
         parts = g.to_mesh().split(only_watertight=False)
         assert sum(1 for p in parts if p.volume < 0) == 0, fn.__name__
 
@@ -183,7 +195,8 @@ def test_exposure_jitter_still_removes_most_of_the_excess(jittered_box):
 def test_dimple_invisible_to_silhouettes_is_carved(seed):
     ds, _ = _render("dimple-box", **{"texture.seed": seed, "render.seed": seed, "render.noise": 0.005})
     # a large part of the dimple at 160x120 and 64^3 (0.39-0.45 of its volume with the outward re-test
-    # reaching 1.5 voxels, 0.43-0.47 with half a voxel; the hull keeps all of it)
+    # reaching 1.5 voxels, 0.43-0.47 with half a voxel, both with the highlight rule; the hull keeps
+    # all of it)
     assert _dimple_removed(ds, mv.voxel_coloring(ds, RES)) >= 0.35
 
 

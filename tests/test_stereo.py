@@ -143,6 +143,18 @@ def test_census_and_sgm_kernels_against_numpy(paths):
     assert np.array_equal(S[1], _sgm_reference(C, g8, 20, lut, up))
     with pytest.raises(InputError, match="overflow"):
         sgm_aggregate(np.full((3, 3, 4), 60000, np.uint16), guide[:3, :3], 1, 2, 0.05, paths)
+    # reused scratch rows: the sentinels around the path costs depend on P1 and are set on every call
+    kept: dict = {}
+
+    def alloc(name, shape, dtype):
+        if name not in kept:
+            kept[name] = np.empty(shape, dtype)
+        return kept[name]
+
+    for p1 in (20, 3, 40):
+        lut = p2_table(p1, 90, 0.05)
+        again = sgm_aggregate(C, guide, p1, 90, 0.05, paths, alloc=alloc)
+        assert np.array_equal(again[0], _sgm_reference(C, g8, p1, lut, down))
 
 
 def test_integer_costs_follow_the_float_costs():

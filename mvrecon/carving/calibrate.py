@@ -36,7 +36,8 @@ of the hull's excess and lost a median 0.30 % of the object (worst seed 16 %); w
 threshold's brightness offset at 0.5 instead of 0.3, 25 % on that seed, and with a constant
 threshold (no brightness scaling) 79 %; factor 2.5 (offset 0.1) lost up to 58 %.
 Space carving on seeds 0-7 with factor 4: median 54 % removed, at most 2.2 % lost (factor 5:
-43 %, 1.4 %).
+43 %, 1.4 %). (These figures predate the highlight rule and the 1.5-voxel outward re-test of
+:mod:`mvrecon.carving.photo`, with which the worst losses on seeds 0-15 are 1.3 % and 3.0 %.)
 """
 
 from __future__ import annotations

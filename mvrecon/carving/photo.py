@@ -18,9 +18,9 @@ those pixels, their count and their colour variance; the measures compare them:
     seen as one face by some views and as the other face by the rest; the pooled
     measures call it inconsistent, carving erodes the edge, and every carved edge
     voxel exposes another. The robust measure keeps such voxels while voxels in
-    free space, whose views see unrelated surface points, still disagree. Views that see a
-    highlight (brighter than the median by a common, white amount) leave the vote
-    (:func:`inconsistent`, :data:`HIGHLIGHT_MARGIN`).
+    free space, whose views see unrelated surface points, still disagree. For voxel coloring,
+    views that see a highlight (brighter than the median by a common, white amount) leave the
+    vote (:func:`inconsistent` with ``highlights >= 0``, :data:`HIGHLIGHT_MARGIN`).
 
 Every measure scales its threshold with the voxel's brightness: ``threshold * (b + c) /
 (0.5 + c)``, with ``b`` the views' mean footprint colour and ``c`` :data:`SHADE_OFFSET`
@@ -92,13 +92,28 @@ class ViewArrays(NamedTuple):
 
 
 class PhotoTest(NamedTuple):
-    """How a voxel is judged: ``measure`` code (:data:`MEASURES`), ``threshold`` (colour, [0, 1]),
-    ``agree`` (robust share), ``cos_min`` (cosine of the largest view angle from the normal),
-    ``min_views`` (views needed before a voxel can be carved), ``shade`` (offset of the threshold's
-    brightness scaling, :data:`SHADE_OFFSET`; negative: a constant threshold) and ``search``
-    (points tested outwards from an inconsistent centre, :data:`DEPTH_SEARCH`) and ``highlights``
-    (the margin by which the robust measure recognises highlight views, :data:`HIGHLIGHT_MARGIN`;
-    negative: none)."""
+    """How a voxel is judged.
+
+    Attributes
+    ----------
+    measure : int
+        Measure code (:data:`MEASURES`).
+    threshold : float
+        Colour threshold, in [0, 1].
+    agree : float
+        The robust measure's share of agreeing views.
+    cos_min : float
+        Cosine of the largest view angle from the voxel's normal.
+    min_views : int
+        Views needed before a voxel can be carved.
+    shade : float
+        Offset of the threshold's brightness scaling (:data:`SHADE_OFFSET`); negative: a constant threshold.
+    search : int
+        Points tested outwards from an inconsistent centre, half a voxel apart (:data:`DEPTH_SEARCH`).
+    highlights : float
+        Margin (in thresholds) by which the robust measure recognises highlight views
+        (:data:`HIGHLIGHT_MARGIN`); negative: none.
+    """
 
     measure: int
     threshold: float

@@ -47,7 +47,7 @@ def _path_step(c, prev, mprev, p1, p2, cur):
     """One step of a path: ``cur = c + min(prev, prev(d +- 1) + p1, mprev + p2) - mprev``; returns min(cur).
 
     ``prev`` and ``cur`` (D + 2,) hold the path costs at 1..D between two sentinels of
-    ``0xFFFF - p1`` (:func:`_set_sentinels`), so that one loop over all D disparities has no
+    ``0xFFFF - p1`` (set by :func:`sgm_aggregate` on every call), so that one loop over all D disparities has no
     boundary case: its trip count is D, a multiple of the vector width for the usual disparity
     ranges, where the interior of 1..D-2 left a scalar remainder at every step. The casts keep
     the arithmetic in the array's 16-bit type, so the loop vectorises at full width.
@@ -70,8 +70,9 @@ def _sgm_pass(C, guide, pen, dirs, down, S, buf, mbuf):
 
     ``pen``: :class:`SgmPenalties`.
     ``buf`` (K, 3, W, D + 2) and ``mbuf`` (K, 3, W): the path costs of the last three rows (steps
-    are at most two rows long; the costs at 1..D between sentinels) and their minima; every
-    entry is written before it is read.
+    are at most two rows long; the costs at 1..D between sentinels) and their minima; entries
+    1..D and the minima are written before they are read, the sentinel columns 0 and D + 1 are
+    set by :func:`sgm_aggregate` on every call and never written here.
     """
     H, W, D = C.shape
     K = dirs.shape[0]
