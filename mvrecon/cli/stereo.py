@@ -212,7 +212,7 @@ def _stereo_options(s) -> None:
     )
     s.add_argument("--paths", type=int, choices=(8, 16), default=8, help="SGM paths (default 8)")
     s.add_argument(
-        "--iterations", type=positive_int, help="bp: rounds per pyramid level (8); graphcut: cycles (2); cooperative: 8"
+        "--iterations", type=positive_int, help="bp: rounds per pyramid level (7); graphcut: cycles (2); cooperative: 8"
     )
     s.add_argument("--P1", type=positive_float, help="sgm: small-change penalty; bp, graphcut: slope (cost units)")
     s.add_argument("--P2", type=positive_float, help="sgm: large-change penalty; bp, graphcut: truncation (cost units)")

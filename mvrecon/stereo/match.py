@@ -65,8 +65,11 @@ PATHS = (8, 16)
 DEFAULT_COST = {"bm": "census", "dp": "ad-census", "sgm": "ad-census", **dict.fromkeys(GLOBAL_METHODS, "ad-census")}
 #: the window each method uses when ``window`` is not given (sgm and dp pre-aggregate)
 DEFAULT_WINDOW = {"bm": 9, "dp": 3, "sgm": 3, "bp": 1, "graphcut": 1, "cooperative": 3}
-#: ``iterations`` when not given: BP rounds per pyramid level, expansion cycles, cooperative rounds
-DEFAULT_ITERATIONS = {"bp": 8, "graphcut": 2, "cooperative": 8}
+#: ``iterations`` when not given: BP rounds per pyramid level, expansion cycles, cooperative rounds.
+#: BP's 7 (7 / 3 / 1 rounds at coarse / half / full resolution) was chosen on teddy, one thread, as the
+#: most rounds within twice SGM's time: 8 took 2.50x sgm at 5.16 % bad > 1, 7 1.81x at 5.44 %,
+#: 6 1.76x at 5.45 %, 4 1.56x at 5.72 %.
+DEFAULT_ITERATIONS = {"bp": 7, "graphcut": 2, "cooperative": 8}
 #: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
 COST_SCALE = {"ad-census": 1.0, "census": 24.0, "sad": 0.1, "bt": 0.1, "ssd": 0.02, "rank": 6.0, "zncc": 0.5}
 #: Bytes per pixel and disparity beside the uint8 costs: uint16 window sums; DP float32 costs; SGM uint16
@@ -108,7 +111,7 @@ class MatchOptions:
         None, "SGM penalty of a larger change; bp/graphcut: truncation (default per method; lower across edges)"
     )
     iterations: int | None = option(
-        None, "bp: rounds per coarse pyramid level (8; a quarter at full size), graphcut: cycles (2), cooperative: 8"
+        None, "bp: rounds per coarse pyramid level (7; a quarter at full size), graphcut: cycles (2), cooperative: 8"
     )
     paths: int = option(8, "SGM paths (8 or 16)", choices=PATHS)
     lr_tol: float = option(1.0, "left-right consistency tolerance in pixels (0 disables)")
