@@ -10,6 +10,11 @@ ground truth, and the time. ``--scenes`` adds the project's own dimple-box and w
 
     .venv/bin/python scripts/bench_carving.py [--data ../shared/datasets] [--repeat 5] [--json out.json]
         [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--max-rounds N] [--scenes]
+        [--depth-search N] [--highlight-margin METHOD=M ...]
+
+``--depth-search`` and ``--highlight-margin`` replace ``mvrecon.carving.photo.DEPTH_SEARCH`` and a
+method's ``HIGHLIGHT_MARGIN`` (negative: off) for the run: the settings the defaults were chosen
+among on the tuning seeds (``--seeds 0 1 ... 15``; docs/carving.md).
 """
 
 from __future__ import annotations
@@ -275,7 +280,24 @@ def main(argv=None) -> int:
         nargs="*",
         help="also these catalogue scenes at 128^3 (no names: dimple-box and wedding-cake; e.g. photo-box)",
     )
+    ap.add_argument("--depth-search", type=int, help="outward re-test points, half a voxel apart (default: photo's)")
+    ap.add_argument(
+        "--highlight-margin",
+        nargs="+",
+        metavar="METHOD=M",
+        help="e.g. voxel-coloring=-1 space-carving=1 (negative: no highlight rule; default: photo's)",
+    )
     args = ap.parse_args(argv)
+    from mvrecon.carving import photo
+
+    if args.depth_search is not None:
+        photo.DEPTH_SEARCH = args.depth_search
+    for item in args.highlight_margin or ():
+        method, _, margin = item.partition("=")
+        if method not in photo.HIGHLIGHT_MARGIN:
+            ap.error(f"--highlight-margin: unknown method {method!r} (voxel-coloring or space-carving)")
+        photo.HIGHLIGHT_MARGIN = {**photo.HIGHLIGHT_MARGIN, method: float(margin)}
+    print(f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, HIGHLIGHT_MARGIN={photo.HIGHLIGHT_MARGIN}")
     print(f"threads: NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}, cpus={os.cpu_count()}")
     out = {}
     if args.skip_hull:

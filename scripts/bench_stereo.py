@@ -26,6 +26,7 @@ The SGBM runs keep OpenCV's usual settings (P1 = 8 * 3 * 25, P2 = 32 * 3 * 25, u
 speckles 100 px within 2 px: SGBM scales speckleRange by 16 itself).
 
     flock /tmp/mvrecon-bench.lock .venv/bin/python scripts/bench_stereo.py [--json out.json] [--pairs teddy,cones]
+        [--methods sgm,bp] [--threads 1,2] [--bp-iterations 8]   (BP's rounds were chosen on teddy among 4-8)
     (needs the bench extra: opencv-python-headless)
 """
 
@@ -242,7 +243,12 @@ def main(argv=None) -> int:
     ap.add_argument("--pairs", help="only these pairs (comma-separated names)")
     ap.add_argument("--methods", help="only these mvrecon methods (comma-separated; OpenCV's always run)")
     ap.add_argument("--no-multi-baseline", action="store_true")
+    ap.add_argument("--bp-iterations", type=int, help="BP's rounds per level (default: the matcher's, 7)")
     args = ap.parse_args(argv)
+    if args.bp_iterations is not None:
+        for i, (label, method, opts) in enumerate(MVRECON):
+            if method == "bp":
+                MVRECON[i] = (label, method, {**opts, "iterations": args.bp_iterations})
     try:
         import cv2  # noqa: F401
     except ImportError:

@@ -68,7 +68,8 @@ DEFAULT_WINDOW = {"bm": 9, "dp": 3, "sgm": 3, "bp": 1, "graphcut": 1, "cooperati
 #: ``iterations`` when not given: BP rounds per pyramid level, expansion cycles, cooperative rounds.
 #: BP's 7 (7 / 3 / 1 rounds at coarse / half / full resolution) was chosen on teddy, one thread, as the
 #: most rounds within twice SGM's time: 8 took 2.50x sgm at 5.16 % bad > 1, 7 1.81x at 5.44 %,
-#: 6 1.76x at 5.45 %, 4 1.56x at 5.72 %.
+#: 6 1.76x at 5.45 %, 4 1.56x at 5.72 % (``scripts/bench_stereo.py --pairs teddy --methods sgm,bp
+#: --threads 1 --no-multi-baseline --bp-iterations K``).
 DEFAULT_ITERATIONS = {"bp": 7, "graphcut": 2, "cooperative": 8}
 #: typical cost of a wrong match, in each cost's units: the penalties and occlusion costs scale with it
 COST_SCALE = {"ad-census": 1.0, "census": 24.0, "sad": 0.1, "bt": 0.1, "ssd": 0.02, "rank": 6.0, "zncc": 0.5}
