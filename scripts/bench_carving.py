@@ -5,7 +5,9 @@ Open3D is timed on the carving calls only (the dense grid is built before the cl
 mvrecon with one and with two numba threads. Then voxel coloring and space carving on the
 report seeds of the scene family (:mod:`mvrecon.scenes.family`; never the tuning seeds):
 per seed and as median and worst over the seeds, the share of the visual hull's excess
-volume removed, the share of the object lost, accuracy (90 %) and completeness against
+volume removed (also of the excess beyond one voxel of the object's surface: about a third of the
+excess lies in voxels the surface cuts, whose footprints see the surface itself and which no
+photo-consistency test carves), the share of the object lost, accuracy (90 %) and completeness against
 ground truth, and the time. ``--scenes`` adds the project's own dimple-box and wedding-cake.
 
     .venv/bin/python scripts/bench_carving.py [--data ../shared/datasets] [--repeat 5] [--json out.json]
@@ -159,8 +161,28 @@ def bench_hull(data: Path, repeat: int) -> list[dict]:
     return rows
 
 
-def carve_metrics(g, truth, shape, views, hull_excess: int | None) -> dict:
-    """Excess removed (against ``hull_excess``), object lost, accuracy, completeness, interior shells of a grid."""
+def far_excess(g, truth, shape) -> np.ndarray:
+    """The hull excess that lies beyond the voxels cut by the object's surface: voxels outside the object
+    whose centre is at least one voxel edge from its surface (a voxel whose centre is nearer is cut by the
+    surface, and its footprints see the surface itself, so photo-consistency keeps it)."""
+    import open3d as o3d
+
+    inside = shape.contains(g.centers()).reshape(g.shape)
+    out = g.occupancy & ~inside
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d.core.Tensor(np.asarray(truth.vertices, np.float32))
+    mesh.triangle.indices = o3d.core.Tensor(np.asarray(truth.faces, np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(mesh)
+    pts = g.centers().reshape(-1, 3)[out.reshape(-1)].astype(np.float32)
+    far = np.zeros(g.shape, bool)
+    far[out] = scene.compute_distance(o3d.core.Tensor(pts)).numpy() >= g.size
+    return far
+
+
+def carve_metrics(g, truth, shape, views, hull_excess: int | None, far=None) -> dict:
+    """Excess removed (against ``hull_excess``; beyond one voxel of the surface: of ``far``, from
+    :func:`far_excess`), object lost, accuracy, completeness, interior shells of a grid."""
     from mvrecon.evaluate.surface import surface_metrics
 
     inside = shape.contains(g.centers()).reshape(g.shape)
@@ -171,6 +193,7 @@ def carve_metrics(g, truth, shape, views, hull_excess: int | None) -> dict:
     return dict(
         excess=excess,
         excess_removed=0.0 if not hull_excess else 1 - excess / hull_excess,
+        far_removed=0.0 if far is None or not far.any() else float(1 - (g.occupancy & far).sum() / far.sum()),
         object_lost=float((~g.occupancy & inside).sum() / max(inside.sum(), 1)),
         accuracy=float(m["accuracy"]),
         completeness=float(m["completeness"]),
@@ -197,7 +220,7 @@ def bench_family(seeds, resolution: int, max_rounds: int | None = None) -> dict:
             f"{len(ds)} views {r['width']}x{r['height']}, noise {spec['render']['noise']:.3f}, "
             f"exposure jitter {spec['render']['exposure_jitter']:.3f}"
         )
-        base = None
+        base = far = None
         for method, fn in (
             ("visual hull", mv.visual_hull),
             ("voxel coloring", mv.voxel_coloring),
@@ -207,11 +230,14 @@ def bench_family(seeds, resolution: int, max_rounds: int | None = None) -> dict:
             g = fn(ds, resolution, max_rounds=max_rounds) if fn is mv.space_carving else fn(ds, resolution)
             dt = time.perf_counter() - t
             row = dict(seed=seed, scene=what, method=method, time_s=dt, threshold=g.info.get("threshold"))
-            row.update(carve_metrics(g, truth, shape, ds.views, base))
+            if far is None:
+                far = far_excess(g, truth, shape)
+            row.update(carve_metrics(g, truth, shape, ds.views, base, far))
             base = row["excess"] if base is None else base
             rows.append(row)
             print(
-                f"seed {seed:3d} {method:15s} {dt:6.1f} s  excess removed {row['excess_removed']:6.1%}  "
+                f"seed {seed:3d} {method:15s} {dt:6.1f} s  excess removed {row['excess_removed']:6.1%} "
+                f"(beyond 1 voxel {row['far_removed']:6.1%}, {far.sum() / max(base, 1):.0%} of it)  "
                 f"object lost {row['object_lost']:5.2%}  accuracy {row['accuracy']:.4f}  completeness "
                 f"{row['completeness']:.3f}  inner shells {row['inner_shells']}"
                 + (f"  threshold {row['threshold']:.4f}" if row["threshold"] else "")
@@ -225,13 +251,13 @@ def _family_summary(rows, resolution) -> list[dict]:
     hull = {r["seed"]: r for r in rows if r["method"] == "visual hull"}
     out = []
     print(f"\nfamily report seeds {sorted(hull)} at {resolution}^3: median (worst)")
-    print("| method | hull excess removed | object lost | accuracy (90 %) | completeness | time |")
-    print("|---|---|---|---|---|---|")
+    print("| method | hull excess removed | beyond 1 voxel | object lost | accuracy (90 %) | completeness | time |")
+    print("|---|---|---|---|---|---|---|")
     for method in ("visual hull", "voxel coloring", "space carving"):
         rs = [r for r in rows if r["method"] == method]
         col = {
             k: np.array([r[k] for r in rs])
-            for k in ("excess_removed", "object_lost", "accuracy", "completeness", "time_s")
+            for k in ("excess_removed", "far_removed", "object_lost", "accuracy", "completeness", "time_s")
         }
         acc_ok = sum(r["accuracy"] <= hull[r["seed"]]["accuracy"] for r in rs)
         comp_ok = sum(r["completeness"] > hull[r["seed"]]["completeness"] for r in rs)
@@ -240,6 +266,7 @@ def _family_summary(rows, resolution) -> list[dict]:
             seeds=len(rs),
             **{f"median_{k}": float(np.median(v)) for k, v in col.items()},
             worst_excess_removed=float(col["excess_removed"].min()),
+            worst_far_removed=float(col["far_removed"].min()),
             worst_object_lost=float(col["object_lost"].max()),
             worst_accuracy=float(col["accuracy"].max()),
             worst_completeness=float(col["completeness"].min()),
@@ -249,7 +276,12 @@ def _family_summary(rows, resolution) -> list[dict]:
         )
         out.append(s)
         removed = (
-            "—" if method == "visual hull" else (f"{s['median_excess_removed']:.1%} ({s['worst_excess_removed']:.1%})")
+            "— | —"
+            if method == "visual hull"
+            else (
+                f"{s['median_excess_removed']:.1%} ({s['worst_excess_removed']:.1%}) | "
+                f"{s['median_far_removed']:.1%} ({s['worst_far_removed']:.1%})"
+            )
         )
         print(
             f"| {method} | {removed} | {s['median_object_lost']:.2%} ({s['worst_object_lost']:.2%}) | "

@@ -260,3 +260,132 @@ def test_detect_format_errors(tmp_path):
         mv.load(tmp_path / "missing")
     with pytest.raises(mv.DatasetError, match="no recognisable dataset"):
         mv.load(tmp_path)
+
+
+# -- format variants other datasets of the same kinds come in --------------------------------
+def _tiny_middlebury(root, names=("v1.png", "v2.png", "v3.png"), header="", K="100 0 16 0 100 12 0 0 1"):
+    """A par-file folder of 32x24 images: a bright square in the middle of each; returns the par path."""
+    root.mkdir(parents=True, exist_ok=True)
+    img = np.zeros((24, 32, 3), np.uint8)
+    img[8:16, 12:20] = 200
+    lines = [header + str(len(names))]
+    for i, n in enumerate(names):
+        Image.fromarray(img).save(root / n)
+        lines.append(f"{n} {K} 1 0 0 0 1 0 0 0 1 {0.1 * i} 0 2")
+    par = root / "tiny_par.txt"
+    par.write_text("\n".join(lines) + "\n")
+    return par
+
+
+def test_middlebury_par_variants(tmp_path):
+    # a byte-order mark, Windows line ends and whole-line comments load
+    par = _tiny_middlebury(tmp_path / "a", header="# written by hand\n")
+    par.write_bytes(b"\xef\xbb\xbf" + par.read_bytes().replace(b"\n", b"\r\n"))
+    ds = mv.load(tmp_path / "a")
+    assert len(ds) == 3 and ds.views[0].camera.K[0, 0] == 100
+    # a camera that is not valid names its file and line
+    par = _tiny_middlebury(tmp_path / "b", K="0 0 16 0 100 12 0 0 1")
+    with pytest.raises(mv.DatasetError, match=rf"{par}:2: camera focal lengths must be positive"):
+        mv.load(tmp_path / "b")
+
+
+def test_middlebury_good_list_and_masks_folder_variants(tmp_path):
+    root = tmp_path / "d"
+    _tiny_middlebury(root)
+    # the list may leave the extensions out
+    (root / "tiny_good_silhouette_images.txt").write_text("v1\nv3\n")
+    assert [v.name for v in mv.load(root).silhouette_views()] == ["v1.png", "v3.png"]
+    (root / "tiny_good_silhouette_images.txt").write_text("other1.png\n")
+    with pytest.warns(UserWarning, match="none of its 1 names is a view"):
+        assert mv.load(root).silhouette_views() == []
+    (root / "tiny_good_silhouette_images.txt").unlink()
+    # masks stored as 0 / 1 (a label image) are the object, not empty
+    (root / "masks").mkdir()
+    lab = np.zeros((24, 32), np.uint8)
+    lab[6:18, 10:22] = 1
+    for n in ("v1.png", "v2.png", "v3.png"):
+        Image.fromarray(lab).save(root / "masks" / n)
+    ds = mv.load(root)
+    assert np.array_equal(ds.views[0].mask, lab == 1)
+    # a masks/ folder nobody asked for that fits no view: a warning and the threshold recipe
+    for n in ("v1.png", "v2.png", "v3.png"):
+        (root / "masks" / n).rename(root / "masks" / f"x_{n}")
+    with pytest.warns(UserWarning, match=r"found beside the par file\): no mask matches.*threshold recipe"):
+        ds = mv.load(root)
+    assert ds.mask_source.startswith("threshold recipe") and ds.views[0].mask[12, 16]
+    with pytest.raises(mv.InputError, match=r"^--masks .*: no mask matches any image name"):
+        mv.load(root, masks=root / "masks")
+
+
+def _colmap_text(root, camera_line, names=("a.png",), size=(64, 48), margin=4):
+    """A text COLMAP workspace: one camera, images near the origin looking down +z, each a bright
+    rectangle ``W / margin`` and ``H / margin`` in from the borders."""
+    (root / "sparse").mkdir(parents=True)
+    (root / "images").mkdir()
+    (root / "sparse" / "cameras.txt").write_text(camera_line + "\n")
+    rows = "".join(f"{i + 1} 1 0 0 0 {0.1 * i} 0 1 1 {n}\n\n" for i, n in enumerate(names))
+    (root / "sparse" / "images.txt").write_text(rows)
+    (root / "sparse" / "points3D.txt").write_text("")
+    W, H = size
+    img = np.zeros((H, W, 3), np.uint8)
+    img[H // margin : H - H // margin, W // margin : W - W // margin] = 220
+    for n in names:
+        Image.fromarray(img).save(root / "images" / n)
+    return img
+
+
+def test_colmap_camera_models_by_their_own_parameters(tmp_path):
+    # SIMPLE_DIVISION: f, cx, cy, k (one focal length, like SIMPLE_RADIAL)
+    _colmap_text(tmp_path / "div", "1 SIMPLE_DIVISION 64 48 90 31 23 0.0")
+    K = mv.load(tmp_path / "div").views[0].camera.K
+    assert np.allclose(K, [[90, 0, 30.5], [0, 90, 22.5], [0, 0, 1]])
+    # OPENCV: fx, fy, cx, cy, k1, k2, p1, p2
+    _colmap_text(tmp_path / "cv", "1 OPENCV 64 48 90 95 31 23 0 0 0 0")
+    assert np.allclose(mv.load(tmp_path / "cv").views[0].camera.K, [[90, 0, 30.5], [0, 95, 22.5], [0, 0, 1]])
+    _colmap_text(tmp_path / "eq", "1 EQUIRECTANGULAR 64 48 64 48")
+    with pytest.raises(mv.DatasetError, match="EQUIRECTANGULAR is not a perspective projection"):
+        mv.load(tmp_path / "eq")
+
+
+def test_colmap_masks_named_as_colmap_and_undistorted_with_the_images(tmp_path):
+    from mvrecon.io.masks import threshold_mask
+
+    root = tmp_path / "w"
+    _colmap_text(root, "1 SIMPLE_RADIAL 64 48 60 32 24 0.5", names=("a.jpg.png",), margin=8)
+    raw = read_image(root / "images" / "a.jpg.png")
+    # COLMAP's own mask naming: the image's name plus .png
+    (tmp_path / "m").mkdir()
+    Image.fromarray((threshold_mask(raw, 0.5, 0, 0) * 255).astype(np.uint8)).save(tmp_path / "m" / "a.jpg.png.png")
+    v = mv.load(root, masks=tmp_path / "m").views[0]
+    # the mask goes through the undistortion the image goes through: it still fits the image's object
+    fit = threshold_mask(v.image, 0.5, 0, 0)
+    assert (v.mask & fit).sum() / (v.mask | fit).sum() > 0.95
+    # (the distorted mask as it was does not: the distortion moves the rectangle's corners by pixels)
+    seen = threshold_mask(raw, 0.5, 0, 0)
+    assert (seen & fit).sum() / (seen | fit).sum() < 0.9
+
+
+def _seven_scenes_seq(folder, frames, K=True):
+    folder.mkdir(parents=True)
+    for f in frames:
+        Image.fromarray(np.full((6, 8, 3), 90, np.uint8)).save(folder / f"frame-{f:06d}.color.png")
+        Image.fromarray(np.full((6, 8), 1500, np.uint16)).save(folder / f"frame-{f:06d}.depth.png")
+        pose = np.eye(4)
+        pose[0, 3] = f * 0.01
+        np.savetxt(folder / f"frame-{f:06d}.pose.txt", pose)
+    if K:
+        np.savetxt(folder.parent / "camera-intrinsics.txt", [[5.0, 0, 4], [0, 5.0, 3], [0, 0, 1]])
+
+
+def test_rgbd_scene_folder_loads_every_sequence(tmp_path):
+    _seven_scenes_seq(tmp_path / "chess" / "seq-01", [0, 1])
+    _seven_scenes_seq(tmp_path / "chess" / "seq-02", [0, 1, 2])
+    ds = mv.load(tmp_path / "chess")
+    assert len(ds) == 5 and ds.meta["sequences"] == ["seq-01", "seq-02"]
+    assert ds.views[2].name == "seq-02/frame-000000.color.png"
+    assert np.allclose(ds.views[4].camera.center, [0.02, 0, 0]) and np.isclose(ds.views[4].depth[0, 0], 1.5)
+    # the original release has no camera-intrinsics.txt: its published Kinect intrinsics, with a warning
+    _seven_scenes_seq(tmp_path / "office" / "seq-01", [0], K=False)
+    with pytest.warns(UserWarning, match="published Kinect intrinsics"):
+        ds = mv.load(tmp_path / "office")
+    assert np.allclose(ds.views[0].camera.K, [[585, 0, 320], [0, 585, 240], [0, 0, 1]])

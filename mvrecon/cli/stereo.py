@@ -241,7 +241,11 @@ def _evaluate_parser(sub) -> None:
         s.add_argument("result", type=Path, help="disparity (.pfm), depth (.pfm/.npy) or mesh (.ply/.obj/.glb/.stl)")
         s.add_argument("truth", type=Path, help="ground truth: disparity (.pfm/.png/.pgm) or mesh")
         s.add_argument("--kind", choices=("disparity", "depth", "mesh"), help="default from the file extension")
-        s.add_argument("--scale", type=positive_float, help="ground-truth disparity scale (2001: 8, 2003: 4)")
+        s.add_argument(
+            "--scale",
+            type=positive_float,
+            help="ground-truth disparity scale (2001 nine-view sets: 8, Tsukuba: 16, 2003 quarter size: 4)",
+        )
         s.add_argument("--threshold", type=positive_float, help="mesh completeness distance (default 1.25 %% of size)")
         s.add_argument("--json", type=Path, help="also write the metrics as JSON")
         s.add_argument("--overwrite", action="store_true", help="replace an existing JSON")

@@ -18,15 +18,18 @@ from ..io.images import read_pfm, read_raw
 def read_ground_truth(path: str | Path, scale: float | None = None) -> np.ndarray:
     """Ground-truth disparity (H, W) float32, ``nan`` where unknown.
 
-    PGM/PNG (2001: scale 8, 2003: scale 4 at quarter size; 0 = unknown) need ``scale``;
-    PFM (2014) is read as it is (``inf`` = unknown).
+    PGM/PNG (2001 nine-view sets: scale 8, Tsukuba's truedisp 16, 2003: 4 at quarter size; 0 = unknown)
+    need ``scale``; PFM (2014) is read as it is (``inf`` = unknown).
     """
     p = Path(path)
     if p.suffix.lower() == ".pfm":
         d = read_pfm(p)
         return np.where(np.isfinite(d), d, np.nan).astype(np.float32)
     if scale is None:
-        raise InputError(f"{p}: give the disparity scale of this ground truth (8 for 2001 sets, 4 for 2003)")
+        raise InputError(
+            f"{p}: give the disparity scale of this ground truth (8 for the 2001 nine-view sets, "
+            "16 for Tsukuba's truedisp, 4 for 2003 at quarter size)"
+        )
     raw = read_raw(p).astype(np.float32)
     if raw.ndim == 3:
         raw = raw[..., 0]

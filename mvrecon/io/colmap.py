@@ -19,7 +19,7 @@ from scipy.ndimage import map_coordinates
 from ..camera import ROTATION_WARN, Camera, orthonormalize
 from ..dataset import Dataset, View
 from ..errors import DatasetError, InputError
-from .images import image_size, read_image
+from .images import image_size, read_image, read_mask
 from .masks import mask_loader, masks_from_folder
 from .paths import inside
 
@@ -34,14 +34,21 @@ def find_model(folder: Path) -> Path | None:
     return None
 
 
-def _pinhole_K(cam) -> np.ndarray:
+#: COLMAP camera models that are not central perspective projections: no pinhole image can be made.
+NON_PERSPECTIVE_MODELS = ("EQUIRECTANGULAR",)
+
+
+def _pinhole_K(cam, where: str = "camera") -> np.ndarray:
+    """The pinhole intrinsics (top-left pixel centre at 0) of a COLMAP camera: its own focal lengths and
+    principal point, whatever the model's parameter order (pycolmap knows each model's)."""
     model = cam.model.name
-    p = np.asarray(cam.params, dtype=np.float64)
-    if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE"):
-        fx = fy = p[0]
-        cx, cy = p[1], p[2]
-    else:  # PINHOLE, OPENCV, FULL_OPENCV, OPENCV_FISHEYE, ...: fx, fy, cx, cy first
-        fx, fy, cx, cy = p[:4]
+    if model in NON_PERSPECTIVE_MODELS or not len(cam.focal_length_idxs()):
+        raise DatasetError(
+            f"{where}: camera model {model} is not a perspective projection; mvrecon needs pinhole cameras "
+            "(re-run COLMAP with a perspective model such as SIMPLE_RADIAL or OPENCV)"
+        )
+    fx, fy = float(cam.focal_length_x), float(cam.focal_length_y)
+    cx, cy = float(cam.principal_point_x), float(cam.principal_point_y)
     return np.array([[fx, 0, cx - 0.5], [0, fy, cy - 0.5], [0, 0, 1]])
 
 
@@ -69,7 +76,8 @@ def load_colmap(
     path : path
         Folder with ``images/`` and ``sparse/`` or ``sparse/0/``.
     masks : path, optional
-        Folder of masks named like the images.
+        Folder of masks named like the images (or as COLMAP names them: the image's name plus ``.png``);
+        resampled with the images when the model is undistorted.
     undistort : bool
         Undistort non-pinhole camera models on load (else refuse them).
     """
@@ -87,6 +95,7 @@ def load_colmap(
     except Exception as e:  # pycolmap raises plain RuntimeError/ValueError on bad files
         raise DatasetError(f"{model}: cannot read COLMAP model ({e})") from None
     views = []
+    cam_ids: list[int] = []
     worst = 0.0
     maps: dict[int, np.ndarray] = {}
     distorted = set()
@@ -104,7 +113,7 @@ def load_colmap(
         worst = max(worst, err)
         cam = rec.cameras[im.camera_id]
         model_name = cam.model.name
-        K = _pinhole_K(cam)
+        K = _pinhole_K(cam, where)
         if model_name not in PINHOLE_MODELS:
             if not undistort:
                 raise DatasetError(
@@ -129,15 +138,17 @@ def load_colmap(
         except InputError as e:
             raise DatasetError(f"{where}: {e}") from None
         views.append(View(im.name, camera, image=_loader(img_path, maps.get(im.camera_id))))
+        cam_ids.append(im.camera_id)
     if not views:
         raise DatasetError(f"{model}: the model has no registered images")
     if worst > ROTATION_WARN:
         warnings.warn(f"{model}: rotations were off by up to {worst:.2g}; re-orthonormalised", stacklevel=2)
     if masks is not None:
         paths = masks_from_folder(masks, [v.name for v in views])
-        for v, p in zip(views, paths, strict=True):
+        for v, p, cam_id in zip(views, paths, cam_ids, strict=True):
             if p is not None:
-                v._sources["mask"] = mask_loader(p)
+                coords = maps.get(cam_id)
+                v._sources["mask"] = mask_loader(p) if coords is None else _mask_undistorter(p, coords)
     pts = np.array([p.xyz for p in rec.points3D.values()]) if len(rec.points3D) else None
     ds = Dataset(
         views,
@@ -165,6 +176,20 @@ def _loader(p: Path, coords: np.ndarray | None):
         for c in range(img.shape[2]):
             out[..., c] = map_coordinates(img[..., c], coords, order=1, mode="constant", cval=0.0)
         return out
+
+    return load
+
+
+def _mask_undistorter(p: Path, coords: np.ndarray):
+    """A loader of mask ``p`` resampled into the pinhole image as the image is (nearest pixel)."""
+
+    def load():
+        m = read_mask(p)
+        if m.shape != coords.shape[1:]:
+            raise DatasetError(
+                f"{p}: mask is {m.shape[1]}x{m.shape[0]}, the camera says {coords.shape[2]}x{coords.shape[1]}"
+            )
+        return map_coordinates(m.astype(np.uint8), coords, order=0, mode="constant", cval=0) > 0
 
     return load
 

@@ -128,11 +128,19 @@ def read_raw(path: str | os.PathLike) -> np.ndarray:
 
 
 def read_mask(path: str | os.PathLike) -> np.ndarray:
-    """Read a mask image as bool (H, W): pixels above half the maximum (or alpha when present)."""
+    """Read a mask image as bool (H, W): pixels above half the value range (or alpha when present).
+
+    A label image of two values (0 and any k, e.g. masks saved as 0 / 1 in 8 bits) is split at k / 2:
+    read against the full range it would come out empty.
+    """
     rgb, alpha = read_image_rgba(path)
     if alpha is not None and alpha.min() < 1.0:
         return alpha > 0.5
-    return rgb.max(axis=2) > 0.5
+    v = rgb.max(axis=2)
+    top = float(v.max())
+    if 0.0 < top <= 0.5 and np.count_nonzero((v != 0) & (v != top)) == 0:
+        return v > 0.5 * top
+    return v > 0.5
 
 
 def write_image(path: str | os.PathLike, image: np.ndarray, overwrite: bool = True) -> Path:

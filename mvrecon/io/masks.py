@@ -68,8 +68,10 @@ def threshold_mask(image: np.ndarray, threshold: float = 0.19, dilate: float = 1
 
 
 def find_mask(mask_dir: Path, name: str) -> Path | None:
-    """The mask file for image ``name`` in ``mask_dir``: same relative name, or same stem, any image extension."""
+    """The mask file for image ``name`` in ``mask_dir``: same relative name, the name plus an image
+    extension (COLMAP's ``image.jpg.png``), or the same stem with any image extension."""
     cands = [mask_dir / name, mask_dir / Path(name).name]
+    cands += [mask_dir / f"{n}{ext}" for n in dict.fromkeys((name, Path(name).name)) for ext in IMAGE_EXTENSIONS_READ]
     stems = [mask_dir / Path(name).with_suffix(""), mask_dir / Path(name).stem]
     for c in cands:
         if c.is_file():
@@ -82,15 +84,22 @@ def find_mask(mask_dir: Path, name: str) -> Path | None:
     return None
 
 
-def masks_from_folder(mask_dir: str | Path, names: list[str]) -> list[Path | None]:
-    """Mask paths for each image name; warns once, with the count, about views without one."""
+def masks_from_folder(mask_dir: str | Path, names: list[str], label: str | None = None) -> list[Path | None]:
+    """Mask paths for each image name; warns once, with the count, about views without one.
+
+    ``label`` names the folder in messages (default ``--masks FOLDER``: the option that gave it).
+    """
     mask_dir = Path(mask_dir)
+    label = label or f"--masks {mask_dir}"
     if not mask_dir.is_dir():
-        raise InputError(f"--masks {mask_dir}: not a folder")
+        raise InputError(f"{label}: not a folder")
     found = [find_mask(mask_dir, n) for n in names]
     missing = sum(f is None for f in found)
     if missing == len(names):
-        raise InputError(f"--masks {mask_dir}: no mask matches any image name (e.g. {names[0]!r})")
+        raise InputError(
+            f"{label}: no mask matches any image name (e.g. {names[0]!r}: looked for the same name, the name "
+            "plus an image extension, or the same stem with one)"
+        )
     if missing:
         warnings.warn(
             f"{mask_dir}: {missing} of {len(names)} views have no mask; they are not used for silhouettes", stacklevel=3

@@ -42,10 +42,13 @@ def find_par_file(folder: Path) -> Path | None:
 def parse_par(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, int]]:
     """Parse a par file into ``(name, K, R, t, line_number)`` tuples (R not yet orthonormalised)."""
     try:
-        text = path.read_text(errors="strict")
+        text = path.read_text(encoding="utf-8-sig", errors="strict")  # utf-8-sig: a byte-order mark is dropped
     except (OSError, UnicodeDecodeError) as e:
         raise DatasetError(f"{path}: cannot read par file ({e})") from None
-    lines = [(i + 1, ln.strip()) for i, ln in enumerate(text.splitlines()) if ln.strip()]
+    # blank lines and whole-line '#' comments are skipped (line numbers stay the file's)
+    lines = [
+        (i + 1, ln.strip()) for i, ln in enumerate(text.splitlines()) if ln.strip() and not ln.lstrip().startswith("#")
+    ]
     if not lines:
         raise DatasetError(f"{path}: empty par file")
     try:
@@ -115,14 +118,20 @@ def load_middlebury(
         recipe = MaskRecipe(mask_threshold, mask_dilate, mask_erode)
     except InputError:
         raise
-    good_files = sorted(root.glob("*_good_silhouette_images.txt"))
-    good = None
-    if good_files:
-        good = {ln.strip() for ln in good_files[0].read_text(errors="replace").splitlines() if ln.strip()}
-
     names = [e[0] for e in entries]
+    good_files = sorted(root.glob("*_good_silhouette_images.txt"))
+    good = _good_views(good_files[0], names) if good_files else None
     mask_dir = Path(masks) if masks is not None else (root / "masks" if (root / "masks").is_dir() else None)
-    mask_paths = masks_from_folder(mask_dir, names) if mask_dir is not None else None
+    mask_paths = None
+    if masks is not None:
+        mask_paths = masks_from_folder(mask_dir, names)
+    elif mask_dir is not None:
+        try:
+            mask_paths = masks_from_folder(mask_dir, names, label=f"{mask_dir} (found beside the par file)")
+        except InputError as e:
+            # a masks/ folder that was not asked for and fits no view: the recipe, not a refusal
+            warnings.warn(f"{e}; using the threshold recipe instead", stacklevel=2)
+            mask_dir = None
     if mask_dir is not None:
         mask_source = f"{mask_dir} folder"
     else:
@@ -140,7 +149,8 @@ def load_middlebury(
             R, err = orthonormalize(R, where)
             cam = Camera(K, R, t, w, h)
         except InputError as e:
-            raise DatasetError(str(e)) from None
+            msg = str(e)
+            raise DatasetError(msg if msg.startswith(where) else f"{where}: {msg}") from None
         worst = max(worst, err)
         _check_principal_point(cam, where)
         image = _image_loader(img_path)
@@ -162,6 +172,25 @@ def load_middlebury(
     if good is not None:
         ds.meta["good_silhouettes"] = good_files[0].name
     return ds
+
+
+def _good_views(path: Path, names: list[str]) -> set[str]:
+    """The views a ``*_good_silhouette_images.txt`` lists, matched by name or by stem (lists that leave
+    the extension out); warns when some listed names match no view, and when none does (no view's
+    silhouette then counts as reliable)."""
+    listed = {ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()}
+    stems = {Path(n).stem for n in listed}
+    good = {n for n in names if n in listed or Path(n).stem in stems}
+    unmatched = len(listed) - len({Path(n).stem for n in good} & stems)
+    if listed and not good:
+        warnings.warn(
+            f"{path}: none of its {len(listed)} names is a view of the par file (e.g. {sorted(listed)[0]!r}); "
+            "no silhouette counts as reliable",
+            stacklevel=3,
+        )
+    elif unmatched > 0:
+        warnings.warn(f"{path}: {unmatched} listed names match no view of the par file", stacklevel=3)
+    return good
 
 
 def _check_principal_point(cam: Camera, where: str) -> None:

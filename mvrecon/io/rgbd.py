@@ -2,8 +2,9 @@
 
 ``frame-XXXXXX.color.png`` (colour), ``frame-XXXXXX.depth.png`` (16-bit millimetres,
 0 and 65535 = no reading), ``frame-XXXXXX.pose.txt`` (4x4 camera-to-world), and
-``camera-intrinsics.txt`` (3x3 K, in the folder or its parent). Depth is converted
-to metres; poses to world-to-camera. K is used as given.
+``camera-intrinsics.txt`` (3x3 K, in the folder or its parent; without it, 7-Scenes'
+published Kinect intrinsics, with a warning). Depth is converted to metres; poses to
+world-to-camera. K is used as given. A scene folder's ``seq-*`` sequences load together.
 """
 
 from __future__ import annotations
@@ -23,12 +24,22 @@ from .masks import mask_loader, masks_from_folder
 _FRAME = re.compile(r"^(frame-\d+)\.color\.(png|jpg)$")
 
 
-def find_frames_dir(folder: Path) -> Path | None:
-    """The folder holding ``frame-*.color.png`` (the folder itself, ``frames/`` or a ``seq-*``)."""
-    for cand in [folder, folder / "frames", *sorted(folder.glob("seq-*"))]:
-        if cand.is_dir() and any(_FRAME.match(p.name) for p in cand.iterdir()):
-            return cand
-    return None
+def find_frames_dirs(folder: Path) -> list[Path]:
+    """The folders holding ``frame-*.color.png``: the folder itself or ``frames/``, else every ``seq-*``
+    in it that has frames (a 7-Scenes scene: its sequences share one world frame)."""
+
+    def has_frames(d: Path) -> bool:
+        return d.is_dir() and any(_FRAME.match(p.name) for p in d.iterdir())
+
+    for cand in (folder, folder / "frames"):
+        if has_frames(cand):
+            return [cand]
+    return [d for d in sorted(folder.glob("seq-*")) if has_frames(d)]
+
+
+#: The intrinsics 7-Scenes publishes for its Kinect (640x480 colour and depth, registered), used when a
+#: sequence comes without ``camera-intrinsics.txt`` (the original release ships none).
+SEVEN_SCENES_K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
 
 
 def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
@@ -60,7 +71,8 @@ def load_rgbd(
     Parameters
     ----------
     path : path
-        Folder of frames (or a folder with ``frames/`` / ``seq-*`` in it).
+        Folder of frames, or a folder with ``frames/`` in it, or a scene folder whose ``seq-*``
+        sequences (all of those with frames, in one world frame) are loaded together.
     depth_scale : float
         Metres per depth unit (7-Scenes: millimetres, 0.001).
     stride : int
@@ -69,50 +81,60 @@ def load_rgbd(
         Readings beyond this (metres) are dropped.
     """
     path = Path(path)
-    frames_dir = find_frames_dir(path)
-    if frames_dir is None:
-        raise DatasetError(f"{path}: no frame-*.color.png files")
+    frames_dirs = find_frames_dirs(path)
+    if not frames_dirs:
+        raise DatasetError(f"{path}: no frame-*.color.png files (in the folder, frames/ or seq-*/)")
     if stride < 1:
         raise InputError(f"stride must be >= 1 (got {stride})")
-    intr = None
-    for cand in (frames_dir, frames_dir.parent, path):
-        if (cand / "camera-intrinsics.txt").is_file():
-            intr = cand / "camera-intrinsics.txt"
-            break
-    if intr is None:
-        raise DatasetError(f"{path}: camera-intrinsics.txt not found (3x3 K, beside or above the frames)")
-    K = read_matrix(intr, (3, 3))
-    stems = sorted({m.group(1): m.group(2) for p in frames_dir.iterdir() if (m := _FRAME.match(p.name))}.items())
-    stems = stems[::stride]
     views = []
     worst = 0.0
-    for stem, ext in stems:
-        color = frames_dir / f"{stem}.color.{ext}"
-        depth = frames_dir / f"{stem}.depth.png"
-        pose_f = frames_dir / f"{stem}.pose.txt"
-        if not pose_f.is_file():
-            raise DatasetError(f"{pose_f}: pose file missing for {color.name}")
-        c2w = read_matrix(pose_f, (4, 4))
-        try:
-            Rc2w, err = orthonormalize(c2w[:3, :3], str(pose_f))
-        except InputError as e:
-            raise DatasetError(str(e)) from None
-        worst = max(worst, err)
-        R = Rc2w.T
-        w, h = image_size(color)
-        try:
-            cam = Camera(K, R, -R @ c2w[:3, 3], w, h)
-        except InputError as e:
-            raise DatasetError(f"{intr}: {e}") from None
-        dl = _depth_loader(depth, depth_scale, max_depth) if depth.is_file() else None
-        views.append(View(str(color.relative_to(path)), cam, image=_color_loader(color), depth=dl))
+    for frames_dir in frames_dirs:
+        K, intr = _intrinsics(path, frames_dir)
+        stems = sorted({m.group(1): m.group(2) for p in frames_dir.iterdir() if (m := _FRAME.match(p.name))}.items())
+        for stem, ext in stems[::stride]:
+            color = frames_dir / f"{stem}.color.{ext}"
+            depth = frames_dir / f"{stem}.depth.png"
+            pose_f = frames_dir / f"{stem}.pose.txt"
+            if not pose_f.is_file():
+                raise DatasetError(f"{pose_f}: pose file missing for {color.name}")
+            c2w = read_matrix(pose_f, (4, 4))
+            try:
+                Rc2w, err = orthonormalize(c2w[:3, :3], str(pose_f))
+            except InputError as e:
+                raise DatasetError(str(e)) from None
+            worst = max(worst, err)
+            R = Rc2w.T
+            w, h = image_size(color)
+            try:
+                cam = Camera(K, R, -R @ c2w[:3, 3], w, h)
+            except InputError as e:
+                raise DatasetError(f"{intr}: {e}") from None
+            dl = _depth_loader(depth, depth_scale, max_depth) if depth.is_file() else None
+            views.append(View(str(color.relative_to(path)), cam, image=_color_loader(color), depth=dl))
     if worst > ROTATION_WARN:
-        warnings.warn(f"{frames_dir}: pose rotations were off by up to {worst:.2g}; re-orthonormalised", stacklevel=2)
+        warnings.warn(f"{path}: pose rotations were off by up to {worst:.2g}; re-orthonormalised", stacklevel=2)
     if masks is not None:
         for v, p in zip(views, masks_from_folder(masks, [v.name for v in views]), strict=True):
             if p is not None:
                 v._sources["mask"] = mask_loader(p)
-    return Dataset(views, root=path, format="rgbd", mask_source=f"{masks} folder" if masks else "none")
+    ds = Dataset(views, root=path, format="rgbd", mask_source=f"{masks} folder" if masks else "none")
+    if len(frames_dirs) > 1:
+        ds.meta["sequences"] = [d.name for d in frames_dirs]
+    return ds
+
+
+def _intrinsics(path: Path, frames_dir: Path) -> tuple[np.ndarray, str]:
+    """K of a sequence from ``camera-intrinsics.txt`` beside or above its frames, else 7-Scenes' published one."""
+    for cand in (frames_dir, frames_dir.parent, path):
+        if (cand / "camera-intrinsics.txt").is_file():
+            intr = cand / "camera-intrinsics.txt"
+            return read_matrix(intr, (3, 3)), str(intr)
+    warnings.warn(
+        f"{frames_dir}: no camera-intrinsics.txt beside or above the frames; using 7-Scenes' published Kinect "
+        "intrinsics (fx = fy = 585, cx = 320, cy = 240); write the file (3x3 K) if the camera differs",
+        stacklevel=3,
+    )
+    return SEVEN_SCENES_K.copy(), "7-Scenes' published intrinsics"
 
 
 def _color_loader(p: Path):
@@ -135,7 +157,7 @@ def _depth_loader(p: Path, scale: float, max_depth: float | None):
 
 def detect(p: Path) -> bool:
     """Whether ``p`` is a 7-Scenes style RGB-D sequence (``frame-XXXXXX.color.png`` files)."""
-    return p.is_dir() and find_frames_dir(p) is not None
+    return p.is_dir() and bool(find_frames_dirs(p))
 
 
 load = load_rgbd
