@@ -260,6 +260,11 @@ def test_detect_format_errors(tmp_path):
         mv.load(tmp_path / "missing")
     with pytest.raises(mv.DatasetError, match="no recognisable dataset"):
         mv.load(tmp_path)
+    # a stereo pair's folder says what to run instead
+    for n in ("im2.png", "im6.png"):
+        Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / n)
+    with pytest.raises(mv.DatasetError, match=r"rectified stereo pair: mvrecon stereo \S*im2\.png \S*im6\.png"):
+        mv.load(tmp_path)
 
 
 # -- format variants other datasets of the same kinds come in --------------------------------
@@ -389,3 +394,17 @@ def test_rgbd_scene_folder_loads_every_sequence(tmp_path):
     with pytest.warns(UserWarning, match="published Kinect intrinsics"):
         ds = mv.load(tmp_path / "office")
     assert np.allclose(ds.views[0].camera.K, [[585, 0, 320], [0, 585, 240], [0, 0, 1]])
+
+
+def test_folder_of_links_loads_but_names_may_not_leave_it(tmp_path):
+    src = tmp_path / "src"
+    par = _tiny_middlebury(src)
+    linked = tmp_path / "linked"
+    linked.mkdir()
+    for f in src.iterdir():
+        (linked / f.name).symlink_to(f)
+    assert len(mv.load(linked)) == 3
+    par.write_text(par.read_text().replace("v2.png", "../v2.png", 1))
+    (tmp_path / "v2.png").write_bytes((src / "v1.png").read_bytes())
+    with pytest.raises(mv.DatasetError, match=r"'\.\./v2\.png' leaves the dataset folder"):
+        mv.load(src)

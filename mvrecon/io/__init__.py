@@ -29,9 +29,17 @@ def detect_format(path: str | Path) -> str:
             return name
     if p.is_file():
         raise DatasetError(f"{p}: not a dataset file (give the dataset folder)")
+    hint = ""
+    pair = [f for n in ("im2", "im6", "im0", "im1", "view1", "view5") for f in sorted(p.glob(f"{n}.*"))[:1]]
+    if len(pair) >= 2:
+        # a Middlebury stereo folder: rectified pairs are not calibrated multi-view datasets
+        hint = (
+            f"; it holds a rectified stereo pair: mvrecon stereo {pair[0]} {pair[1]} --max-disp D -o OUT "
+            "(then mvrecon evaluate with --scale for the ground truth)"
+        )
     raise DatasetError(
         f"{p}: no recognisable dataset (looked for scene.json, *_par.txt, transforms*.json, "
-        "a COLMAP images/ + sparse/ workspace, 7-Scenes frame-*.color.png)"
+        f"a COLMAP images/ + sparse/ workspace, 7-Scenes frame-*.color.png){hint}"
     )
 
 

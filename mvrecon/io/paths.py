@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from ..errors import DatasetError
@@ -9,13 +10,18 @@ from .images import IMAGE_EXTENSIONS_READ
 
 
 def inside(root: Path, rel: str, where: str) -> Path:
-    """``root / rel``, refusing names that leave ``root`` (absolute paths, ``..``, links out)."""
+    """``root / rel``, refusing names that leave ``root`` (absolute paths, ``..``).
+
+    The check is on the name, not on where links lead: a manifest may not name a file outside its
+    folder, but a folder the user assembled from symbolic links to files elsewhere loads.
+    """
     if not isinstance(rel, str) or not rel:
         raise DatasetError(f"{where}: file name must be a non-empty string (got {rel!r})")
     root = root.resolve()
     try:
-        p = (root / rel).resolve()
-    except (ValueError, OSError) as e:  # embedded NUL bytes, over-long names
+        p = Path(os.path.normpath(root / rel))
+        p.is_file()  # embedded NUL bytes, over-long names fail here
+    except (ValueError, OSError) as e:
         raise DatasetError(f"{where}: unusable file name {rel!r} ({e})") from None
     if p != root and root not in p.parents:
         raise DatasetError(f"{where}: path {rel!r} leaves the dataset folder {root}; refusing to read it")
