@@ -11,7 +11,7 @@ pinned to mmap anything above 64 KiB, so memory freed by the warm-up run is retu
 and the measured run cannot reuse it unseen.
 
     .venv/bin/python scripts/check_memory.py            # all cases, a table
-    .venv/bin/python scripts/check_memory.py sgm --json # one case, JSON (the tests use this)
+    .venv/bin/python scripts/check_memory.py sgm        # one case (the tests call measure())
 """
 
 from __future__ import annotations
@@ -123,17 +123,27 @@ def measure(name: str) -> dict:
             sets = [a for k, v in SCENES[name].items() for a in ("--set", f"{k}={v}")]
             argv = [sys.executable, "-m", "mvrecon.cli", "scene", "sphere", "-o", scene, "--quiet", *sets]
             subprocess.run(argv, check=True, capture_output=True)
-        argv = [sys.executable, __file__, name, scene, "--json"]
+        argv = [sys.executable, __file__, "--child", name, scene]
         env = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "65536", "MALLOC_TRIM_THRESHOLD_": "65536"}
         r = subprocess.run(argv, capture_output=True, text=True, check=True, env=env)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def main() -> None:
-    if len(sys.argv) > 3 and sys.argv[3] == "--json":
-        print(json.dumps(run_case(sys.argv[1], sys.argv[2])))
+def main(argv=None) -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("cases", nargs="*", metavar="CASE", help=f"some of {', '.join(CASES)} (default: all)")
+    # the measuring child process (see measure): one case on a rendered scene, a JSON line out
+    ap.add_argument("--child", nargs=2, metavar=("CASE", "SCENE"), help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        print(json.dumps(run_case(*a.child)))
         return
-    names = sys.argv[1:] or CASES
+    unknown = [c for c in a.cases if c not in CASES]
+    if unknown:
+        ap.error(f"unknown case {unknown[0]!r} (choose from {', '.join(CASES)})")
+    names = a.cases or CASES
     print(f"{'case':8s} {'estimate':>10s} {'measured':>10s} {'measured/est':>12s}  estimate of")
     for name in names:
         m = measure(name)
