@@ -12,6 +12,7 @@ ground truth, and the time. ``--scenes`` adds the project's own dimple-box and w
 
     .venv/bin/python scripts/bench_carving.py [--data ../shared/datasets] [--repeat 5] [--json out.json]
         [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--max-rounds N] [--scenes]
+        [--scene-resolution 128]
         [--depth-search N] [--highlight-margin METHOD=M ...]
 
 ``--depth-search`` and ``--highlight-margin`` replace ``mvrecon.carving.photo.DEPTH_SEARCH`` and a
@@ -312,6 +313,7 @@ def main(argv=None) -> int:
         nargs="*",
         help="also these catalogue scenes at 128^3 (no names: dimple-box and wedding-cake; e.g. photo-box)",
     )
+    ap.add_argument("--scene-resolution", type=int, default=128, help="grid of the --scenes runs (default 128)")
     ap.add_argument("--depth-search", type=int, help="outward re-test points, half a voxel apart (default: photo's)")
     ap.add_argument(
         "--highlight-margin",
@@ -345,7 +347,7 @@ def main(argv=None) -> int:
     if args.scenes is not None:
         from bench_photo import bench_photo  # noqa: PLC0415 (beside this script)
 
-        out["photo"] = bench_photo(scenes=args.scenes or ("dimple-box", "wedding-cake"))
+        out["photo"] = bench_photo(args.scene_resolution, scenes=args.scenes or ("dimple-box", "wedding-cake"))
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))
     return 0
