@@ -408,3 +408,41 @@ def test_folder_of_links_loads_but_names_may_not_leave_it(tmp_path):
     (tmp_path / "v2.png").write_bytes((src / "v1.png").read_bytes())
     with pytest.raises(mv.DatasetError, match=r"'\.\./v2\.png' leaves the dataset folder"):
         mv.load(src)
+
+
+def test_scene_written_in_middlebury_format_loads_and_carves_like_the_native_one(tmp_path):
+    """The Middlebury writer and reader agree on the conventions (a projected point lands on the same
+    pixel), and a dataset that went through the format carves as the in-memory one does."""
+    from mvrecon.scenes import build_scene, scene_shape
+
+    ds, _ = build_scene("dimple-box", {**SMALL, "rig.second_ring_views": 0})
+    out = mv.save_dataset(ds, tmp_path / "mb", format="middlebury")
+    assert (out / "scene_par.txt").is_file() and (out / "masks" / "scene0001.png").is_file()
+    back = mv.load(out)
+    assert back.format == "middlebury" and len(back) == len(ds) and back.bbox_source == "file (README.txt)"
+    assert np.allclose(back.bbox[0], ds.bbox[0]) and np.allclose(back.bbox[1], ds.bbox[1])
+    X = np.array([[0.1, -0.2, 0.05], [0.3, 0.2, 0.25]])
+    for a, b in zip(ds.views, back.views, strict=True):
+        assert np.allclose(a.camera.project(X)[0], b.camera.project(X)[0], atol=1e-9)
+        assert np.array_equal(a.mask, b.mask) and np.abs(a.image - b.image).max() <= 0.5 / 255 + 1e-6
+    # without masks/ the loader falls back to the recipe, which fits the renders' black background
+    out2 = mv.save_dataset(ds, tmp_path / "mb2", format="middlebury")
+    import shutil
+
+    shutil.rmtree(out2 / "masks")
+    (out2 / "scene_good_silhouette_images.txt").unlink()
+    recipe = mv.load(out2)
+    assert recipe.mask_source.startswith("threshold recipe")
+    for a, b in zip(ds.views, recipe.views, strict=True):
+        # the recipe's masks are 3 px wider than what passes its threshold (dilated by 10, eroded by 7):
+        # they cover the object but its darkest shaded faces
+        assert (a.mask & b.mask).sum() >= 0.97 * a.mask.sum()
+        assert (a.mask & b.mask).sum() / (a.mask | b.mask).sum() > 0.8
+    shape = scene_shape(ds)
+    kept = []
+    for d in (ds, back):
+        g = mv.voxel_coloring(d, 48)
+        kept.append(g.occupancy & ~shape.contains(g.centers()).reshape(g.shape))
+    assert abs(int(kept[0].sum()) - int(kept[1].sum())) <= 0.05 * max(int(kept[0].sum()), 1)
+    with pytest.raises(mv.InputError, match="format must be 'native' or 'middlebury'"):
+        mv.save_dataset(ds, tmp_path / "x", format="colmap")

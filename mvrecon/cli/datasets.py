@@ -17,6 +17,7 @@ EPILOG_SCENE = """examples:
   mvrecon scene --list
   mvrecon scene dimple-box -o out/dimple-box
   mvrecon scene sphere -o out/sphere --set rig.views=12 --set rig.width=160 --set rig.height=120
+  mvrecon scene wedding-cake -o out/cake_mb --format middlebury   # a *_par.txt folder
 """
 
 
@@ -101,9 +102,17 @@ def cmd_scene(args) -> int:
     if not args.name or not args.output:
         raise InputError("mvrecon scene: give a scene NAME and -o DIR (or --list)")
     out = write_scene(
-        args.name, args.output, overwrite=args.overwrite, overrides=parse_set(args.set), progress=not args.quiet
+        args.name,
+        args.output,
+        overwrite=args.overwrite,
+        overrides=parse_set(args.set),
+        progress=not args.quiet,
+        format=args.format,
     )
-    print(f"wrote {out}/scene.json (images/, masks/, depth/, ground_truth/mesh.ply)")
+    if args.format == "middlebury":
+        print(f"wrote {out}/scene_par.txt (scene*.png, masks/, README.txt with the box, ground_truth/mesh.ply)")
+    else:
+        print(f"wrote {out}/scene.json (images/, masks/, depth/, ground_truth/mesh.ply)")
     return 0
 
 
@@ -118,3 +127,9 @@ def register(sub) -> None:
         s.add_argument("--list", action="store_true", help="list the scenes, one per line")
         s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a spec value, e.g. rig.views=12")
         s.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+        s.add_argument(
+            "--format",
+            choices=("native", "middlebury"),
+            default="native",
+            help="native (scene.json, exact round trip) or a Middlebury *_par.txt folder (8-bit images, masks/)",
+        )

@@ -246,3 +246,62 @@ def read_calib(path: str | Path) -> dict:
             f"{path}: expected cam0=[...], doffs=..., baseline=... (Middlebury 2014 calib.txt)"
         ) from None
     return {"K": K, "doffs": doffs, "baseline": baseline}
+
+
+def save_middlebury(
+    ds: Dataset,
+    directory: str | Path,
+    *,
+    overwrite: bool = False,
+    name: str = "scene",
+    masks: bool = True,
+    extra: dict | None = None,
+) -> Path:
+    """Write ``ds`` as a Middlebury multi-view folder (atomically: built aside, then renamed).
+
+    ``<name>_par.txt`` (the view count, then ``image k11..k33 r11..r33 t1 t2 t3`` per view, numbers
+    written in full precision), the images as 8-bit ``<name>NNNN.png``, the box in ``README.txt``
+    in the sentence :func:`parse_readme_bbox` reads, and, with ``masks``, a ``masks/`` folder of the
+    views' masks and ``<name>_good_silhouette_images.txt`` listing the views whose masks are
+    reliable (without ``masks``, loading falls back to the threshold recipe, as for the
+    published datasets). ``extra``: files copied in as ``ground_truth/<key><suffix>`` (the loader
+    ignores them).
+    """
+    import shutil
+
+    from .atomic import atomic_dir
+    from .images import write_image
+
+    if not re.fullmatch(r"[A-Za-z0-9_-]+", name):
+        raise InputError(f"Middlebury dataset name must be letters, digits, '_' or '-' (got {name!r})")
+    out = Path(directory)
+    with atomic_dir(out, overwrite) as tmp:
+        lines = [str(len(ds))]
+        good = []
+        if masks and any(v.has_mask for v in ds.views):
+            (tmp / "masks").mkdir()
+        for i, v in enumerate(ds.views):
+            img = f"{name}{i + 1:04d}.png"
+            write_image(tmp / img, np.clip(v.image, 0, 1))
+            c = v.camera
+            nums = [*c.K.ravel(), *c.R.ravel(), *c.t.ravel()]
+            lines.append(" ".join([img, *(repr(float(x)) for x in nums)]))
+            if masks and v.has_mask and v.mask is not None:
+                write_image(tmp / "masks" / img, v.mask)
+                if v.mask_reliable:
+                    good.append(img)
+            v.release()
+        (tmp / f"{name}_par.txt").write_text("\n".join(lines) + "\n")
+        if masks and good:
+            (tmp / f"{name}_good_silhouette_images.txt").write_text("\n".join(good) + "\n")
+        if ds.bbox is not None:
+            lo, hi = (np.asarray(b, float) for b in ds.bbox)
+            fmt = " ".join
+            (tmp / "README.txt").write_text(
+                f"Written by mvrecon ({len(ds)} views).\n"
+                f"The bounding box is ({fmt(repr(float(x)) for x in lo)}) to ({fmt(repr(float(x)) for x in hi)})\n"
+            )
+        for key, path in (extra or {}).items():
+            (tmp / "ground_truth").mkdir(exist_ok=True)
+            shutil.copyfile(path, tmp / "ground_truth" / f"{key}{Path(path).suffix}")
+    return out

@@ -117,8 +117,10 @@ def _depth_loader(p: Path):
     return lambda: read_depth(p)
 
 
-def save_dataset(ds: Dataset, directory: str | Path, *, overwrite: bool = False, extra: dict | None = None) -> Path:
-    """Write ``ds`` in the native format to ``directory`` (atomically: built aside, then renamed).
+def save_dataset(
+    ds: Dataset, directory: str | Path, *, overwrite: bool = False, extra: dict | None = None, format: str = "native"
+) -> Path:
+    """Write ``ds`` to ``directory`` (atomically: built aside, then renamed).
 
     Parameters
     ----------
@@ -127,7 +129,17 @@ def save_dataset(ds: Dataset, directory: str | Path, *, overwrite: bool = False,
         Output folder; an existing one is replaced only with ``overwrite=True``.
     extra : dict, optional
         Files to copy in as ground truth, ``{"mesh": Path}``; written as ``ground_truth/<name>``.
+    format : {"native", "middlebury"}
+        ``native``: ``scene.json`` + images, masks, depth, round-tripping exactly. ``middlebury``: a
+        ``*_par.txt`` folder with 8-bit PNGs, ``masks/``, the box in README.txt
+        (:func:`mvrecon.io.middlebury.save_middlebury`; depth maps are not part of that format).
     """
+    if format == "middlebury":
+        from .middlebury import save_middlebury
+
+        return save_middlebury(ds, directory, overwrite=overwrite, extra=extra)
+    if format != "native":
+        raise InputError(f"save_dataset: format must be 'native' or 'middlebury' (got {format!r})")
     out = Path(directory)
     with atomic_dir(out, overwrite) as tmp:
         for sub in ("images", "masks", "depth"):

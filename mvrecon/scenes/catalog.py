@@ -175,9 +175,16 @@ def imperfect_mask(
 
 
 def write_scene(
-    name: str, out: str | Path, *, overwrite: bool = False, overrides: dict | None = None, progress: bool = True
+    name: str,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    overrides: dict | None = None,
+    progress: bool = True,
+    format: str = "native",
 ) -> Path:
-    """Render scene ``name`` and save it as a native dataset with ``ground_truth/mesh.ply``."""
+    """Render scene ``name`` and save it (``format``: ``native`` or ``middlebury``, see
+    :func:`mvrecon.io.native.save_dataset`) with ``ground_truth/mesh.ply``."""
     from ..io.native import save_dataset
 
     out = Path(out)
@@ -187,7 +194,7 @@ def write_scene(
     with tempfile.TemporaryDirectory() as tmp:
         mp = Path(tmp) / "mesh.ply"
         mesh.export(mp)
-        return save_dataset(ds, out, overwrite=overwrite, extra={"mesh": mp})
+        return save_dataset(ds, out, overwrite=overwrite, extra={"mesh": mp}, format=format)
 
 
 def scene_shape(ds: Dataset):
