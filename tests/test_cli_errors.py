@@ -266,3 +266,19 @@ def test_info_check_decodes_every_file(env, tmp_path):
     assert len(listed) == 5 and "5 unreadable" in r.stderr and "3 more, each listed above" in r.stderr
     for f in sorted((scene / "images").iterdir())[:4]:
         assert any(f.stem in ln for ln in listed), (f, listed)
+
+
+def test_mask_threshold_sets_the_middlebury_recipe_and_is_refused_elsewhere(env, tmp_path):
+    import shutil
+
+    import mvrecon as mv
+
+    mb = mv.save_dataset(mv.load(env / "scene"), tmp_path / "mb", format="middlebury")
+    shutil.rmtree(mb / "masks")
+    r = subprocess.run([*CLI, "info", str(mb), "--mask-threshold", "0.05"], capture_output=True, text=True)
+    assert r.returncode == 0 and "threshold recipe (luminance > 0.05," in r.stdout, r.stderr
+    r = subprocess.run([*CLI, "info", str(env / "scene"), "--mask-threshold", "0.05"], capture_output=True, text=True)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "is a native dataset" in lines[0] and "--masks DIR" in lines[0]
+    r = subprocess.run([*CLI, "info", str(mb), "--mask-threshold", "1.5"], capture_output=True, text=True)
+    assert r.returncode == 2 and "mask threshold must be in [0, 1)" in r.stderr, r.stderr

@@ -97,6 +97,13 @@ def dataset_args(p: argparse.ArgumentParser, help: str = DATASET_HELP) -> None:
     p.add_argument("dataset", help=help)
     p.add_argument("--masks", metavar="DIR", help="folder of masks named like the images (any format)")
     p.add_argument(
+        "--mask-threshold",
+        type=float,
+        metavar="T",
+        help="Middlebury folders without masks: the threshold recipe's luminance cut (default 0.19, the "
+        "dataset authors'; lower it for objects with faces darker than that on a black background)",
+    )
+    p.add_argument(
         "--bbox",
         nargs=6,
         type=float,
@@ -250,7 +257,16 @@ def refuse_unused(args: argparse.Namespace, typed: set[str], users: dict[str, tu
 
 def load_dataset(args: argparse.Namespace):
     """The dataset named by the common dataset options."""
-    from ..io import load
+    from ..io import detect_format, load
 
     bbox = None if args.bbox is None else (args.bbox[:3], args.bbox[3:])
-    return load(args.dataset, masks=args.masks, bbox=bbox)
+    options = {}
+    if getattr(args, "mask_threshold", None) is not None:
+        fmt = detect_format(args.dataset)
+        if fmt != "middlebury":
+            raise InputError(
+                f"--mask-threshold: {args.dataset} is a {fmt} dataset; the threshold recipe is for Middlebury "
+                "folders (give --masks DIR instead)"
+            )
+        options["mask_threshold"] = args.mask_threshold
+    return load(args.dataset, masks=args.masks, bbox=bbox, **options)
