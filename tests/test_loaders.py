@@ -292,6 +292,10 @@ def test_middlebury_par_variants(tmp_path):
     par = _tiny_middlebury(tmp_path / "b", K="0 0 16 0 100 12 0 0 1")
     with pytest.raises(mv.DatasetError, match=rf"{par}:2: camera focal lengths must be positive"):
         mv.load(tmp_path / "b")
+    # a par file holds no image size: a principal point far off the image centre is pointed out
+    par = _tiny_middlebury(tmp_path / "c", K="100 0 30 0 100 12 0 0 1")
+    with pytest.warns(UserWarning, match=rf"{par}:2: principal point \(30.0, 12.0\) lies outside the central half"):
+        mv.load(tmp_path / "c")
 
 
 def test_middlebury_good_list_and_masks_folder_variants(tmp_path):

@@ -139,6 +139,7 @@ def load_middlebury(
 
     views = []
     worst = 0.0
+    off_centre = None
     for i, (name, K, R, t, lineno) in enumerate(entries):
         where = f"{par}:{lineno}"
         img_path = inside(root, name, where)
@@ -153,6 +154,8 @@ def load_middlebury(
             raise DatasetError(msg if msg.startswith(where) else f"{where}: {msg}") from None
         worst = max(worst, err)
         _check_principal_point(cam, where)
+        if off_centre is None and not (0.25 <= cam.K[0, 2] / w <= 0.75 and 0.25 <= cam.K[1, 2] / h <= 0.75):
+            off_centre = (where, name, w, h, cam.K[0, 2], cam.K[1, 2])
         image = _image_loader(img_path)
         if mask_paths is not None:
             mask = mask_loader(mask_paths[i]) if mask_paths[i] is not None else None
@@ -162,6 +165,15 @@ def load_middlebury(
         views.append(View(name, cam, image=image, mask=mask, mask_reliable=reliable))
     if worst > ROTATION_WARN:
         warnings.warn(f"{par}: rotations were off by up to {worst:.2g}; re-orthonormalised", stacklevel=2)
+    if off_centre is not None:
+        # a par file holds no image size: an image resized after calibration shows as a principal
+        # point far from its centre
+        where, name, w, h, cx, cy = off_centre
+        warnings.warn(
+            f"{where}: principal point ({cx:.1f}, {cy:.1f}) lies outside the central half of {name} ({w}x{h}); "
+            "if the image was resized after calibration, scale K with it",
+            stacklevel=2,
+        )
     warn_unused_alpha([root / v.name for v in views], root)
     ds = Dataset(views, root=root, format="middlebury", mask_source=mask_source)
     readme = root / "README.txt"
