@@ -65,7 +65,7 @@ def _case_corrupt_image(tmp_path):
 
 
 def _case_truncated_image(tmp_path):
-    d = _par(tmp_path, [PAR_LINE.format(i=0)])
+    d = _par(tmp_path, [PAR_LINE.format(i=0).replace(" 16 0 100 12 ", " 160 0 100 120 ")])
     big = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
     Image.fromarray(big).save(d / "img0.png")
     data = (d / "img0.png").read_bytes()
