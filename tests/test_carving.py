@@ -88,6 +88,29 @@ def test_visual_hull_of_sphere(small_sphere):
     assert r_sdf < r_bin
 
 
+def test_hull_reports_how_much_of_each_mask_it_covers_and_warns_when_masks_disagree(small_sphere):
+    import warnings
+
+    ds, _ = small_sphere
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        g = mv.visual_hull(ds, 48)
+    assert not [w for w in seen if "covers only" in str(w.message)]  # consistent masks: no warning
+    assert g.info["mask_coverage"][0] > 0.95
+    # one view's mask loses its lower half (a part darker than a threshold, say): every other view's
+    # hull is cut there, and the hull no longer covers their masks
+    views = []
+    for i, v in enumerate(ds.views):
+        m = v.mask.copy()
+        if i == 0:
+            m[m.shape[0] // 2 :] = False
+        views.append(mv.View(v.name, v.camera, image=v.image, mask=m))
+    cut = mv.Dataset(views, bbox=ds.bbox)
+    with pytest.warns(UserWarning, match=r"visual hull: it covers only \d+% of view .*the masks disagree"):
+        g = mv.visual_hull(cut, 48)
+    assert g.info["mask_coverage"][0] < 0.8
+
+
 def test_mesh_has_no_degenerate_faces_and_outward_normals(small_sphere):
     ds, _ = small_sphere
     mesh = mv.visual_hull(ds, 40).to_mesh()

@@ -21,6 +21,7 @@ object is not carved there.
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 from numba import njit, prange
@@ -375,6 +376,16 @@ def visual_hull(
         evaluated = sdf.size
     grid.sdf = sdf
     np.less(sdf, 0, out=grid.occupancy)  # in place: no second grid-sized array at the peak
+    coverage = mask_coverage(grid, views, masks)
+    if len(coverage) and coverage.min() < COVERAGE_WARN:
+        worst = int(np.argmin(coverage))
+        warnings.warn(
+            f"visual hull: it covers only {coverage[worst]:.0%} of view {views[worst].name}'s mask (median "
+            f"{np.median(coverage):.0%} over {len(views)} views): the masks disagree, and the hull keeps only what "
+            "all of them hold (parts of the object missing from some masks, e.g. darker than a threshold "
+            "recipe's cut: --mask-threshold or --masks; or cameras that do not fit the images)",
+            stacklevel=2,
+        )
     grid.info.update(
         method="silhouette",
         views=len(views),
@@ -385,5 +396,54 @@ def visual_hull(
         occupied=int(grid.occupancy.sum()),
         time_prepare_s=t1 - t0,
         time_carve_s=time.perf_counter() - t1,
+        mask_coverage=[float(coverage.min()), float(np.median(coverage))] if len(coverage) else [1.0, 1.0],
     )
     return grid
+
+
+#: :func:`visual_hull` warns when its projection covers less than this share of some view's mask.
+COVERAGE_WARN = 0.9
+
+
+def mask_coverage(grid: VoxelGrid, views, masks: np.ndarray, max_points: int = 60_000) -> np.ndarray:
+    """Share of each view's mask (V,) that the hull's projection covers.
+
+    The hull is inside every silhouette by construction, so a share well below 1 means the other
+    views' silhouettes cut away what this one holds: masks that disagree (an object part missing
+    from some of them) or cameras that do not fit. Surface voxels (a seeded sample of at most
+    ``max_points``) are splatted as disks of their projected half diagonal. 0 for a view when the
+    hull is empty.
+    """
+    from scipy.ndimage import binary_dilation, binary_erosion, binary_fill_holes
+
+    occ = grid.occupancy
+    surf = occ & ~binary_erosion(occ, border_value=0)
+    idx = np.argwhere(surf)
+    if len(idx) == 0:
+        return np.zeros(len(views))
+    # a sample of the surface leaves gaps between its disks: widen them so that the outline closes
+    widen = 1.0
+    if len(idx) > max_points:
+        widen = float(np.sqrt(len(idx) / max_points))
+        idx = idx[np.sort(np.random.default_rng(0).choice(len(idx), max_points, replace=False))]
+    pts = np.asarray(grid.origin) + (idx + 0.5) * grid.size
+    out = np.zeros(len(views))
+    for k, v in enumerate(views):
+        cam = v.camera
+        uv, z = cam.project(pts)
+        ok = z > 0
+        if not ok.any():
+            continue
+        h, w = cam.height, cam.width
+        x, y = np.round(uv[ok, 0]).astype(np.int64), np.round(uv[ok, 1]).astype(np.int64)
+        inside = (x >= 0) & (y >= 0) & (x < w) & (y < h)
+        img = np.zeros((h, w), bool)
+        img[y[inside], x[inside]] = True
+        r = widen * 0.5 * np.sqrt(3) * grid.size * float(cam.K[0, 0]) / float(np.median(z[ok]))
+        rr = int(np.ceil(r))
+        yy, xx = np.mgrid[-rr : rr + 1, -rr : rr + 1]
+        # the surface's projection outlines the hull's; filling it gives the covered silhouette
+        img = binary_fill_holes(binary_dilation(img, structure=(xx**2 + yy**2) <= r * r + 0.25))
+        m = masks[k, :h, :w]
+        out[k] = (img & m).sum() / max(int(m.sum()), 1)
+    return out
