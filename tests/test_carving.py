@@ -88,15 +88,20 @@ def test_visual_hull_of_sphere(small_sphere):
     assert r_sdf < r_bin
 
 
-def test_hull_reports_how_much_of_each_mask_it_covers_and_warns_when_masks_disagree(small_sphere):
+def test_carving_checks_that_the_masks_agree(small_sphere):
+    """The carving commands measure how much of each mask the hull covers, and warn when the masks
+    disagree (the plain ``visual_hull`` call skips the check: it is the benchmark's kernel)."""
     import warnings
+
+    from mvrecon.carving import CarveOptions, carve
 
     ds, _ = small_sphere
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
-        g = mv.visual_hull(ds, 48)
+        g = carve(ds, "silhouette", CarveOptions(resolution=48), progress=False)
     assert not [w for w in seen if "covers only" in str(w.message)]  # consistent masks: no warning
     assert g.info["mask_coverage"][0] > 0.95
+    assert "mask_coverage" not in mv.visual_hull(ds, 48).info
     # one view's mask loses its lower half (a part darker than a threshold, say): every other view's
     # hull is cut there, and the hull no longer covers their masks
     views = []
@@ -106,9 +111,11 @@ def test_hull_reports_how_much_of_each_mask_it_covers_and_warns_when_masks_disag
             m[m.shape[0] // 2 :] = False
         views.append(mv.View(v.name, v.camera, image=v.image, mask=m))
     cut = mv.Dataset(views, bbox=ds.bbox)
-    with pytest.warns(UserWarning, match=r"visual hull: it covers only \d+% of view .*the masks disagree"):
-        g = mv.visual_hull(cut, 48)
-    assert g.info["mask_coverage"][0] < 0.8
+    for method, res in (("silhouette", 48), ("voxel-coloring", 32)):
+        with pytest.warns(UserWarning, match=r"visual hull: it covers only \d+% of view .*the masks disagree"):
+            g = carve(cut, method, CarveOptions(resolution=res), progress=False)
+        if method == "silhouette":
+            assert g.info["mask_coverage"][0] < 0.8
 
 
 def test_mesh_has_no_degenerate_faces_and_outward_normals(small_sphere):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from ..dataset import Dataset
 from ..volume import VoxelGrid
 from .options import CarveOptions
-from .silhouette import visual_hull
+from .silhouette import check_masks, visual_hull
 from .space_carving import space_carving
 from .voxel_coloring import voxel_coloring
 
@@ -31,7 +31,8 @@ def carve(ds: Dataset, method: str, options: CarveOptions | None = None, *, prog
     -------
     VoxelGrid
         Occupancy and signed distance; colours for the photo methods; ``info`` with the
-        parameters used (``info["threshold"]`` is the consistency threshold chosen).
+        parameters used (``info["threshold"]`` is the consistency threshold chosen,
+        ``info["mask_coverage"]`` how well the masks agree: :func:`~.silhouette.check_masks`).
 
     Raises
     ------
@@ -40,4 +41,7 @@ def carve(ds: Dataset, method: str, options: CarveOptions | None = None, *, prog
     """
     options = CarveOptions() if options is None else options
     kwargs = options.kwargs_for(method)
-    return _FUNCTIONS[method](ds, options.resolution, progress=progress, **kwargs)
+    grid = _FUNCTIONS[method](ds, options.resolution, progress=progress, **kwargs)
+    if method == "silhouette":
+        check_masks(grid, ds)  # the photo methods check their starting hull themselves
+    return grid

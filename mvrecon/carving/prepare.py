@@ -15,7 +15,7 @@ from ..volume import VoxelGrid, grid_bytes, grid_shape
 from . import photo
 from .calibrate import SPREAD_FACTOR, calibrate
 from .photo import AGREE, DEFAULT_THRESHOLD, Lattice, PhotoTest, ViewArrays, measure_code
-from .silhouette import visual_hull
+from .silhouette import check_masks, visual_hull
 from .views import image_stack, projection_stack
 
 
@@ -121,6 +121,7 @@ def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> 
     check_memory(need, f"carving grid {shape[0]}x{shape[1]}x{shape[2]}", "use a lower --resolution")
     if use_hull:
         grid = visual_hull(ds, resolution, bbox=box)
+        check_masks(grid, ds)
         # Carving removes only voxels next to empty ones, and no cavity may be left inside:
         # start from a volume without any (a hull has none unless masks have holes).
         grid.occupancy = binary_fill_holes(grid.occupancy)

@@ -376,16 +376,6 @@ def visual_hull(
         evaluated = sdf.size
     grid.sdf = sdf
     np.less(sdf, 0, out=grid.occupancy)  # in place: no second grid-sized array at the peak
-    coverage = mask_coverage(grid, views, masks)
-    if len(coverage) and coverage.min() < COVERAGE_WARN:
-        worst = int(np.argmin(coverage))
-        warnings.warn(
-            f"visual hull: it covers only {coverage[worst]:.0%} of view {views[worst].name}'s mask (median "
-            f"{np.median(coverage):.0%} over {len(views)} views): the masks disagree, and the hull keeps only what "
-            "all of them hold (parts of the object missing from some masks, e.g. darker than a threshold "
-            "recipe's cut: --mask-threshold or --masks; or cameras that do not fit the images)",
-            stacklevel=2,
-        )
     grid.info.update(
         method="silhouette",
         views=len(views),
@@ -396,54 +386,77 @@ def visual_hull(
         occupied=int(grid.occupancy.sum()),
         time_prepare_s=t1 - t0,
         time_carve_s=time.perf_counter() - t1,
-        mask_coverage=[float(coverage.min()), float(np.median(coverage))] if len(coverage) else [1.0, 1.0],
     )
     return grid
 
 
-#: :func:`visual_hull` warns when its projection covers less than this share of some view's mask.
+#: :func:`check_masks` warns when the hull's projection covers less than this share of some view's mask.
 COVERAGE_WARN = 0.9
 
 
-def mask_coverage(grid: VoxelGrid, views, masks: np.ndarray, max_points: int = 60_000) -> np.ndarray:
+def check_masks(grid: VoxelGrid, ds: Dataset) -> np.ndarray:
+    """Whether a dataset's reliable masks agree, judged by their visual hull ``grid``.
+
+    Sets ``grid.info["mask_coverage"]`` = [smallest, median] :func:`mask_coverage` over the views and
+    warns when the smallest is below :data:`COVERAGE_WARN`. The carving commands run it on their
+    starting hull (it costs tens of milliseconds, so :func:`visual_hull` itself does not). Returns the
+    per-view shares.
+    """
+    views = ds.silhouette_views()
+    if not views:
+        return np.zeros(0)
+    coverage = mask_coverage(grid, views, image_stack(views, "mask"))
+    grid.info["mask_coverage"] = [float(coverage.min()), float(np.median(coverage))]
+    if coverage.min() < COVERAGE_WARN:
+        worst = int(np.argmin(coverage))
+        warnings.warn(
+            f"visual hull: it covers only {coverage[worst]:.0%} of view {views[worst].name}'s mask (median "
+            f"{np.median(coverage):.0%} over {len(views)} views): the masks disagree, and the hull keeps only what "
+            "all of them hold (parts of the object missing from some masks, e.g. darker than a threshold "
+            "recipe's cut: --mask-threshold or --masks; or cameras that do not fit the images)",
+            stacklevel=3,
+        )
+    return coverage
+
+
+def mask_coverage(grid: VoxelGrid, views, masks: np.ndarray, cells: int = 64, pixels: int = 200) -> np.ndarray:
     """Share of each view's mask (V,) that the hull's projection covers.
 
     The hull is inside every silhouette by construction, so a share well below 1 means the other
     views' silhouettes cut away what this one holds: masks that disagree (an object part missing
-    from some of them) or cameras that do not fit. Surface voxels (a seeded sample of at most
-    ``max_points``) are splatted as disks of their projected half diagonal. 0 for a view when the
-    hull is empty.
+    from some of them) or cameras that do not fit. A check, not a measurement, kept to a few
+    milliseconds: the hull is taken at about ``cells`` cells along its longest side (every k-th
+    voxel), its surface cells are splatted as disks of their projected half diagonal into images
+    of about ``pixels`` pixels along the longer side, and the splats' outline is filled; the share
+    comes out slightly high, never low. 0 for a view when the hull is empty.
     """
     from scipy.ndimage import binary_dilation, binary_erosion, binary_fill_holes
 
-    occ = grid.occupancy
-    surf = occ & ~binary_erosion(occ, border_value=0)
-    idx = np.argwhere(surf)
+    k = max(1, max(grid.occupancy.shape) // cells)
+    sub = grid.occupancy[k // 2 :: k, k // 2 :: k, k // 2 :: k]
+    idx = np.argwhere(sub & ~binary_erosion(sub, border_value=0))
     if len(idx) == 0:
         return np.zeros(len(views))
-    # a sample of the surface leaves gaps between its disks: widen them so that the outline closes
-    widen = 1.0
-    if len(idx) > max_points:
-        widen = float(np.sqrt(len(idx) / max_points))
-        idx = idx[np.sort(np.random.default_rng(0).choice(len(idx), max_points, replace=False))]
-    pts = np.asarray(grid.origin) + (idx + 0.5) * grid.size
+    pts = np.asarray(grid.origin) + (idx * k + k // 2 + 0.5) * grid.size
     out = np.zeros(len(views))
-    for k, v in enumerate(views):
+    for n, v in enumerate(views):
         cam = v.camera
         uv, z = cam.project(pts)
         ok = z > 0
         if not ok.any():
             continue
-        h, w = cam.height, cam.width
-        x, y = np.round(uv[ok, 0]).astype(np.int64), np.round(uv[ok, 1]).astype(np.int64)
+        s = max(1, -(-max(cam.width, cam.height) // pixels))  # image step
+        m = masks[n, : cam.height : s, : cam.width : s]
+        h, w = m.shape
+        x = np.floor((uv[ok, 0] + 0.5) / s).astype(np.int64)
+        y = np.floor((uv[ok, 1] + 0.5) / s).astype(np.int64)
         inside = (x >= 0) & (y >= 0) & (x < w) & (y < h)
         img = np.zeros((h, w), bool)
         img[y[inside], x[inside]] = True
-        r = widen * 0.5 * np.sqrt(3) * grid.size * float(cam.K[0, 0]) / float(np.median(z[ok]))
+        r = 0.5 * np.sqrt(3) * k * grid.size * float(cam.K[0, 0]) / float(np.median(z[ok])) / s + 0.5
         rr = int(np.ceil(r))
         yy, xx = np.mgrid[-rr : rr + 1, -rr : rr + 1]
         # the surface's projection outlines the hull's; filling it gives the covered silhouette
-        img = binary_fill_holes(binary_dilation(img, structure=(xx**2 + yy**2) <= r * r + 0.25))
-        m = masks[k, :h, :w]
-        out[k] = (img & m).sum() / max(int(m.sum()), 1)
+        img = binary_fill_holes(binary_dilation(img, structure=(xx**2 + yy**2) <= r * r))
+        out[n] = (img & m).sum() / max(int(m.sum()), 1)
     return out
