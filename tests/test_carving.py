@@ -111,6 +111,18 @@ def test_carving_checks_that_the_masks_agree(small_sphere):
             m[m.shape[0] // 2 :] = False
         views.append(mv.View(v.name, v.camera, image=v.image, mask=m))
     cut = mv.Dataset(views, bbox=ds.bbox)
+    # a view that looks away from the object (an empty mask) has nothing to cover
+    v0 = ds.views[0]
+    turn = np.diag([-1.0, 1.0, -1.0])  # half a turn about the camera's y axis, same centre
+    away = mv.Camera(v0.camera.K, turn @ v0.camera.R, turn @ v0.camera.t, v0.camera.width, v0.camera.height)
+    blank = [*ds.views, mv.View("away.png", away, image=v0.image, mask=np.zeros_like(v0.mask))]
+    g = carve(mv.Dataset(blank, bbox=ds.bbox), "silhouette", CarveOptions(resolution=48), progress=False)
+    assert g.info["mask_coverage"][0] > 0.95
+    # a box that cuts the hull is named as the cause
+    lo, hi = (np.asarray(b) for b in ds.bbox)
+    small = mv.Dataset(ds.views, bbox=(0.6 * lo, 0.6 * hi))
+    with pytest.warns(UserWarning, match="reaches the border of the box, which cuts it: give a larger --bbox"):
+        carve(small, "silhouette", CarveOptions(resolution=48), progress=False)
     for method, res in (("silhouette", 48), ("voxel-coloring", 32)):
         with pytest.warns(UserWarning, match=r"visual hull: it covers only \d+% of view .*the masks disagree"):
             g = carve(cut, method, CarveOptions(resolution=res), progress=False)

@@ -282,3 +282,14 @@ def test_mask_threshold_sets_the_middlebury_recipe_and_is_refused_elsewhere(env,
     assert r.returncode == 2 and len(lines) == 1 and "is a native dataset" in lines[0] and "--masks DIR" in lines[0]
     r = subprocess.run([*CLI, "info", str(mb), "--mask-threshold", "1.5"], capture_output=True, text=True)
     assert r.returncode == 2 and "mask threshold must be in [0, 1)" in r.stderr, r.stderr
+    r = subprocess.run(
+        [*CLI, "info", str(mb), "--mask-threshold", "0.05", "--masks", str(env / "scene" / "masks")],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "give one of them" in r.stderr, r.stderr
+    # from a config file it applies where it can: a native dataset loads
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("mask-threshold = 0.05\n")
+    r = subprocess.run([*CLI, "info", str(env / "scene"), "--config", str(cfg)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

@@ -301,8 +301,8 @@ def test_middlebury_par_variants(tmp_path):
 def test_middlebury_good_list_and_masks_folder_variants(tmp_path):
     root = tmp_path / "d"
     _tiny_middlebury(root)
-    # the list may leave the extensions out
-    (root / "tiny_good_silhouette_images.txt").write_text("v1\nv3\n")
+    # the list may leave the extensions out, and start with a byte-order mark
+    (root / "tiny_good_silhouette_images.txt").write_text("\ufeffv1\nv3\n", encoding="utf-8")
     assert [v.name for v in mv.load(root).silhouette_views()] == ["v1.png", "v3.png"]
     (root / "tiny_good_silhouette_images.txt").write_text("other1.png\n")
     with pytest.warns(UserWarning, match="none of its 1 names is a view"):
@@ -374,11 +374,12 @@ def test_colmap_masks_named_as_colmap_and_undistorted_with_the_images(tmp_path):
     assert (seen & fit).sum() / (seen | fit).sum() < 0.9
 
 
-def _seven_scenes_seq(folder, frames, K=True):
+def _seven_scenes_seq(folder, frames, K=True, size=(8, 6)):
     folder.mkdir(parents=True)
+    w, h = size
     for f in frames:
-        Image.fromarray(np.full((6, 8, 3), 90, np.uint8)).save(folder / f"frame-{f:06d}.color.png")
-        Image.fromarray(np.full((6, 8), 1500, np.uint16)).save(folder / f"frame-{f:06d}.depth.png")
+        Image.fromarray(np.full((h, w, 3), 90, np.uint8)).save(folder / f"frame-{f:06d}.color.png")
+        Image.fromarray(np.full((h, w), 1500, np.uint16)).save(folder / f"frame-{f:06d}.depth.png")
         pose = np.eye(4)
         pose[0, 3] = f * 0.01
         np.savetxt(folder / f"frame-{f:06d}.pose.txt", pose)
@@ -393,11 +394,25 @@ def test_rgbd_scene_folder_loads_every_sequence(tmp_path):
     assert len(ds) == 5 and ds.meta["sequences"] == ["seq-01", "seq-02"]
     assert ds.views[2].name == "seq-02/frame-000000.color.png"
     assert np.allclose(ds.views[4].camera.center, [0.02, 0, 0]) and np.isclose(ds.views[4].depth[0, 0], 1.5)
-    # the original release has no camera-intrinsics.txt: its published Kinect intrinsics, with a warning
-    _seven_scenes_seq(tmp_path / "office" / "seq-01", [0], K=False)
+    # one flat masks folder for two sequences' frames of the same names is refused, not shared
+    (tmp_path / "m").mkdir()
+    Image.fromarray(np.full((6, 8), 255, np.uint8)).save(tmp_path / "m" / "frame-000000.color.png")
+    with pytest.raises(mv.InputError, match="matches both 'seq-01/frame-000000.color.png' and 'seq-02/"):
+        mv.load(tmp_path / "chess", masks=tmp_path / "m")
+    # the intrinsics of one sequence serve its siblings (one camera per scene)
+    _seven_scenes_seq(tmp_path / "fire" / "seq-01", [0], K=False)
+    _seven_scenes_seq(tmp_path / "fire" / "seq-02", [0], K=False)
+    np.savetxt(tmp_path / "fire" / "seq-02" / "camera-intrinsics.txt", [[7.0, 0, 4], [0, 7.0, 3], [0, 0, 1]])
+    assert [v.camera.K[0, 0] for v in mv.load(tmp_path / "fire").views] == [7.0, 7.0]
+    # the original release has no camera-intrinsics.txt: its published Kinect intrinsics, with a
+    # warning, for its 640x480 frames only
+    _seven_scenes_seq(tmp_path / "office" / "seq-01", [0], K=False, size=(640, 480))
     with pytest.warns(UserWarning, match="published Kinect intrinsics"):
         ds = mv.load(tmp_path / "office")
     assert np.allclose(ds.views[0].camera.K, [[585, 0, 320], [0, 585, 240], [0, 0, 1]])
+    _seven_scenes_seq(tmp_path / "other" / "seq-01", [0], K=False)
+    with pytest.raises(mv.DatasetError, match="the images are 8x6, not 7-Scenes' 640x480"):
+        mv.load(tmp_path / "other")
 
 
 def test_folder_of_links_loads_but_names_may_not_leave_it(tmp_path):
@@ -450,3 +465,8 @@ def test_scene_written_in_middlebury_format_loads_and_carves_like_the_native_one
     assert abs(int(kept[0].sum()) - int(kept[1].sum())) <= 0.05 * max(int(kept[0].sum()), 1)
     with pytest.raises(mv.InputError, match="format must be 'native' or 'middlebury'"):
         mv.save_dataset(ds, tmp_path / "x", format="colmap")
+    # masks that are not reliable stay so through the format (an empty good-silhouette list)
+    unsure = mv.Dataset([mv.View(v.name, v.camera, image=v.image, mask=v.mask, mask_reliable=False) for v in ds.views])
+    unsure.set_bbox(ds.bbox, "given")
+    back = mv.load(mv.save_dataset(unsure, tmp_path / "unsure", format="middlebury"))
+    assert back.views[0].has_mask and back.silhouette_views() == []

@@ -405,15 +405,25 @@ def check_masks(grid: VoxelGrid, ds: Dataset) -> np.ndarray:
     views = ds.silhouette_views()
     if not views:
         return np.zeros(0)
-    coverage = mask_coverage(grid, views, image_stack(views, "mask"))
+    masks = image_stack(views, "mask")
+    coverage = mask_coverage(grid, views, masks)
+    # a view whose mask is empty (the object outside its frame) has nothing to cover
+    coverage[~masks.reshape(len(views), -1).any(axis=1)] = 1.0
     grid.info["mask_coverage"] = [float(coverage.min()), float(np.median(coverage))]
     if coverage.min() < COVERAGE_WARN:
         worst = int(np.argmin(coverage))
+        occ = grid.occupancy
+        clipped = any(f.any() for f in (occ[0], occ[-1], occ[:, 0], occ[:, -1], occ[:, :, 0], occ[:, :, -1]))
+        why = (
+            "the hull reaches the border of the box, which cuts it: give a larger --bbox"
+            if clipped
+            else "the masks disagree, and the hull keeps only what all of them hold (parts of the object missing "
+            "from some masks, e.g. darker than a threshold recipe's cut: --mask-threshold or --masks; or cameras "
+            "that do not fit the images)"
+        )
         warnings.warn(
             f"visual hull: it covers only {coverage[worst]:.0%} of view {views[worst].name}'s mask (median "
-            f"{np.median(coverage):.0%} over {len(views)} views): the masks disagree, and the hull keeps only what "
-            "all of them hold (parts of the object missing from some masks, e.g. darker than a threshold "
-            "recipe's cut: --mask-threshold or --masks; or cameras that do not fit the images)",
+            f"{np.median(coverage):.0%} over {len(views)} views): {why}",
             stacklevel=3,
         )
     return coverage

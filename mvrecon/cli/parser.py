@@ -261,12 +261,26 @@ def load_dataset(args: argparse.Namespace):
 
     bbox = None if args.bbox is None else (args.bbox[:3], args.bbox[3:])
     options = {}
-    if getattr(args, "mask_threshold", None) is not None:
+    threshold = getattr(args, "mask_threshold", None)
+    # typed on the command line it must take effect; from a --config file it applies where it can
+    typed = threshold is not None and "mask_threshold" in getattr(args, "typed", {"mask_threshold"})
+    if threshold is not None:
         fmt = detect_format(args.dataset)
-        if fmt != "middlebury":
+        if fmt != "middlebury" and typed:
             raise InputError(
                 f"--mask-threshold: {args.dataset} is a {fmt} dataset; the threshold recipe is for Middlebury "
                 "folders (give --masks DIR instead)"
             )
-        options["mask_threshold"] = args.mask_threshold
-    return load(args.dataset, masks=args.masks, bbox=bbox, **options)
+        if args.masks is not None and typed:
+            raise InputError("--mask-threshold and --masks: masks from a folder use no threshold; give one of them")
+        if fmt == "middlebury" and args.masks is None:
+            options["mask_threshold"] = threshold
+    ds = load(args.dataset, masks=args.masks, bbox=bbox, **options)
+    if typed and "mask_threshold" in options and not ds.mask_source.startswith("threshold recipe"):
+        import warnings
+
+        warnings.warn(
+            f"--mask-threshold: {args.dataset} has its own masks ({ds.mask_source}); the threshold recipe is not used",
+            stacklevel=2,
+        )
+    return ds

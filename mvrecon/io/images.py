@@ -130,16 +130,17 @@ def read_raw(path: str | os.PathLike) -> np.ndarray:
 def read_mask(path: str | os.PathLike) -> np.ndarray:
     """Read a mask image as bool (H, W): pixels above half the value range (or alpha when present).
 
-    A label image of two values (0 and any k, e.g. masks saved as 0 / 1 in 8 bits) is split at k / 2:
-    read against the full range it would come out empty.
+    A label image of small values (0 and 1, or a few classes, at most 16 values, none above half the
+    range) is the object wherever it is not 0: read against the full range it would come out empty.
     """
     rgb, alpha = read_image_rgba(path)
     if alpha is not None and alpha.min() < 1.0:
         return alpha > 0.5
     v = rgb.max(axis=2)
     top = float(v.max())
-    if 0.0 < top <= 0.5 and np.count_nonzero((v != 0) & (v != top)) == 0:
-        return v > 0.5 * top
+    if 0.0 < top <= 0.5 and len(np.unique(v)) <= 16:
+        # small labels (0 / 1, or a few classes): everything not 0 is the object
+        return v > 0
     return v > 0.5
 
 

@@ -94,6 +94,16 @@ def masks_from_folder(mask_dir: str | Path, names: list[str], label: str | None 
     if not mask_dir.is_dir():
         raise InputError(f"{label}: not a folder")
     found = [find_mask(mask_dir, n) for n in names]
+    seen: dict[Path, str] = {}
+    for n, f in zip(names, found, strict=True):
+        if f is not None and f in seen:
+            # one file for two views (a flat folder for views in subfolders): never what was meant
+            raise InputError(
+                f"{label}: mask {f.name} matches both {seen[f]!r} and {n!r}; put the masks in the views' "
+                "subfolders (named like the images, relative to the dataset)"
+            )
+        if f is not None:
+            seen[f] = n
     missing = sum(f is None for f in found)
     if missing == len(names):
         raise InputError(

@@ -187,13 +187,19 @@ def load_middlebury(
 
 
 def _good_views(path: Path, names: list[str]) -> set[str]:
-    """The views a ``*_good_silhouette_images.txt`` lists, matched by name or by stem (lists that leave
-    the extension out); warns when some listed names match no view, and when none does (no view's
-    silhouette then counts as reliable)."""
-    listed = {ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()}
-    stems = {Path(n).stem for n in listed}
-    good = {n for n in names if n in listed or Path(n).stem in stems}
-    unmatched = len(listed) - len({Path(n).stem for n in good} & stems)
+    """The views a ``*_good_silhouette_images.txt`` lists, matched by name or by the name without its
+    extension (lists that leave it out); warns when some listed names match no view, and when none
+    does (no view's silhouette then counts as reliable)."""
+    text = path.read_text(encoding="utf-8-sig", errors="replace")
+    listed = {ln.strip() for ln in text.splitlines() if ln.strip()}
+
+    def bare(n: str) -> str:
+        return str(Path(n).with_suffix(""))
+
+    keys = {bare(n) for n in listed} | listed
+    good = {n for n in names if n in keys or bare(n) in keys}
+    matched = {n for n in listed if n in good or any(bare(g) == bare(n) for g in good)}
+    unmatched = len(listed) - len(matched)
     if listed and not good:
         warnings.warn(
             f"{path}: none of its {len(listed)} names is a view of the par file (e.g. {sorted(listed)[0]!r}); "
@@ -304,8 +310,9 @@ def save_middlebury(
                     good.append(img)
             v.release()
         (tmp / f"{name}_par.txt").write_text("\n".join(lines) + "\n")
-        if masks and good:
-            (tmp / f"{name}_good_silhouette_images.txt").write_text("\n".join(good) + "\n")
+        if masks and any(v.has_mask for v in ds.views):
+            # written even when empty: without the file every view's mask would count as reliable
+            (tmp / f"{name}_good_silhouette_images.txt").write_text("".join(f"{g}\n" for g in good))
         if ds.bbox is not None:
             lo, hi = (np.asarray(b, float) for b in ds.bbox)
             fmt = " ".join
@@ -313,7 +320,8 @@ def save_middlebury(
                 f"Written by mvrecon ({len(ds)} views).\n"
                 f"The bounding box is ({fmt(repr(float(x)) for x in lo)}) to ({fmt(repr(float(x)) for x in hi)})\n"
             )
-        for key, path in (extra or {}).items():
+        files = {k: p for k, p in ds.ground_truth.items() if isinstance(p, Path) and p.is_file()}
+        for key, path in {**files, **(extra or {})}.items():
             (tmp / "ground_truth").mkdir(exist_ok=True)
             shutil.copyfile(path, tmp / "ground_truth" / f"{key}{Path(path).suffix}")
     return out

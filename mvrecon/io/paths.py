@@ -20,8 +20,7 @@ def inside(root: Path, rel: str, where: str) -> Path:
     root = root.resolve()
     try:
         p = Path(os.path.normpath(root / rel))
-        p.is_file()  # embedded NUL bytes, over-long names fail here
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError) as e:  # names the OS cannot hold
         raise DatasetError(f"{where}: unusable file name {rel!r} ({e})") from None
     if p != root and root not in p.parents:
         raise DatasetError(f"{where}: path {rel!r} leaves the dataset folder {root}; refusing to read it")

@@ -89,8 +89,10 @@ def load_rgbd(
     views = []
     worst = 0.0
     for frames_dir in frames_dirs:
-        K, intr = _intrinsics(path, frames_dir)
         stems = sorted({m.group(1): m.group(2) for p in frames_dir.iterdir() if (m := _FRAME.match(p.name))}.items())
+        K, intr = _intrinsics(
+            path, frames_dir, frames_dirs, image_size(frames_dir / f"{stems[0][0]}.color.{stems[0][1]}")
+        )
         for stem, ext in stems[::stride]:
             color = frames_dir / f"{stem}.color.{ext}"
             depth = frames_dir / f"{stem}.depth.png"
@@ -123,12 +125,18 @@ def load_rgbd(
     return ds
 
 
-def _intrinsics(path: Path, frames_dir: Path) -> tuple[np.ndarray, str]:
-    """K of a sequence from ``camera-intrinsics.txt`` beside or above its frames, else 7-Scenes' published one."""
-    for cand in (frames_dir, frames_dir.parent, path):
+def _intrinsics(path: Path, frames_dir: Path, siblings: list[Path], size: tuple[int, int]) -> tuple[np.ndarray, str]:
+    """K of a sequence from ``camera-intrinsics.txt`` beside or above its frames, or in a sibling sequence
+    (a scene has one camera), else 7-Scenes' published one for 640x480 images."""
+    for cand in (frames_dir, frames_dir.parent, path, *siblings):
         if (cand / "camera-intrinsics.txt").is_file():
             intr = cand / "camera-intrinsics.txt"
             return read_matrix(intr, (3, 3)), str(intr)
+    if size != (640, 480):
+        raise DatasetError(
+            f"{frames_dir}: no camera-intrinsics.txt beside or above the frames, and the images are "
+            f"{size[0]}x{size[1]}, not 7-Scenes' 640x480: write the camera's 3x3 K into camera-intrinsics.txt"
+        )
     warnings.warn(
         f"{frames_dir}: no camera-intrinsics.txt beside or above the frames; using 7-Scenes' published Kinect "
         "intrinsics (fx = fy = 585, cx = 320, cy = 240); write the file (3x3 K) if the camera differs",
