@@ -16,6 +16,9 @@ from mvrecon.carving.voxel_coloring import sweep_direction
 from mvrecon.evaluate.surface import surface_metrics
 from mvrecon.scenes import build_scene, scene_shape
 
+#: small renders lit so that every face passes the Middlebury recipe's luminance cut (0.19)
+SMALL_BRIGHT = {"rig.views": 16, "rig.second_ring_views": 0, "rig.width": 240, "rig.height": 180, "render.ambient": 0.8}
+
 
 def test_chamfer_sdt_matches_euclidean_reference():
     rng = np.random.default_rng(0)
@@ -369,3 +372,30 @@ def test_carve_dispatches_and_refuses_options_a_method_does_not_use(small_dimple
     assert h.info["method"] == "silhouette"
     with pytest.raises(mv.InputError, match="measure"):
         mv.space_carving(ds, 16, measure="median")  # the functions validate through CarveOptions
+
+
+def test_photo_methods_start_inside_the_recipe_margin(tmp_path, monkeypatch):
+    """A Middlebury folder without masks gets the recipe's silhouettes, 3 px wider than the object on
+    purpose (a hull must not cut it); the photo methods start from the recipe's closing instead, since
+    photo-consistency cannot see a shell of free space that close to the surface."""
+    import shutil
+
+    import mvrecon.carving.prepare as prepare
+
+    ds, _ = build_scene("dimple-box", {**SMALL_BRIGHT})
+    out = mv.save_dataset(ds, tmp_path / "mb", format="middlebury")
+    shutil.rmtree(out / "masks")
+    (out / "scene_good_silhouette_images.txt").unlink()
+    rc = mv.load(out)
+    shape = scene_shape(ds)
+    hull = mv.visual_hull(rc, 48)
+    inside = shape.contains(hull.centers()).reshape(hull.shape)
+    excess = hull.occupancy & ~inside
+    res = {}
+    for kept in (3.0, 0.0):
+        monkeypatch.setattr(prepare, "RECIPE_MARGIN_KEPT", kept)
+        g = mv.voxel_coloring(rc, 48)
+        res[kept] = ((excess & ~g.occupancy).sum() / excess.sum(), (inside & ~g.occupancy).sum() / inside.sum())
+    assert "without its 3 px margin" in g.info["start_masks"]
+    assert res[0.0][0] > res[3.0][0] + 0.15, res
+    assert res[0.0][1] < 0.02, res

@@ -120,8 +120,15 @@ def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> 
     need = grid_bytes(shape) + array_bytes(shape, np.int32) + int(0.3 * np.prod(shape)) * 14 * 8
     check_memory(need, f"carving grid {shape[0]}x{shape[1]}x{shape[2]}", "use a lower --resolution")
     if use_hull:
-        grid = visual_hull(ds, resolution, bbox=box)
-        check_masks(grid, ds)
+        start = _without_recipe_margin(ds)
+        grid = visual_hull(start, resolution, bbox=box)
+        check_masks(grid, start)
+        if start is not ds:
+            r = ds.meta["mask_recipe"]
+            grid.info["start_masks"] = (
+                f"the threshold recipe's silhouettes without its {r['dilate'] - r['erode']:g} px margin "
+                f"(dilate {r['dilate']:g}, erode {r['dilate']:g} px)"
+            )
         # Carving removes only voxels next to empty ones, and no cavity may be left inside:
         # start from a volume without any (a hull has none unless masks have holes).
         grid.occupancy = binary_fill_holes(grid.occupancy)
@@ -129,6 +136,45 @@ def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> 
         grid = VoxelGrid.empty(box, resolution, fill=True)
     grid.colors = np.zeros((*grid.shape, 3), np.uint8)
     return grid, use_hull
+
+
+#: Pixels of the Middlebury recipe's silhouette margin that the photo methods' starting hull keeps
+#: (0: none; chosen on the family's tuning seeds 0-7 written as Middlebury folders without masks,
+#: where the 3 px the recipe keeps took voxel coloring's median removal from about 64 to 40 %;
+#: docs/carving.md).
+RECIPE_MARGIN_KEPT = 0.0
+
+
+def _without_recipe_margin(ds: Dataset) -> Dataset:
+    """``ds`` itself, or, when its masks are the Middlebury threshold recipe's (``ds.meta["mask_recipe"]``)
+    with a dilation larger than the erosion, a dataset of the same views whose masks are the recipe's
+    closing (erosion = dilation): the silhouettes the threshold found, their dark gaps closed, without
+    the recipe's extra margin.
+
+    The recipe widens every silhouette by ``dilate - erode`` pixels (3 px by default) so that a visual
+    hull never cuts the object. For photo-consistency that margin is a shell of free space one to two
+    voxels thick all round the object, too close to the surface for any view to see it as anything but
+    the surface behind it: on the catalogue's dimple-box and wedding-cake written as Middlebury folders
+    without masks (24 views at 640x480, 128^3), voxel coloring removed 5 and 21 % of the recipe hull's
+    excess from it, and 56 and 70 % from the closing (object lost 1.1 and 0.05 %; from the scenes' exact
+    masks 58 and 71 %). The images' own valid pixels stay the recipe's.
+    """
+    from ..dataset import View
+    from ..io.masks import threshold_mask
+
+    r = ds.meta.get("mask_recipe")
+    if not r or r["dilate"] <= r["erode"]:
+        return ds
+    views = []
+    for v in ds.views:
+        erode = max(r["erode"], r["dilate"] - RECIPE_MARGIN_KEPT)
+        mask = threshold_mask(v.image, r["threshold"], r["dilate"], erode) if v.has_mask else None
+        views.append(View(v.name, v.camera, image=v._sources["image"], mask=mask, mask_reliable=v._mask_reliable))
+        v.release()
+    out = Dataset(views, root=ds.root, format=ds.format, mask_source=f"{ds.mask_source}, margin taken off")
+    if ds.bbox is not None:
+        out.set_bbox(ds.bbox, ds.bbox_source)
+    return out
 
 
 def finish_sdf(grid: VoxelGrid) -> None:

@@ -181,6 +181,10 @@ def load_middlebury(
     if box is not None:
         ds.set_bbox(box, "file (README.txt)")
     ds.meta["par_file"] = par.name
+    if mask_dir is None:
+        # the recipe's silhouettes are wider than what passes its threshold by dilate - erode pixels,
+        # on purpose: the photo methods take that margin off their starting hull (carving.prepare)
+        ds.meta["mask_recipe"] = {"threshold": recipe.threshold, "dilate": recipe.dilate, "erode": recipe.erode}
     if good is not None:
         ds.meta["good_silhouettes"] = good_files[0].name
     return ds
