@@ -202,3 +202,35 @@ def test_results_are_identical_at_one_and_two_threads(data, tmp_path):
     assert len(files["1"]) >= 10 and files["1"].keys() == files["2"].keys()
     differ = [str(k) for k in files["1"] if files["1"][k] != files["2"][k]]
     assert not differ, f"outputs differ between 1 and 2 threads: {differ}"
+
+
+def test_an_interrupt_swallowed_by_a_c_callback_still_exits_130(monkeypatch, capsys):
+    """A Ctrl-C that lands inside a C callback (numba's object-cache hook) cannot propagate: Python
+    reports it as unraisable and the compilation then fails on its half-built library. The command
+    still ends as an interrupted one: status 130, one line, no traceback."""
+    import types
+
+    import mvrecon.cli as cli
+    import mvrecon.cli.datasets as datasets
+
+    def swallowed(args):
+        exc = KeyboardInterrupt()
+        sys.unraisablehook(
+            types.SimpleNamespace(
+                exc_type=KeyboardInterrupt,
+                exc_value=exc,
+                exc_traceback=None,
+                err_msg="Exception ignored on calling ctypes callback function",
+                object=None,
+            )
+        )
+        raise RuntimeError("no compiled object yet for <Library '_census_pad'>")
+
+    monkeypatch.setattr(datasets, "cmd_info", swallowed)
+    rc = cli.main(["info", "whatever"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 130 and len(err) == 1 and "interrupted" in err[0], err
+    # without an interrupt the same failure is not dressed up as one
+    monkeypatch.setattr(datasets, "cmd_info", lambda args: (_ for _ in ()).throw(RuntimeError("a bug")))
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli.main(["info", "whatever"])

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import warnings
 
 
@@ -76,16 +77,54 @@ def main(argv: list[str] | None = None) -> int:
     ignored: the outputs are complete, and an interrupt during the interpreter's shutdown would
     otherwise end the process by the signal, with no message.
     """
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    _INTERRUPTED.clear()
+    _RUNNING[:] = [object()]  # this command's token
+    signal.signal(signal.SIGINT, _on_sigint)
+    previous_hook, sys.unraisablehook = sys.unraisablehook, _unraisable
     entry = argv is None
     try:
         return _main(sys.argv[1:] if entry else list(argv))
     except KeyboardInterrupt:  # in the command, or while the parser is built
         print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
         return 130
+    except Exception:
+        if not _INTERRUPTED:
+            raise
+        # an interrupt that a C callback swallowed (numba's cache writer) left a library half built
+        print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
+        return 130
     finally:
+        _RUNNING.clear()
+        sys.unraisablehook = previous_hook
         if entry:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+#: Set once a Ctrl-C arrived during the command (whether or not its KeyboardInterrupt got through).
+_INTERRUPTED: list[bool] = []
+#: The running command's token (a re-delivered interrupt must not reach whatever runs after it).
+_RUNNING: list[object] = []
+
+
+def _on_sigint(signum, frame) -> None:
+    _INTERRUPTED.append(True)
+    raise KeyboardInterrupt
+
+
+def _unraisable(unraisable) -> None:
+    """A KeyboardInterrupt raised inside a C callback (numba's object-cache hook, a ctypes function)
+    cannot propagate and would be printed with a traceback and lost: note it and deliver the signal
+    again a moment later, when the callback has returned."""
+    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+        _INTERRUPTED.append(True)
+        threading.Timer(0.05, _interrupt_again, (_RUNNING[0] if _RUNNING else None,)).start()
+        return
+    sys.__unraisablehook__(unraisable)
+
+
+def _interrupt_again(token) -> None:
+    if token is not None and _RUNNING and _RUNNING[0] is token:
+        os.kill(os.getpid(), signal.SIGINT)
 
 
 def _main(argv: list[str]) -> int:
@@ -109,11 +148,15 @@ def _main(argv: list[str]) -> int:
     except MvreconError as e:
         if debug:
             raise
+        if _INTERRUPTED:
+            raise KeyboardInterrupt from None
         print(f"mvrecon {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # unreadable inputs, unwritable outputs, a full disk
         if debug:
             raise
+        if _INTERRUPTED:
+            raise KeyboardInterrupt from None
         where = f"{e.filename}: " if e.filename else ""
         print(f"mvrecon {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
