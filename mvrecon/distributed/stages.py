@@ -72,12 +72,22 @@ def new_log(client: Client, scheduler: str | None = None) -> TaskLog:
 
 
 def run_wave(
-    client: Client, fn: Callable, args: Sequence[tuple], data, *, desc: str, progress: bool, log: TaskLog | None
+    client: Client,
+    fn: Callable,
+    args: Sequence[tuple],
+    data,
+    *,
+    desc: str,
+    progress: bool,
+    log: TaskLog | None,
+    outputs: Path | None = None,
 ):
     """``fn(data, *a)`` for every ``a`` in ``args`` on the cluster; the results in ``args`` order.
 
     A worker lost mid-wave has its tasks run again elsewhere (Dask); their outputs are written
-    atomically, so a half-done task leaves nothing. Tasks are submitted impure: the same
+    atomically, so a half-done task publishes nothing. A worker killed mid-write cannot remove its
+    temporary file, though: when every task is done, the atomic writers' leftovers (``.*.part*``) in
+    ``outputs``, the folder the tasks write to, are removed. Tasks are submitted impure: the same
     arguments in a later run compute again (their files may have changed).
     """
     from distributed import as_completed
@@ -92,6 +102,8 @@ def run_wave(
     if log is not None:
         summaries = [r[1] if isinstance(r, tuple) else r for r in out]
         log.add(desc, summaries, time.perf_counter() - t0)
+    for stale in Path(outputs).glob(".*.part*") if outputs is not None else ():
+        stale.unlink(missing_ok=True)
     return out
 
 
@@ -121,7 +133,7 @@ def sweep_depths(
     t0 = time.perf_counter()
     data = scatter_dataset(client, ds)
     out = run_wave(client, tasks.sweep_task, [(i, o, str(folder)) for i in range(len(ds))], data,
-                   desc="plane sweep", progress=progress, log=log)  # fmt: skip
+                   desc="plane sweep", progress=progress, log=log, outputs=folder)  # fmt: skip
     return streamed(ds, folder, [r["neighbors"] for r in out], sweep_record(o), time.perf_counter() - t0)
 
 
@@ -160,11 +172,11 @@ def patchmatch_depths(
         Path(coarse).mkdir(parents=True, exist_ok=True)
         args = [(i, srcs, o, hull_f, states, coarse) for i in range(len(ds))]
         out = run_wave(client, tasks.patchmatch_geometric_task, args, data, desc="geometric pass", progress=progress,
-                       log=log)  # fmt: skip
+                       log=log, outputs=Path(coarse))  # fmt: skip
         if fine:
             args = [(i, srcs, o, hull_f, coarse, str(folder)) for i in range(len(ds))]
             run_wave(client, tasks.patchmatch_fine_task, args, data, desc="full resolution", progress=progress,
-                     log=log)  # fmt: skip
+                     log=log, outputs=folder)  # fmt: skip
     res = folder_result(ds, folder, o, time.perf_counter() - t0, [r["history"] for r in out])
     res._scratch = scratch
     return res
