@@ -124,10 +124,10 @@ def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> 
         grid = visual_hull(start, resolution, bbox=box)
         check_masks(grid, start)
         if start is not ds:
-            r = ds.meta["mask_recipe"]
+            r, kept = ds.meta["mask_recipe"], start.meta["mask_recipe"]
             grid.info["start_masks"] = (
                 f"the threshold recipe's silhouettes without its {r['dilate'] - r['erode']:g} px margin "
-                f"(dilate {r['dilate']:g}, erode {r['dilate']:g} px)"
+                f"(dilate {kept['dilate']:g}, erode {kept['erode']:g} px)"
             )
         # Carving removes only voxels next to empty ones, and no cavity may be left inside:
         # start from a volume without any (a hull has none unless masks have holes).
@@ -157,21 +157,25 @@ def _without_recipe_margin(ds: Dataset) -> Dataset:
     the surface behind it: on the catalogue's dimple-box and wedding-cake written as Middlebury folders
     without masks (24 views at 640x480, 128^3), voxel coloring removed 5 and 21 % of the recipe hull's
     excess from it, and 56 and 70 % from the closing (object lost 1.1 and 0.05 %; from the scenes' exact
-    masks 58 and 71 %). The images' own valid pixels stay the recipe's.
+    masks 58 and 71 %). The images' own valid pixels stay the recipe's. The recipe erodes by a distance
+    transform, so eroding its masks by the margin gives the closing without decoding the images again.
     """
+    from scipy.ndimage import distance_transform_edt
+
     from ..dataset import View
-    from ..io.masks import threshold_mask
 
     r = ds.meta.get("mask_recipe")
     if not r or r["dilate"] <= r["erode"]:
         return ds
+    erode = max(r["erode"], r["dilate"] - RECIPE_MARGIN_KEPT)
     views = []
     for v in ds.views:
-        erode = max(r["erode"], r["dilate"] - RECIPE_MARGIN_KEPT)
-        mask = threshold_mask(v.image, r["threshold"], r["dilate"], erode) if v.has_mask else None
-        views.append(View(v.name, v.camera, image=v._sources["image"], mask=mask, mask_reliable=v._mask_reliable))
-        v.release()
+        m = v.mask
+        if m is not None and m.any() and not m.all():
+            m = distance_transform_edt(m) > erode - r["erode"]
+        views.append(View(v.name, v.camera, image=v._sources["image"], mask=m, mask_reliable=v._mask_reliable))
     out = Dataset(views, root=ds.root, format=ds.format, mask_source=f"{ds.mask_source}, margin taken off")
+    out.meta["mask_recipe"] = {**r, "erode": erode}
     if ds.bbox is not None:
         out.set_bbox(ds.bbox, ds.bbox_source)
     return out

@@ -202,8 +202,8 @@ def _good_views(path: Path, names: list[str]) -> set[str]:
 
     keys = {bare(n) for n in listed} | listed
     good = {n for n in names if n in keys or bare(n) in keys}
-    matched = {n for n in listed if n in good or any(bare(g) == bare(n) for g in good)}
-    unmatched = len(listed) - len(matched)
+    found = good | {bare(g) for g in good}
+    unmatched = sum(n not in found and bare(n) not in found for n in listed)
     if listed and not good:
         warnings.warn(
             f"{path}: none of its {len(listed)} names is a view of the par file (e.g. {sorted(listed)[0]!r}); "
@@ -300,7 +300,8 @@ def save_middlebury(
     with atomic_dir(out, overwrite) as tmp:
         lines = [str(len(ds))]
         good = []
-        if masks and any(v.has_mask for v in ds.views):
+        masks = masks and any(v.has_mask for v in ds.views)
+        if masks:
             (tmp / "masks").mkdir()
         for i, v in enumerate(ds.views):
             img = f"{name}{i + 1:04d}.png"
@@ -314,7 +315,7 @@ def save_middlebury(
                     good.append(img)
             v.release()
         (tmp / f"{name}_par.txt").write_text("\n".join(lines) + "\n")
-        if masks and any(v.has_mask for v in ds.views):
+        if masks:
             # written even when empty: without the file every view's mask would count as reliable
             (tmp / f"{name}_good_silhouette_images.txt").write_text("".join(f"{g}\n" for g in good))
         if ds.bbox is not None:
