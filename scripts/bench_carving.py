@@ -13,11 +13,12 @@ ground truth, and the time. ``--scenes`` adds the project's own dimple-box and w
     .venv/bin/python scripts/bench_carving.py [--data ../shared/datasets] [--repeat 5] [--json out.json]
         [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--max-rounds N] [--scenes]
         [--scene-resolution 128]
-        [--depth-search N] [--highlight-margin METHOD=M ...]
+        [--depth-search N] [--highlight-margin METHOD=M ...] [--max-angle METHOD=A ...]
 
 ``--depth-search`` and ``--highlight-margin`` replace ``mvrecon.carving.photo.DEPTH_SEARCH`` and a
-method's ``HIGHLIGHT_MARGIN`` (negative: off) for the run: the settings the defaults were chosen
-among on the tuning seeds (``--seeds 0 1 ... 15``; docs/carving.md).
+method's ``HIGHLIGHT_MARGIN`` (negative: off) for the run, ``--max-angle`` a method's largest view angle
+on the family: the settings the defaults were chosen among on the tuning seeds (``--seeds 0 1 ... 15``;
+docs/carving.md).
 """
 
 from __future__ import annotations
@@ -202,8 +203,11 @@ def carve_metrics(g, truth, shape, views, hull_excess: int | None, far=None) -> 
     )
 
 
-def bench_family(seeds, resolution: int, max_rounds: int | None = None) -> dict:
-    """Hull, voxel coloring and space carving on family seeds; per-seed rows and median / worst summaries."""
+def bench_family(seeds, resolution: int, max_rounds: int | None = None, max_angle: dict | None = None) -> dict:
+    """Hull, voxel coloring and space carving on family seeds; per-seed rows and median / worst summaries.
+
+    ``max_angle``: ``{method: degrees}`` given to the photo methods in place of their default.
+    """
     import time
 
     import mvrecon as mv
@@ -227,8 +231,11 @@ def bench_family(seeds, resolution: int, max_rounds: int | None = None) -> dict:
             ("voxel coloring", mv.voxel_coloring),
             ("space carving", mv.space_carving),
         ):
+            kw = {"max_rounds": max_rounds} if fn is mv.space_carving else {}
+            if (max_angle or {}).get(method.replace(" ", "-")) is not None:
+                kw["max_angle"] = max_angle[method.replace(" ", "-")]
             t = time.perf_counter()
-            g = fn(ds, resolution, max_rounds=max_rounds) if fn is mv.space_carving else fn(ds, resolution)
+            g = fn(ds, resolution, **kw)
             dt = time.perf_counter() - t
             row = dict(seed=seed, scene=what, method=method, time_s=dt, threshold=g.info.get("threshold"))
             if far is None:
@@ -321,8 +328,21 @@ def main(argv=None) -> int:
         metavar="METHOD=M",
         help="e.g. voxel-coloring=-1 space-carving=1 (negative: no highlight rule; default: photo's)",
     )
+    ap.add_argument(
+        "--max-angle",
+        nargs="+",
+        metavar="METHOD=A",
+        help="family runs only: e.g. space-carving=70 (degrees; default: photo.MAX_ANGLE for both)",
+    )
     args = ap.parse_args(argv)
     from mvrecon.carving import photo
+
+    angles = {}
+    for item in args.max_angle or ():
+        method, _, angle = item.partition("=")
+        if method not in photo.HIGHLIGHT_MARGIN:
+            ap.error(f"--max-angle: unknown method {method!r} (voxel-coloring or space-carving)")
+        angles[method] = float(angle)
 
     if args.depth_search is not None:
         photo.DEPTH_SEARCH = args.depth_search
@@ -343,7 +363,7 @@ def main(argv=None) -> int:
     if not args.skip_family:
         from mvrecon.scenes.family import REPORT_SEEDS
 
-        out["family"] = bench_family(args.seeds or REPORT_SEEDS, args.family_resolution, args.max_rounds)
+        out["family"] = bench_family(args.seeds or REPORT_SEEDS, args.family_resolution, args.max_rounds, angles)
     if args.scenes is not None:
         from bench_photo import bench_photo  # noqa: PLC0415 (beside this script)
 

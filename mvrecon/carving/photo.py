@@ -49,8 +49,12 @@ DEFAULT_THRESHOLD = {"std": 0.12, "between": 0.08, "robust": 0.1}
 AGREE = 0.6
 #: Views seeing a voxel more than this far from its outward normal (degrees) are not used:
 #: at grazing angles a voxel whose centre lies a fraction of a voxel below the surface
-#: samples surface points far away from it.
-MAX_ANGLE = 70.0
+#: samples surface points far away from it. The same for both carvers: on the family's tune
+#: seeds 0-15 at 96^3, space carving with 70 (the first default, never tuned) lost up to 10.8 %
+#: of the object (seed 15) at a median 52.0 % of the excess removed; with 80, 3.3 % at 55.9 %
+#: (75: 2.9 % at 55.1 %; 85: 3.3 % at 56.6 %). Grazing views are those in which the shallow
+#: hull excess over a face lands farthest from where the face itself is seen.
+MAX_ANGLE = 80.0
 #: Radius of the tested footprint in projected half voxel edges (1 = inscribed square, sqrt(3) = circumscribed).
 FOOTPRINT = 1.0
 #: Offset of the brightness scaling of the threshold (colour values; see the module docstring).

@@ -24,7 +24,7 @@ from ..dataset import Dataset
 from ..errors import ConfigurationError
 from ..volume import VoxelGrid
 from .options import CarveOptions
-from .photo import AGREE, judge_voxel, mark_kept, on_surface, store_color
+from .photo import AGREE, MAX_ANGLE, judge_voxel, mark_kept, on_surface, store_color
 from .prepare import finish_sdf, lattice, photo_setup, starting_grid
 
 #: Thresholds per measure: one sweep decides each voxel once, so it can be stricter than space carving.
@@ -135,7 +135,7 @@ def voxel_coloring(
     threshold: float | None = None,
     min_views: int = 3,
     agree: float = AGREE,
-    max_angle: float = 80.0,
+    max_angle: float = MAX_ANGLE,
     subset: bool = True,
     use_hull: bool | None = None,
     progress: bool = False,
