@@ -14,11 +14,14 @@ ground truth, and the time. ``--scenes`` adds the project's own dimple-box and w
         [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--max-rounds N] [--scenes]
         [--scene-resolution 128]
         [--depth-search N] [--highlight-margin METHOD=M ...] [--max-angle METHOD=A ...]
+        [--spread-factor METHOD=F ...] [--scene-set [SCENE:]KEY=VALUE ...] [--middlebury]
 
 ``--depth-search`` and ``--highlight-margin`` replace ``mvrecon.carving.photo.DEPTH_SEARCH`` and a
 method's ``HIGHLIGHT_MARGIN`` (negative: off) for the run, ``--max-angle`` a method's largest view angle
-on the family: the settings the defaults were chosen among on the tuning seeds (``--seeds 0 1 ... 15``;
-docs/carving.md).
+and ``--spread-factor`` its ``calibrate.SPREAD_FACTOR``: the settings the defaults were chosen among on
+the tuning seeds (``--seeds 0 1 ... 15``; docs/carving.md). ``--scene-set`` and ``--middlebury`` shape the
+``--scenes`` runs: the issue-13 set-up is ``--scenes dimple-box wedding-cake --scene-set rig.views=24
+rig.second_ring_views=0 rig.width=640 rig.height=480 wedding-cake:object.round=true --middlebury``.
 """
 
 from __future__ import annotations
@@ -332,17 +335,53 @@ def main(argv=None) -> int:
         "--max-angle",
         nargs="+",
         metavar="METHOD=A",
-        help="family runs only: e.g. space-carving=70 (degrees; default: photo.MAX_ANGLE for both)",
+        help="e.g. space-carving=70 (degrees; default: photo.MAX_ANGLE for both)",
+    )
+    ap.add_argument(
+        "--spread-factor",
+        nargs="+",
+        metavar="METHOD=F",
+        help="e.g. space-carving=3.5: threshold over the consistent spread (default: calibrate.SPREAD_FACTOR)",
+    )
+    ap.add_argument(
+        "--scene-set",
+        nargs="+",
+        metavar="[SCENE:]KEY=VALUE",
+        help="spec overrides of the --scenes runs, e.g. rig.views=24 wedding-cake:object.round=true",
+    )
+    ap.add_argument(
+        "--middlebury",
+        action="store_true",
+        help="carve the --scenes as written to Middlebury folders with their masks and loaded again",
     )
     args = ap.parse_args(argv)
-    from mvrecon.carving import photo
+    from mvrecon.carving import calibrate, photo
 
-    angles = {}
-    for item in args.max_angle or ():
-        method, _, angle = item.partition("=")
-        if method not in photo.HIGHLIGHT_MARGIN:
-            ap.error(f"--max-angle: unknown method {method!r} (voxel-coloring or space-carving)")
-        angles[method] = float(angle)
+    def per_method(option: str, items) -> dict:
+        out = {}
+        for item in items or ():
+            method, eq, value = item.partition("=")
+            if method not in photo.HIGHLIGHT_MARGIN or not eq:
+                ap.error(f"{option}: expected voxel-coloring=N or space-carving=N (got {item!r})")
+            try:
+                out[method] = float(value)
+            except ValueError:
+                ap.error(f"{option}: {value!r} is not a number (in {item!r})")
+        return out
+
+    angles = per_method("--max-angle", args.max_angle)
+    # in place: mvrecon.carving.prepare holds the same dict
+    calibrate.SPREAD_FACTOR.update(per_method("--spread-factor", args.spread_factor))
+    overrides: dict = {}
+    for item in args.scene_set or ():
+        key, eq, value = item.partition("=")
+        target, _, key = key.rpartition(":")
+        if not key or not eq:
+            ap.error(f"--scene-set: expected [SCENE:]KEY=VALUE (got {item!r})")
+        try:
+            overrides.setdefault(target, {})[key] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides.setdefault(target, {})[key] = value
 
     if args.depth_search is not None:
         photo.DEPTH_SEARCH = args.depth_search
@@ -351,9 +390,12 @@ def main(argv=None) -> int:
         if method not in photo.HIGHLIGHT_MARGIN:
             ap.error(f"--highlight-margin: unknown method {method!r} (voxel-coloring or space-carving)")
         photo.HIGHLIGHT_MARGIN = {**photo.HIGHLIGHT_MARGIN, method: float(margin)}
-    print(f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, HIGHLIGHT_MARGIN={photo.HIGHLIGHT_MARGIN}")
+    print(
+        f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, HIGHLIGHT_MARGIN={photo.HIGHLIGHT_MARGIN}, "
+        f"MAX_ANGLE={photo.MAX_ANGLE} (given: {angles or 'none'}), SPREAD_FACTOR={calibrate.SPREAD_FACTOR}"
+    )
+    out = {"settings": dict(max_angle=angles, spread_factor=calibrate.SPREAD_FACTOR, scene_set=overrides)}
     print(f"threads: NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}, cpus={os.cpu_count()}")
-    out = {}
     if args.skip_hull:
         pass
     elif (args.data / "middlebury-mvs" / "dinoSparseRing").is_dir():
@@ -367,7 +409,13 @@ def main(argv=None) -> int:
     if args.scenes is not None:
         from bench_photo import bench_photo  # noqa: PLC0415 (beside this script)
 
-        out["photo"] = bench_photo(args.scene_resolution, scenes=args.scenes or ("dimple-box", "wedding-cake"))
+        out["photo"] = bench_photo(
+            args.scene_resolution,
+            scenes=args.scenes or ("dimple-box", "wedding-cake"),
+            max_angle=angles,
+            overrides=overrides,
+            middlebury=args.middlebury,
+        )
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))
     return 0

@@ -23,8 +23,10 @@ voxels of the starting volume (the visual hull) that many views see:
    object this value is the consistent spread (noise, shading and resampling at this voxel
    size); on the hull's excess (a third to two thirds of the samples on concave objects)
    it is larger. The lower quartile of the samples' values (:data:`SPREAD_QUANTILE`) comes
-   from the object's part whatever the mix, and the threshold is :data:`SPREAD_FACTOR`
-   times it, and at least three noise standard deviations of a footprint mean
+   from the object's part while the excess is under three quarters of the samples; seen from
+   one low ring it can be four fifths, and the quartile then lies among the object's larger
+   values (the threshold is conservative there: docs/carving.md). The threshold is
+   :data:`SPREAD_FACTOR` times it, and at least three noise standard deviations of a footprint mean
    (``3 sigma / sqrt(n)``, ``n`` the median footprint pixel count).
 
 The constants were chosen on the tuning seeds of :mod:`mvrecon.scenes.family` only (seeds
@@ -228,7 +230,7 @@ def _wmedian(v, w):
 
 
 def calibrate(
-    ds, grid, va, lat, measure: str, agree: float, factor: float, *, max_angle: float = 60.0, seed: int = 0
+    ds, grid, va, lat, measure: str, agree: float, factor: float, *, max_angle: float = photo.MAX_ANGLE, seed: int = 0
 ) -> Calibration:
     """Gains, noise and threshold of a dataset from the starting volume ``grid`` (see the module docstring).
 

@@ -61,7 +61,7 @@ def photo_setup(
     agree: float = AGREE,
     fallback: float | None = None,
     method: str = "space-carving",
-    max_angle: float = 60.0,
+    max_angle: float = photo.MAX_ANGLE,
 ) -> PhotoSetup:
     """Pack the views for the kernels; ``valid`` is the silhouette where masks are used, else everything.
 
