@@ -213,6 +213,8 @@ def bench_family(seeds, resolution: int, max_rounds: int | None = None, max_angl
     """
     import time
 
+    from bench_photo import method_options  # noqa: PLC0415 (beside this script)
+
     import mvrecon as mv
     from mvrecon.scenes import scene_shape
     from mvrecon.scenes.family import cached_family_scene
@@ -234,9 +236,7 @@ def bench_family(seeds, resolution: int, max_rounds: int | None = None, max_angl
             ("voxel coloring", mv.voxel_coloring),
             ("space carving", mv.space_carving),
         ):
-            kw = {"max_rounds": max_rounds} if fn is mv.space_carving else {}
-            if (max_angle or {}).get(method.replace(" ", "-")) is not None:
-                kw["max_angle"] = max_angle[method.replace(" ", "-")]
+            kw = method_options(method, max_angle, **({"max_rounds": max_rounds} if fn is mv.space_carving else {}))
             t = time.perf_counter()
             g = fn(ds, resolution, **kw)
             dt = time.perf_counter() - t
@@ -373,23 +373,19 @@ def main(argv=None) -> int:
     # in place: mvrecon.carving.prepare holds the same dict
     calibrate.SPREAD_FACTOR.update(per_method("--spread-factor", args.spread_factor))
     overrides: dict = {}
-    for item in args.scene_set or ():
-        key, eq, value = item.partition("=")
-        target, _, key = key.rpartition(":")
-        if not key or not eq:
-            ap.error(f"--scene-set: expected [SCENE:]KEY=VALUE (got {item!r})")
-        try:
-            overrides.setdefault(target, {})[key] = json.loads(value)
-        except json.JSONDecodeError:
-            overrides.setdefault(target, {})[key] = value
+    if args.scene_set:
+        from bench_mvs import parse_set  # noqa: PLC0415 (beside this script; the same KEY=VALUE values)
+
+        for item in args.scene_set:
+            key, eq, value = item.partition("=")
+            target, _, key = key.rpartition(":")
+            if not key or not eq:
+                ap.error(f"--scene-set: expected [SCENE:]KEY=VALUE (got {item!r})")
+            overrides.setdefault(target, {}).update(parse_set([f"{key}={value}"]))
 
     if args.depth_search is not None:
         photo.DEPTH_SEARCH = args.depth_search
-    for item in args.highlight_margin or ():
-        method, _, margin = item.partition("=")
-        if method not in photo.HIGHLIGHT_MARGIN:
-            ap.error(f"--highlight-margin: unknown method {method!r} (voxel-coloring or space-carving)")
-        photo.HIGHLIGHT_MARGIN = {**photo.HIGHLIGHT_MARGIN, method: float(margin)}
+    photo.HIGHLIGHT_MARGIN = {**photo.HIGHLIGHT_MARGIN, **per_method("--highlight-margin", args.highlight_margin)}
     print(
         f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, HIGHLIGHT_MARGIN={photo.HIGHLIGHT_MARGIN}, "
         f"MAX_ANGLE={photo.MAX_ANGLE} (given: {angles or 'none'}), SPREAD_FACTOR={calibrate.SPREAD_FACTOR}"

@@ -34,8 +34,15 @@ def bench_photo(
         with tempfile.TemporaryDirectory() as tmp:
             if middlebury:
                 ds = mv.load(mv.save_dataset(ds, Path(tmp) / name, format="middlebury"))
-            rows += _carve_rows(name, ds, truth, shape, resolution, max_angle or {})
+            rows += _carve_rows(name, ds, truth, shape, resolution, max_angle)
     return rows
+
+
+def method_options(method: str, max_angle: dict | None, **given) -> dict:
+    """Keyword arguments of a carving method: ``given`` plus its ``max_angle`` when one is set for it
+    (keys ``voxel-coloring`` / ``space-carving``; ``method`` as printed, e.g. "voxel coloring")."""
+    angle = (max_angle or {}).get(method.replace(" ", "-"))
+    return given if angle is None else {**given, "max_angle": angle}
 
 
 def _carve_rows(name, ds, truth, shape, resolution, max_angle) -> list[dict]:
@@ -53,11 +60,8 @@ def _carve_rows(name, ds, truth, shape, resolution, max_angle) -> list[dict]:
         ("voxel coloring", mv.voxel_coloring),
         ("space carving", mv.space_carving),
     ):
-        kw = {}
-        if max_angle.get(method.replace(" ", "-")) is not None:
-            kw["max_angle"] = max_angle[method.replace(" ", "-")]
         t = time.perf_counter()
-        g = fn(ds, resolution, **kw)
+        g = fn(ds, resolution, **method_options(method, max_angle))
         dt = time.perf_counter() - t
         inside = shape.contains(g.centers()).reshape(g.shape)
         excess = int((g.occupancy & ~inside).sum())
