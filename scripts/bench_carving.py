@@ -14,11 +14,13 @@ ground truth, and the time. ``--scenes`` adds the project's own dimple-box and w
         [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--max-rounds N] [--scenes]
         [--scene-resolution 128]
         [--depth-search N] [--highlight-margin METHOD=M ...] [--max-angle METHOD=A ...]
-        [--spread-factor METHOD=F ...] [--scene-set [SCENE:]KEY=VALUE ...] [--middlebury]
+        [--spread-factor METHOD=F ...] [--spread-quantile Q] [--calibration-depths D ...]
+        [--scene-set [SCENE:]KEY=VALUE ...] [--middlebury]
 
 ``--depth-search`` and ``--highlight-margin`` replace ``mvrecon.carving.photo.DEPTH_SEARCH`` and a
-method's ``HIGHLIGHT_MARGIN`` (negative: off) for the run, ``--max-angle`` a method's largest view angle
-and ``--spread-factor`` its ``calibrate.SPREAD_FACTOR``: the settings the defaults were chosen among on
+method's ``HIGHLIGHT_MARGIN`` (negative: off) for the run, ``--max-angle`` a method's largest view angle,
+``--spread-factor`` its ``calibrate.SPREAD_FACTOR``, ``--spread-quantile`` and ``--calibration-depths``
+``calibrate.SPREAD_QUANTILE`` and ``CAL_DEPTHS``: the settings the defaults were chosen among on
 the tuning seeds (``--seeds 0 1 ... 15``; docs/carving.md). ``--scene-set`` and ``--middlebury`` shape the
 ``--scenes`` runs: the issue-13 set-up is ``--scenes dimple-box wedding-cake --scene-set rig.views=24
 rig.second_ring_views=0 rig.width=640 rig.height=480 wedding-cake:object.round=true --middlebury``.
@@ -341,7 +343,19 @@ def main(argv=None) -> int:
         "--spread-factor",
         nargs="+",
         metavar="METHOD=F",
-        help="e.g. space-carving=3.5: threshold over the consistent spread (default: calibrate.SPREAD_FACTOR)",
+        help="e.g. space-carving=2.2: threshold over the consistent spread (default: calibrate.SPREAD_FACTOR)",
+    )
+    ap.add_argument(
+        "--calibration-depths",
+        type=float,
+        nargs="+",
+        metavar="D",
+        help="inward offsets (voxels) of the calibration's samples (default: calibrate.CAL_DEPTHS; 0 alone: none)",
+    )
+    ap.add_argument(
+        "--spread-quantile",
+        type=float,
+        help="percentile of the samples' values taken as the consistent spread (default: calibrate.SPREAD_QUANTILE)",
     )
     ap.add_argument(
         "--scene-set",
@@ -372,6 +386,14 @@ def main(argv=None) -> int:
     angles = per_method("--max-angle", args.max_angle)
     # in place: mvrecon.carving.prepare holds the same dict
     calibrate.SPREAD_FACTOR.update(per_method("--spread-factor", args.spread_factor))
+    if args.calibration_depths:
+        if min(args.calibration_depths) != 0:
+            ap.error("--calibration-depths: offsets are >= 0 and include 0 (the voxel itself)")
+        calibrate.CAL_DEPTHS = tuple(sorted(set(args.calibration_depths)))
+    if args.spread_quantile is not None:
+        if not 0 < args.spread_quantile < 100:
+            ap.error(f"--spread-quantile: a percentile in (0, 100) (got {args.spread_quantile})")
+        calibrate.SPREAD_QUANTILE = args.spread_quantile
     overrides: dict = {}
     if args.scene_set:
         from bench_mvs import parse_set  # noqa: PLC0415 (beside this script; the same KEY=VALUE values)
@@ -388,9 +410,17 @@ def main(argv=None) -> int:
     photo.HIGHLIGHT_MARGIN = {**photo.HIGHLIGHT_MARGIN, **per_method("--highlight-margin", args.highlight_margin)}
     print(
         f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, HIGHLIGHT_MARGIN={photo.HIGHLIGHT_MARGIN}, "
-        f"MAX_ANGLE={photo.MAX_ANGLE} (given: {angles or 'none'}), SPREAD_FACTOR={calibrate.SPREAD_FACTOR}"
+        f"MAX_ANGLE={photo.MAX_ANGLE} (given: {angles or 'none'}), SPREAD_FACTOR={calibrate.SPREAD_FACTOR}, "
+        f"SPREAD_QUANTILE={calibrate.SPREAD_QUANTILE}, CAL_DEPTHS={calibrate.CAL_DEPTHS}"
     )
-    out = {"settings": dict(max_angle=angles, spread_factor=calibrate.SPREAD_FACTOR, scene_set=overrides)}
+    settings = dict(
+        max_angle=angles,
+        spread_factor=calibrate.SPREAD_FACTOR,
+        spread_quantile=calibrate.SPREAD_QUANTILE,
+        calibration_depths=list(calibrate.CAL_DEPTHS),
+        scene_set=overrides,
+    )
+    out = {"settings": settings}
     print(f"threads: NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}, cpus={os.cpu_count()}")
     if args.skip_hull:
         pass

@@ -226,9 +226,10 @@ def _numpy_blocked(occ, origin, size, x, c):
 
 
 def test_sample_views_matches_numpy_reference(jittered_box):
-    """Calibration samples: facing views whose ray leaves the hull unobstructed, footprint means as voxel_views."""
+    """Calibration samples: facing views whose ray leaves the hull unobstructed, footprint means as voxel_views
+    at the voxel and at the inward offsets along its normal, with the views chosen at the voxel."""
     from mvrecon.carving.calibrate import sample_views
-    from mvrecon.carving.photo import on_surface_mask, outward_normal
+    from mvrecon.carving.photo import on_surface_mask, outward_normal, voxel_views
     from mvrecon.carving.prepare import lattice, photo_setup
 
     ds, _ = jittered_box
@@ -237,18 +238,29 @@ def test_sample_views_matches_numpy_reference(jittered_box):
     lat, va = lattice(hull), s.views
     cells = np.ascontiguousarray(np.argwhere(on_surface_mask(hull.occupancy))[::7], np.int64)
     N, V = len(cells), len(ds)
-    means, counts, var, wts = np.zeros((N, V, 3)), np.zeros((N, V)), np.zeros((N, V)), np.ones((N, V))
+    depths = np.array([0.0, 1.5])
+    means, counts, var = np.zeros((N, 2, V, 3)), np.zeros((N, 2, V)), np.zeros((N, 2, V))
+    wts = np.ones((N, V))
     cos_min = np.cos(np.radians(60))
-    sample_views(hull.occupancy, cells, lat, va, cos_min, means, counts, var, wts)
+    sample_views(hull.occupancy, cells, lat, va, cos_min, depths, means, counts, var, wts)
+    dummy = np.zeros((1, 1, 1), bool)
     for n, ijk in enumerate(cells):
         x = hull.origin + (ijk + 0.5) * hull.size
         nrm = np.array(outward_normal(hull.occupancy, *ijk))
+        visible = np.zeros(V, bool)
         for k, c in enumerate(ds.centers):
             ray = (c - x) / np.linalg.norm(c - x)
             facing = not nrm.any() or ray @ nrm >= cos_min
-            visible = facing and not _numpy_blocked(hull.occupancy, hull.origin, hull.size, x, c)
-            if not visible:
-                assert counts[n, k] == 0
+            visible[k] = facing and not _numpy_blocked(hull.occupancy, hull.origin, hull.size, x, c)
+            if not visible[k]:
+                assert (counts[n, :, k] == 0).all()
             if nrm.any():
                 assert np.isclose(wts[n, k], max(ray @ nrm, 0.05))
-    assert (counts > 0).sum() > N  # most samples are seen by several views
+        for d, depth in enumerate(depths):
+            m, cnt, vr = np.zeros((V, 3)), np.zeros(V), np.zeros(V)
+            xs = x - depth * hull.size * nrm  # inward: against the outward normal
+            voxel_views(*xs, 0.5 * hull.size, va, dummy, False, visible, m, cnt, vr)
+            np.testing.assert_allclose(means[n, d], m)
+            np.testing.assert_array_equal(counts[n, d], cnt)
+    assert (counts[:, 1] != counts[:, 0]).any()  # the offset footprints differ from the voxel's
+    assert (counts[:, 0] > 0).sum() > N  # most samples are seen by several views

@@ -19,27 +19,29 @@ voxels of the starting volume (the visual hull) that many views see:
    place of his mean so that texture edges do not count (:func:`estimate_noise`).
 4. **Threshold.** For each sample, the smallest threshold at which it passes the chosen
    measure (with gains applied), in the kernels' brightness-scaled units (a share of the
-   sample's brightness, expressed at mid-grey: see :mod:`mvrecon.carving.photo`). On the
-   object this value is the consistent spread (noise, shading and resampling at this voxel
-   size); on the hull's excess (a third to two thirds of the samples on concave objects)
-   it is larger. The lower quartile of the samples' values (:data:`SPREAD_QUANTILE`) comes
-   from the object's part while the excess is under three quarters of the samples; seen from
-   one low ring it can be four fifths, and the quartile then lies among the object's larger
-   values (the threshold is conservative there: docs/carving.md). The threshold is
-   :data:`SPREAD_FACTOR` times it, and at least three noise standard deviations of a footprint mean
-   (``3 sigma / sqrt(n)``, ``n`` the median footprint pixel count).
+   sample's brightness, expressed at mid-grey: see :mod:`mvrecon.carving.photo`), at the voxel
+   and at points 0.5 to 8 voxels further in along its outward normal (:data:`CAL_DEPTHS`), with
+   the views chosen at the voxel; the sample's value is the least of these. On the object that
+   is about its value at the voxel: the consistent spread (noise, shading and resampling at this
+   voxel size). On the hull's excess (a third to four fifths of the samples) the object's surface
+   lies a few voxels further in, and the least value is found there, so the excess no longer
+   inflates the statistics unless it is deeper than the search. The threshold is
+   :data:`SPREAD_FACTOR` times the values' 75th percentile (:data:`SPREAD_QUANTILE`; a high
+   quantile follows the object's own tail: highlights, coarse texture), and at least three noise
+   standard deviations of a footprint mean (``3 sigma / sqrt(n)``, ``n`` the median footprint
+   pixel count).
 
-The constants were chosen on the tuning seeds of :mod:`mvrecon.scenes.family` only (seeds
-0-15, which carry the effects of real captures: glossy highlights, white-balance jitter,
-loose boxes, masks with boundary errors). A false carve exposes the voxel behind it, which
-then sees the surface in front of it and fails in turn, so object loss rises steeply
-below a factor. At 96^3 on seeds 0-15, voxel coloring with factor 3.5 removed a median 60 %
-of the hull's excess and lost a median 0.30 % of the object (worst seed 16 %); with the
-threshold's brightness offset at 0.5 instead of 0.3, 25 % on that seed, and with a constant
-threshold (no brightness scaling) 79 %; factor 2.5 (offset 0.1) lost up to 58 %.
-Space carving on seeds 0-7 with factor 4: median 54 % removed, at most 2.2 % lost (factor 5:
-43 %, 1.4 %). (These figures predate the highlight rule and the 1.5-voxel outward re-test of
-:mod:`mvrecon.carving.photo`, with which the worst losses on seeds 0-15 are 1.3 % and 3.0 %.)
+The rule and its constants were chosen on the tuning seeds of :mod:`mvrecon.scenes.family` only
+(seeds 0-15, which carry the effects of real captures: glossy highlights, white-balance jitter,
+loose boxes, masks with boundary errors). A false carve exposes the voxel behind it, which then
+sees the surface in front of it and fails in turn, so object loss rises steeply below a
+threshold that differs from seed to seed. For each seed at 96^3, fixed thresholds around the
+estimate gave the one at which voxel coloring (space carving) loses 1.5 % of the object; its
+ratio to a candidate statistic should be the same on every seed, so that one factor fits them
+all. The spread of that log ratio over the seeds was 0.33 (0.30) for the lower quartile of the
+values at the voxel alone (the rule before, with factors 3.5 and 4) and 0.16 (0.15) for the 75th
+percentile of the least values over 0-4 voxels; the search was then extended to 8 voxels and
+the factors set by full runs (docs/carving.md, "The threshold's statistic").
 """
 
 from __future__ import annotations
@@ -57,22 +59,31 @@ SAMPLES = 4000
 #: Fewest views a sample needs to count.
 CAL_MIN_VIEWS = 4
 #: Quantile (%) of the samples' pass thresholds taken as the consistent spread.
-SPREAD_QUANTILE = 25.0
+SPREAD_QUANTILE = 75.0
 #: Threshold = factor x the consistent spread, per method: space carving tests a surface voxel
 #: again in every sweep and round, so a per-test false-carve rate that voxel coloring's single
 #: test tolerates compounds there and erodes the object.
-SPREAD_FACTOR = {"voxel-coloring": 3.5, "space-carving": 4.0}
+SPREAD_FACTOR = {"voxel-coloring": 1.7, "space-carving": 2.0}
+#: Inward offsets (voxel edges) along a sample's normal at which it is tested; its value is the least.
+CAL_DEPTHS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
+# measure codes, constants in the kernels
+_BETWEEN, _STD = photo.MEASURES["between"], photo.MEASURES["std"]
 
 
 @dataclass
 class Calibration:
-    """What :func:`calibrate` measured: gains (V, 3), noise sigma, threshold and how many samples."""
+    """What :func:`calibrate` measured: gains (V, 3), noise sigma, threshold and how many samples.
+
+    ``values`` (samples, len(CAL_DEPTHS)): each sample's pass threshold at each inward offset
+    (inf where fewer than two views see it), from which ``spread`` is taken.
+    """
 
     gains: np.ndarray
     noise: float
     threshold: float
     spread: float
     samples: int
+    values: np.ndarray
 
     def info(self) -> dict:
         """Summary for ``VoxelGrid.info``."""
@@ -111,10 +122,12 @@ def _blocked(occ, lat, x, y, z, cx, cy, cz):
 
 
 @njit(cache=True, parallel=True)
-def sample_views(occ, cells, lat, va, cos_min, means, counts, var, wts):
+def sample_views(occ, cells, lat, va, cos_min, depths, means, counts, var, wts):
     """Footprint statistics of surface voxels ``cells`` (N, 3) in the views that face and see them.
 
-    Outputs ``means`` (N, V, 3), ``counts``, ``var``, ``wts`` (N, V) as
+    ``depths`` (S,): offsets (voxel edges) inward along the voxel's outward normal at which the
+    footprints are taken, with the views chosen at the voxel itself. Outputs ``means``
+    (N, S, V, 3), ``counts``, ``var`` (N, S, V) and ``wts`` (N, V) as
     :func:`~.photo.voxel_views` and :func:`~.photo.facing_views` fill them; views blocked
     by the volume (:func:`_blocked`) get a count of 0.
     """
@@ -125,11 +138,15 @@ def sample_views(occ, cells, lat, va, cos_min, means, counts, var, wts):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
         x, y, z = voxel_center(lat, i, j, k)
         use = np.empty(V, np.bool_)
-        facing_views(x, y, z, outward_normal(occ, i, j, k), va.centers, cos_min, every, use, wts[c])
+        nrm = outward_normal(occ, i, j, k)
+        facing_views(x, y, z, nrm, va.centers, cos_min, every, use, wts[c])
         for t in range(V):
             if use[t] and _blocked(occ, lat, x, y, z, va.centers[t, 0], va.centers[t, 1], va.centers[t, 2]):
                 use[t] = False
-        voxel_views(x, y, z, 0.5 * lat.size, va, dummy, False, use, means[c], counts[c], var[c])
+        for s in range(depths.shape[0]):
+            o = depths[s] * lat.size
+            xs, ys, zs = x - o * nrm[0], y - o * nrm[1], z - o * nrm[2]
+            voxel_views(xs, ys, zs, 0.5 * lat.size, va, dummy, False, use, means[c, s], counts[c, s], var[c, s])
 
 
 def estimate_noise(images, masks=None) -> float:
@@ -198,35 +215,78 @@ def estimate_gains(lum: np.ndarray, seen: np.ndarray, rounds: int = 3) -> np.nda
 def pass_thresholds(means, counts, var, wts, measure: str, agree: float) -> np.ndarray:
     """Per sample, the smallest threshold at which it passes ``measure`` (NaN with fewer than 2 views).
 
-    ``means`` (N, V, 3), ``counts``, ``var``, ``wts`` (N, V), as :func:`sample_views` gives them.
+    ``means`` (N, V, 3), ``counts``, ``var``, ``wts`` (N, V), as :func:`sample_views` gives them
+    (one row per sample and depth).
     """
-    N = means.shape[0]
-    out = np.full(N, np.nan)
-    for n in range(N):
-        seen = counts[n] > 0
-        if seen.sum() < 2:
-            continue
-        m, c, w = means[n, seen], counts[n, seen], wts[n, seen]
-        if measure == "between":
-            out[n] = np.sqrt(((m - m.mean(0)) ** 2).mean())
-        elif measure == "std":
-            mu = (m * c[:, None]).sum(0) / c.sum()
-            out[n] = np.sqrt((c * (var[n, seen] + ((m - mu) ** 2).sum(1) / 3)).sum() / c.sum())
-        else:
-            ref = np.array([_wmedian(m[:, ch], w) for ch in range(3)])
-            d = np.abs(m - ref).max(axis=1)
-            o = np.argsort(d)
-            cum = np.cumsum(w[o])
-            # smallest d with the agreeing weight reaching `agree` and at least two views agreeing
-            first = max(int(np.searchsorted(cum, agree * w.sum() - 1e-12)), 1)
-            out[n] = d[o][first]
+    out = np.full(means.shape[0], np.nan)
+    _pass_thresholds(
+        np.ascontiguousarray(means, np.float64),
+        np.ascontiguousarray(counts, np.float64),
+        np.ascontiguousarray(var, np.float64),
+        np.ascontiguousarray(wts, np.float64),
+        photo.measure_code(measure),
+        float(agree),
+        out,
+    )
     return out
 
 
+@njit(cache=True, parallel=True)
+def _pass_thresholds(means, counts, var, wts, code, agree, out):
+    """Kernel of :func:`pass_thresholds`; ``code`` as :data:`~.photo.MEASURES`, rows with < 2 views left as they are."""
+    N = means.shape[0]
+    for n in prange(N):
+        idx = np.nonzero(counts[n] > 0)[0]
+        k = idx.size
+        if k < 2:
+            continue
+        m = means[n][idx]
+        c = counts[n][idx]
+        w = wts[n][idx]
+        if code == _BETWEEN:
+            mu = np.zeros(3)
+            for i in range(k):
+                mu += m[i]
+            mu /= k
+            out[n] = np.sqrt(((m - mu) ** 2).sum() / (3 * k))
+        elif code == _STD:
+            mu = np.zeros(3)
+            for i in range(k):
+                mu += c[i] * m[i]
+            mu /= c.sum()
+            acc = 0.0
+            for i in range(k):
+                acc += c[i] * (var[n, idx[i]] + ((m[i] - mu) ** 2).sum() / 3)
+            out[n] = np.sqrt(acc / c.sum())
+        else:
+            ref = np.empty(3)
+            for ch in range(3):
+                ref[ch] = _wmedian(m[:, ch].copy(), w)
+            d = np.empty(k)
+            for i in range(k):
+                d[i] = max(abs(m[i, 0] - ref[0]), abs(m[i, 1] - ref[1]), abs(m[i, 2] - ref[2]))
+            o = np.argsort(d)
+            cum = np.cumsum(w[o])
+            # smallest d with the agreeing weight reaching `agree` and at least two views agreeing
+            first = max(np.searchsorted(cum, agree * w.sum() - 1e-12), 1)
+            out[n] = d[o[first]]
+
+
+@njit(cache=True, parallel=True)
+def _shade_scales(means, counts, shade):
+    """:func:`~.photo.shade_scale` of each row of ``means`` (N, V, 3), ``counts`` (N, V)."""
+    out = np.empty(means.shape[0])
+    for n in prange(means.shape[0]):
+        out[n] = photo.shade_scale(means[n], counts[n], shade)
+    return out
+
+
+@njit(cache=True)
 def _wmedian(v, w):
+    """Weighted median of ``v`` (k,) with weights ``w`` (ties give the same value in any sort order)."""
     o = np.argsort(v)
     cum = np.cumsum(w[o])
-    return v[o][int(np.searchsorted(cum, 0.5 * cum[-1] - 1e-12))]
+    return v[o[np.searchsorted(cum, 0.5 * cum[-1] - 1e-12)]]
 
 
 def calibrate(
@@ -257,24 +317,32 @@ def calibrate(
     if len(cells) > SAMPLES:
         cells = cells[np.sort(rng.choice(len(cells), SAMPLES, replace=False))]
     N, V = len(cells), va.P.shape[0]
-    means, counts = np.zeros((N, V, 3)), np.zeros((N, V))
-    var, wts = np.zeros((N, V)), np.ones((N, V))
-    sample_views(grid.occupancy, cells, lat, va, float(np.cos(np.radians(max_angle))), means, counts, var, wts)
-    seen = counts > 0
+    depths = np.asarray(CAL_DEPTHS, np.float64)
+    S = len(depths)
+    means, counts = np.zeros((N, S, V, 3)), np.zeros((N, S, V))
+    var, wts = np.zeros((N, S, V)), np.ones((N, V))
+    sample_views(grid.occupancy, cells, lat, va, float(np.cos(np.radians(max_angle))), depths, means, counts, var, wts)
+    seen = counts[:, 0] > 0
     # one gain per view and colour channel: white balance differs between views as exposure does
-    gains = np.stack([estimate_gains(means[..., c], seen) for c in range(3)], axis=1)
-    means = means / gains[None, :, :]
-    var = var / (gains**2).mean(axis=1)[None, :]
+    gains = np.stack([estimate_gains(means[:, 0, :, c], seen) for c in range(3)], axis=1)
+    means = means / gains[None, None, :, :]
+    var = var / (gains**2).mean(axis=1)[None, None, :]
     ok = seen.sum(axis=1) >= CAL_MIN_VIEWS
-    need = pass_thresholds(means[ok], counts[ok], var[ok], wts[ok], measure, agree)
+    m_ok, c_ok = means[ok].reshape(-1, V, 3), counts[ok].reshape(-1, V)
+    w_ok = np.repeat(wts[ok], S, axis=0)
+    need = pass_thresholds(m_ok, c_ok, var[ok].reshape(-1, V), w_ok, measure, agree)
     if photo.SHADE_OFFSET >= 0:  # in units of the kernels' brightness-scaled threshold
-        scale = [photo.shade_scale(m, n, photo.SHADE_OFFSET) for m, n in zip(means[ok], counts[ok], strict=True)]
-        need = need / np.asarray(scale)
+        need = need / _shade_scales(m_ok, c_ok, photo.SHADE_OFFSET)
+    # a sample's value is its least over the depths: on the hull's excess, where the object lies a
+    # few voxels further in, that is the object's spread rather than the excess's
+    values = np.where(np.isfinite(need), need, np.inf).reshape(-1, S)
+    need = values.min(axis=1)
     need = need[np.isfinite(need)]
+    counts = counts[:, 0]
     noise = estimate_noise([v.image for v in ds.views], [v.mask if v.mask_reliable else None for v in ds.views])
     if len(need) < 20:
-        return Calibration(gains, noise, float("nan"), float("nan"), int(len(need)))
+        return Calibration(gains, noise, float("nan"), float("nan"), int(len(need)), values)
     spread = float(np.percentile(need, SPREAD_QUANTILE))
     npx = float(np.median(counts[ok][counts[ok] > 0])) if (counts[ok] > 0).any() else 1.0
     thr = max(factor * spread, 3.0 * noise / np.sqrt(max(npx, 1.0)))
-    return Calibration(gains, noise, float(thr), spread, int(len(need)))
+    return Calibration(gains, noise, float(thr), spread, int(len(need)), values)
