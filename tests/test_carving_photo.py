@@ -157,6 +157,36 @@ def test_threshold_is_estimated_and_overridable(jittered_box):
     assert h.occupancy.sum() > g.occupancy.sum()
 
 
+def test_calibration_sees_through_a_shell_of_free_space(jittered_box, monkeypatch):
+    """The consistent spread is each sample's least value over points further in along its normal: a
+    starting volume 2-3 voxels too large gives the same estimate, where the values at the voxel alone
+    take the free space's inconsistency for the object's spread."""
+    from scipy.ndimage import binary_dilation
+
+    from mvrecon.carving import calibrate as cal
+    from mvrecon.carving.prepare import lattice, photo_setup
+    from mvrecon.volume import VoxelGrid
+
+    ds, _ = jittered_box
+    hull = mv.visual_hull(ds, RES)
+    va = photo_setup(ds, "robust", None, True).views
+
+    def spreads():
+        out = []
+        for grow in (0, 2, 3):
+            occ = binary_dilation(hull.occupancy, iterations=grow) if grow else hull.occupancy
+            g = VoxelGrid(hull.origin, hull.size, occ)
+            out.append(cal.calibrate(ds, g, va, lattice(g), "robust", 0.6, 1.0).spread)
+        return np.array(out)
+
+    searched = spreads()
+    assert np.all(np.abs(searched / searched[0] - 1) < 0.1), searched
+    monkeypatch.setattr(cal, "CAL_DEPTHS", (0.0,))
+    at_voxel = spreads()
+    assert np.all(at_voxel[1:] / at_voxel[0] > 1.2), at_voxel  # measured: 1.34 and 1.42
+    assert searched[0] < 0.5 * at_voxel[0]  # the hull's own excess inflates the voxel-only values too
+
+
 def _dimple_removed(ds, g):
     """Share of the hull's excess inside the dimple's sphere that carving removed."""
     shape = scene_shape(ds)
