@@ -34,20 +34,27 @@ METHODS = ("voxel coloring", "space carving")
 
 def sweep(seeds, resolution: int) -> dict:
     """Per seed and method: the estimated threshold, the calibration values and (threshold, removed, lost) rows."""
-    import mvrecon as mv
     import mvrecon.carving.prepare as prepare
-    from mvrecon.scenes import scene_shape
-    from mvrecon.scenes.family import cached_family_scene
 
-    seen = []
+    last = {}
     calibrate = prepare.calibrate
 
     def recording(*a, **k):
-        cal = calibrate(*a, **k)
-        seen.append(cal)
-        return cal
+        last["cal"] = calibrate(*a, **k)
+        return last["cal"]
 
-    prepare.calibrate = recording
+    prepare.calibrate = recording  # the methods' own calibration, with its values kept
+    try:
+        return _sweep(seeds, resolution, last)
+    finally:
+        prepare.calibrate = calibrate
+
+
+def _sweep(seeds, resolution: int, last: dict) -> dict:
+    import mvrecon as mv
+    from mvrecon.scenes import scene_shape
+    from mvrecon.scenes.family import cached_family_scene
+
     fns = {"voxel coloring": mv.voxel_coloring, "space carving": mv.space_carving}
     out = {}
     for seed in seeds:
@@ -58,7 +65,7 @@ def sweep(seeds, resolution: int) -> dict:
         out[seed] = {}
         for method in METHODS:
             g = fns[method](ds, resolution)
-            t0, values = g.info["threshold"], seen[-1].values
+            t0, values = g.info["threshold"], last["cal"].values
             rows = []
             for m in MULTIPLIERS:
                 g = fns[method](ds, resolution, threshold=t0 * m)
@@ -70,7 +77,6 @@ def sweep(seeds, resolution: int) -> dict:
                 + " ".join(f"{t:.4f} {r:.0%}/{lost:.1%}" for t, r, lost in rows),
                 flush=True,
             )
-    prepare.calibrate = calibrate
     return out
 
 
@@ -91,6 +97,7 @@ def safe_threshold(rows, loss: float) -> tuple[float, bool]:
 
 
 def statistic(values: np.ndarray, kind: str, q: float) -> float:
+    """``q``-th percentile of the values at the voxel (``kind="voxel"``) or of each sample's least (``"least"``)."""
     v = values[:, 0] if kind == "voxel" else values.min(axis=1)
     return float(np.percentile(v[np.isfinite(v)], q))
 
@@ -107,6 +114,8 @@ def main(argv=None) -> int:
     ap.add_argument("--load", type=Path)
     args = ap.parse_args(argv)
     if args.load:
+        if args.calibration_depths:
+            ap.error("--calibration-depths applies to a new sweep, not to --load")
         data = pickle.loads(args.load.read_bytes())
     else:
         from mvrecon.carving import calibrate

@@ -57,7 +57,7 @@ def test_weighted_median_matches_numpy():
 
 @pytest.mark.parametrize("measure", list(MEASURES))
 def test_pass_thresholds_agree_with_the_kernel(measure):
-    """The numpy pass threshold of a sample is where the numba measure switches from carve to keep
+    """The calibration kernel's pass threshold of a sample is where the carving measure turns from carve to keep
     (the measure without setting highlights aside, as the calibration takes it)."""
     rng = np.random.default_rng(6)
     V = 9

@@ -51,11 +51,15 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from ..memory import array_bytes, check_memory
 from . import photo
 from .photo import facing_views, on_surface_mask, outward_normal, voxel_center, voxel_views
 
-#: Surface voxels sampled for the statistics.
+#: Surface voxels sampled for the statistics; fewer with many views, so that samples x depths x
+#: views stays within SAMPLE_ENTRIES (4000 samples of 11 depths in 48 views), but at least MIN_SAMPLES.
 SAMPLES = 4000
+SAMPLE_ENTRIES = 4000 * 11 * 48
+MIN_SAMPLES = 500
 #: Fewest views a sample needs to count.
 CAL_MIN_VIEWS = 4
 #: Quantile (%) of the samples' pass thresholds taken as the consistent spread.
@@ -66,7 +70,7 @@ SPREAD_QUANTILE = 75.0
 SPREAD_FACTOR = {"voxel-coloring": 1.7, "space-carving": 2.0}
 #: Inward offsets (voxel edges) along a sample's normal at which it is tested; its value is the least.
 CAL_DEPTHS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
-# measure codes, constants in the kernels
+# measure codes as module globals: numba freezes them into the kernels as constants (a dict it cannot read)
 _BETWEEN, _STD = photo.MEASURES["between"], photo.MEASURES["std"]
 
 
@@ -74,8 +78,9 @@ _BETWEEN, _STD = photo.MEASURES["between"], photo.MEASURES["std"]
 class Calibration:
     """What :func:`calibrate` measured: gains (V, 3), noise sigma, threshold and how many samples.
 
-    ``values`` (samples, len(CAL_DEPTHS)): each sample's pass threshold at each inward offset
-    (inf where fewer than two views see it), from which ``spread`` is taken.
+    ``values`` (n, len(CAL_DEPTHS)): the pass threshold of each sample seen by at least
+    :data:`CAL_MIN_VIEWS` views at each inward offset (inf where fewer than two views see that
+    point), from which ``spread`` is taken.
     """
 
     gains: np.ndarray
@@ -261,7 +266,7 @@ def _pass_thresholds(means, counts, var, wts, code, agree, out):
         else:
             ref = np.empty(3)
             for ch in range(3):
-                ref[ch] = _wmedian(m[:, ch].copy(), w)
+                ref[ch] = photo.weighted_median(m[:, ch].copy(), w)
             d = np.empty(k)
             for i in range(k):
                 d[i] = max(abs(m[i, 0] - ref[0]), abs(m[i, 1] - ref[1]), abs(m[i, 2] - ref[2]))
@@ -279,14 +284,6 @@ def _shade_scales(means, counts, shade):
     for n in prange(means.shape[0]):
         out[n] = photo.shade_scale(means[n], counts[n], shade)
     return out
-
-
-@njit(cache=True)
-def _wmedian(v, w):
-    """Weighted median of ``v`` (k,) with weights ``w`` (ties give the same value in any sort order)."""
-    o = np.argsort(v)
-    cum = np.cumsum(w[o])
-    return v[o[np.searchsorted(cum, 0.5 * cum[-1] - 1e-12)]]
 
 
 def calibrate(
@@ -312,21 +309,26 @@ def calibrate(
     seed : int
         Seed of the sample choice.
     """
+    depths = np.asarray(CAL_DEPTHS, np.float64)
+    S, V = len(depths), va.P.shape[0]
     cells = np.ascontiguousarray(np.argwhere(on_surface_mask(grid.occupancy)), np.int64)  # argwhere: F order
     rng = np.random.default_rng(seed)
-    if len(cells) > SAMPLES:
-        cells = cells[np.sort(rng.choice(len(cells), SAMPLES, replace=False))]
-    N, V = len(cells), va.P.shape[0]
-    depths = np.asarray(CAL_DEPTHS, np.float64)
-    S = len(depths)
+    n_max = min(SAMPLES, max(MIN_SAMPLES, SAMPLE_ENTRIES // (S * V)))
+    if len(cells) > n_max:
+        cells = cells[np.sort(rng.choice(len(cells), n_max, replace=False))]
+    N = len(cells)
+    # the footprint statistics and the per-depth copies made from them below
+    check_memory(
+        2 * array_bytes((N, S, V, 5), np.float64), f"calibration statistics of {N} samples x {S} depths x {V} views"
+    )
     means, counts = np.zeros((N, S, V, 3)), np.zeros((N, S, V))
     var, wts = np.zeros((N, S, V)), np.ones((N, V))
     sample_views(grid.occupancy, cells, lat, va, float(np.cos(np.radians(max_angle))), depths, means, counts, var, wts)
     seen = counts[:, 0] > 0
     # one gain per view and colour channel: white balance differs between views as exposure does
     gains = np.stack([estimate_gains(means[:, 0, :, c], seen) for c in range(3)], axis=1)
-    means = means / gains[None, None, :, :]
-    var = var / (gains**2).mean(axis=1)[None, None, :]
+    means /= gains[None, None, :, :]
+    var /= (gains**2).mean(axis=1)[None, None, :]
     ok = seen.sum(axis=1) >= CAL_MIN_VIEWS
     m_ok, c_ok = means[ok].reshape(-1, V, 3), counts[ok].reshape(-1, V)
     w_ok = np.repeat(wts[ok], S, axis=0)

@@ -140,7 +140,8 @@ def starting_grid(ds: Dataset, resolution: int, bbox, use_hull: bool | None) -> 
 
 #: Pixels of the Middlebury recipe's silhouette margin that the photo methods' starting hull keeps
 #: (0: none; chosen on the family's tuning seeds 0-7 written as Middlebury folders without masks,
-#: where the 3 px the recipe keeps took voxel coloring's median removal from about 64 to 40 %;
+#: where the 3 px the recipe keeps took voxel coloring's median removal from about 64 to 40 % with the
+#: threshold's earlier statistic, and from 73.4 to 69.5 % at three times the median loss with today's;
 #: docs/carving.md).
 RECIPE_MARGIN_KEPT = 0.0
 
