@@ -139,8 +139,8 @@ def test_carving_leaves_no_interior_cavity_or_inner_shell(jittered_box):
     for fn in (mv.voxel_coloring, mv.space_carving):
         g = fn(ds, RES)
         assert _no_cavities(g), fn.__name__
-        # the highlight rule is voxel coloring's only (HIGHLIGHT_MARGIN, chosen on the tuning seeds)
-        assert g.info["highlight_margin"] == (1.0 if fn is mv.voxel_coloring else -1.0), fn.__name__
+        # the highlight rule is off by default (HIGHLIGHT_MARGIN, chosen on the tuning seeds)
+        assert g.info["highlight_margin"] == -1.0, fn.__name__
         parts = g.to_mesh().split(only_watertight=False)
         assert sum(1 for p in parts if p.volume < 0) == 0, fn.__name__
 

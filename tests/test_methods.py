@@ -122,9 +122,8 @@ def test_carve_prints_the_photo_consistency_threshold_it_chose(tiny, tmp_path):
     r = subprocess.run([*base, "-o", str(tmp_path / "a.ply")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "photo-consistency threshold" in r.stdout and "estimated from the data" in r.stdout
-    assert "taken for highlights" in r.stdout  # voxel coloring's highlight rule is said
     r = subprocess.run([*base, "-o", str(tmp_path / "b.ply"), "--threshold", "0.07"], capture_output=True, text=True)
     assert r.returncode == 0 and "photo-consistency threshold 0.07 " in r.stdout, r.stdout
     sc = [*CLI, "carve", str(tiny / "s"), "--method", "space-carving", "--resolution", "16", "--quiet"]
     r = subprocess.run([*sc, "-o", str(tmp_path / "c.ply")], capture_output=True, text=True)
-    assert r.returncode == 0 and "taken for highlights" not in r.stdout, r.stdout
+    assert r.returncode == 0 and "photo-consistency threshold" in r.stdout, r.stdout

@@ -18,9 +18,9 @@ those pixels, their count and their colour variance; the measures compare them:
     seen as one face by some views and as the other face by the rest; the pooled
     measures call it inconsistent, carving erodes the edge, and every carved edge
     voxel exposes another. The robust measure keeps such voxels while voxels in
-    free space, whose views see unrelated surface points, still disagree. For voxel coloring,
-    views that see a highlight (brighter than the median by a common, white amount) leave the
-    vote (:func:`inconsistent` with ``highlights >= 0``, :data:`HIGHLIGHT_MARGIN`).
+    free space, whose views see unrelated surface points, still disagree. Optionally, views
+    that see a highlight (brighter than the median by a common, white amount) leave the vote
+    (:func:`inconsistent` with ``highlights >= 0``, :data:`HIGHLIGHT_MARGIN`; off by default).
 
 Every measure scales its threshold with the voxel's brightness: ``threshold * (b + c) /
 (0.5 + c)``, with ``b`` the views' mean footprint colour and ``c`` :data:`SHADE_OFFSET`
@@ -68,10 +68,13 @@ SHADE_OFFSET = 0.3
 DEPTH_SEARCH = 3
 #: Per method, the robust measure sets aside views that exceed the median by more than this many
 #: thresholds in every channel, by a white excess (a highlight; see :func:`inconsistent`); negative:
-#: it does not. Chosen on the family's tuning seeds 0-15 at 96^3: for voxel coloring it cut the
-#: worst object loss from 16.1 % to 3.4 % (seed 11, glossy) at a median 60.0 % of the hull's excess
-#: removed (60.2 % without); space carving lost more with it on that seed (6.6 % against 4.9 %).
-HIGHLIGHT_MARGIN = {"voxel-coloring": 1.0, "space-carving": -1.0}
+#: it does not. Chosen on the family's tuning seeds 0-15 at 96^3. With the threshold's earlier
+#: statistic (docs/carving.md) it cut voxel coloring's worst object loss from 16.1 % to 3.4 % (seed 11,
+#: glossy) and space carving lost more with it on that seed (6.6 % against 4.9 %). With the
+#: depth-searched statistic, whose 75th percentile takes in the highlights' spread, voxel coloring
+#: without it removed a median 63.0 % (worst seed 17.0 %) against 60.9 % (8.8 %), at the same worst
+#: loss (1.06 against 1.04 %; seed 11: 0.4 %): off for both methods, the rule kept for glossier data.
+HIGHLIGHT_MARGIN = {"voxel-coloring": -1.0, "space-carving": -1.0}
 
 
 class ViewArrays(NamedTuple):

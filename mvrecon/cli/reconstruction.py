@@ -110,11 +110,6 @@ def cmd_carve(args) -> int:
     if "threshold" in grid.info:
         source = grid.info.get("threshold_source", "given")
         print(f"photo-consistency threshold {grid.info['threshold']:.4g} at mid-grey, scaled by brightness ({source})")
-        if grid.info.get("highlight_margin", -1.0) >= 0:
-            print(
-                f"views brighter by white than the median by more than {grid.info['highlight_margin']:g}x the"
-                " threshold are taken for highlights and left out of the vote"
-            )
     print(f"wrote {out} ({len(mesh.faces)} faces)" + (f" and {args.voxels}" if args.voxels else ""))
     print(f"wrote {sidecar(out)}")
     return 0
