@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
 
     As the process's entry (``argv`` None) a Ctrl-C that comes after the command has finished is
     ignored: the outputs are complete, and an interrupt during the interpreter's shutdown would
-    otherwise end the process by the signal, with no message.
+    otherwise end the process by the signal, with no message. An interrupted command leaves by
+    ``os._exit(130)`` once its clean-up has run, so that no destructor prints at shutdown.
     """
     _INTERRUPTED.clear()
     _RUNNING[:] = [object()]  # this command's token
@@ -85,19 +86,29 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _main(sys.argv[1:] if entry else list(argv))
     except KeyboardInterrupt:  # in the command, or while the parser is built
-        print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
-        return 130
+        return _interrupted(entry)
     except Exception:
         if not _INTERRUPTED:
             raise
         # an interrupt that a C callback swallowed (numba's cache writer) left a library half built
-        print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
-        return 130
+        return _interrupted(entry)
     finally:
         _RUNNING.clear()
         sys.unraisablehook = previous_hook
         if entry:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _interrupted(entry: bool) -> int:
+    print("mvrecon: interrupted; no partial output was left", file=sys.stderr)
+    if entry:
+        # The command's clean-up has run. An interrupt during numba's compilation can leave llvmlite
+        # objects half built, whose destructors print tracebacks when the interpreter shuts down:
+        # leave without that shutdown.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    return 130
 
 
 #: Set once a Ctrl-C arrived during the command (whether or not its KeyboardInterrupt got through).
@@ -118,6 +129,8 @@ def _unraisable(unraisable) -> None:
     if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
         _INTERRUPTED.append(True)
         threading.Timer(0.05, _interrupt_again, (_RUNNING[0] if _RUNNING else None,)).start()
+        return
+    if _INTERRUPTED:  # a destructor of what the interrupt left half built (llvmlite's): not news
         return
     sys.__unraisablehook__(unraisable)
 
