@@ -429,6 +429,40 @@ def test_folder_of_links_loads_but_names_may_not_leave_it(tmp_path):
         mv.load(src)
 
 
+def test_middlebury_recipe_comes_from_the_readme_unless_given(tmp_path):
+    """A Middlebury folder without masks whose README.txt states its silhouette recipe (as the
+    dino's does) gets that recipe; an argument still wins, step by step."""
+    import shutil
+
+    from mvrecon.io.masks import threshold_mask
+    from mvrecon.io.middlebury import parse_readme_recipe
+    from mvrecon.scenes import build_scene
+
+    ds, _ = build_scene("dimple-box", {**SMALL, "rig.second_ring_views": 0, "rig.views": 3})
+    out = mv.save_dataset(ds, tmp_path / "mb", format="middlebury")
+    shutil.rmtree(out / "masks")
+    readme = out / "README.txt"
+    readme.write_text(
+        readme.read_text() + "\nTo extract silhouettes we\n  1. thresholded at 0.4 (where color values range"
+        " from 0 to 1),\n  2. dilated by 2 pixels\n  3. eroded by 1 pixel\n"
+    )
+    assert parse_readme_recipe(readme) == {"threshold": 0.4, "dilate": 2.0, "erode": 1.0}
+    stated = mv.load(out)
+    assert "luminance > 0.4, dilate 2 px, erode 1 px" in stated.mask_source
+    assert "threshold, dilate and erode as README.txt states" in stated.mask_source
+    img = stated.views[0].image
+    assert np.array_equal(stated.views[0].mask, threshold_mask(img, 0.4, 2, 1))
+    given = mv.load(out, mask_threshold=0.1)
+    assert np.array_equal(given.views[0].mask, threshold_mask(img, 0.1, 2, 1))
+    assert "dilate and erode as README.txt states" in given.mask_source
+    # an 8-bit threshold is read on 0..255; a README without a recipe leaves the defaults
+    readme.write_text("thresholded at 51 and dilated by 4 px")
+    assert parse_readme_recipe(readme) == {"threshold": 0.2, "dilate": 4.0}
+    readme.write_text("no recipe here")
+    plain = mv.load(out)
+    assert plain.mask_source == "threshold recipe (luminance > 0.19, dilate 10 px, erode 7 px)"
+
+
 def test_scene_written_in_middlebury_format_loads_and_carves_like_the_native_one(tmp_path):
     """The Middlebury writer and reader agree on the conventions (a projected point lands on the same
     pixel), and a dataset that went through the format carves as the in-memory one does."""

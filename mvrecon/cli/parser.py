@@ -100,8 +100,9 @@ def dataset_args(p: argparse.ArgumentParser, help: str = DATASET_HELP) -> None:
         "--mask-threshold",
         type=float,
         metavar="T",
-        help="Middlebury folders without masks: the threshold recipe's luminance cut (default 0.19, the "
-        "dataset authors'; lower it for objects with faces darker than that on a black background)",
+        help="Middlebury folders without masks: the threshold recipe's luminance cut (default: the one the "
+        "folder's README.txt states, else 0.19, the dino's; lower it for objects with faces darker than "
+        "that on a black background)",
     )
     p.add_argument(
         "--bbox",

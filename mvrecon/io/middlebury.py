@@ -89,13 +89,45 @@ def parse_readme_bbox(path: Path):
     return (lo, hi) if np.all(hi > lo) else None
 
 
+#: The silhouette recipe's steps as a Middlebury README states them ("thresholded at 0.19 (where
+#: color values range from 0 to 1)", "dilated by 10 pixels", "eroded by 7 pixels").
+_RECIPE = {
+    "threshold": re.compile(rf"threshold(?:ed)?\s+(?:at|of)\s+({_FLOAT})", re.IGNORECASE),
+    "dilate": re.compile(rf"dilat(?:ed|e|ion)\s+by\s+({_FLOAT})\s*(?:pixels?|px)", re.IGNORECASE),
+    "erode": re.compile(rf"erod(?:ed|e)\s+by\s+({_FLOAT})\s*(?:pixels?|px)", re.IGNORECASE),
+}
+
+
+def parse_readme_recipe(path: Path) -> dict[str, float]:
+    """The silhouette recipe's threshold (in 0..1) and dilate / erode radii (pixels) that a
+    Middlebury README.txt states; the steps it does not state (or states implausibly) are left out.
+
+    A threshold above 1 is read as 8-bit (divided by 255) when it is at most 255.
+    """
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return {}
+    out: dict[str, float] = {}
+    for key, pattern in _RECIPE.items():
+        m = pattern.search(text)
+        if not m:
+            continue
+        v = float(m.group(1))
+        if key == "threshold" and 1 < v <= 255:
+            v /= 255.0
+        if (key == "threshold" and 0 < v < 1) or (key != "threshold" and 0 <= v <= 100):
+            out[key] = v
+    return out
+
+
 def load_middlebury(
     path: str | Path,
     *,
     masks: str | Path | None = None,
-    mask_threshold: float = 0.19,
-    mask_dilate: float = 10.0,
-    mask_erode: float = 7.0,
+    mask_threshold: float | None = None,
+    mask_dilate: float | None = None,
+    mask_erode: float | None = None,
 ) -> Dataset:
     """Load a Middlebury multi-view folder (or its ``*_par.txt`` file).
 
@@ -105,8 +137,11 @@ def load_middlebury(
         The folder holding ``*_par.txt`` and the images, or the par file.
     masks : path, optional
         Folder of mask images named like the views; wins over ``masks/`` and the recipe.
-    mask_threshold, mask_dilate, mask_erode : float
-        The threshold recipe used when no mask folder exists (see :class:`MaskRecipe`).
+    mask_threshold, mask_dilate, mask_erode : float, optional
+        The threshold recipe used when no mask folder exists (see :class:`MaskRecipe`). Each one not
+        given is the value the folder's README.txt states for it (the dataset authors' recipe:
+        :func:`parse_readme_recipe`), else :class:`MaskRecipe`'s default (0.19, 10, 7: the
+        Middlebury dino's recipe).
     """
     path = Path(path)
     par = path if path.is_file() else find_par_file(path)
@@ -114,10 +149,11 @@ def load_middlebury(
         raise DatasetError(f"{path}: no *_par.txt file")
     root = par.parent
     entries = parse_par(par)
-    try:
-        recipe = MaskRecipe(mask_threshold, mask_dilate, mask_erode)
-    except InputError:
-        raise
+    readme = root / "README.txt"
+    stated = parse_readme_recipe(readme) if readme.is_file() else {}
+    given = {"threshold": mask_threshold, "dilate": mask_dilate, "erode": mask_erode}
+    recipe = MaskRecipe(**{**stated, **{k: v for k, v in given.items() if v is not None}})
+    from_readme = [k for k in ("threshold", "dilate", "erode") if k in stated and given[k] is None]
     names = [e[0] for e in entries]
     good_files = sorted(root.glob("*_good_silhouette_images.txt"))
     good = _good_views(good_files[0], names) if good_files else None
@@ -136,6 +172,10 @@ def load_middlebury(
         mask_source = f"{mask_dir} folder"
     else:
         mask_source = recipe.describe()
+        if from_readme:
+            *first, last = from_readme
+            steps = f"{', '.join(first)} and {last}" if first else last
+            mask_source = f"{mask_source[:-1]}; {steps} as README.txt states)"
 
     views = []
     worst = 0.0
@@ -176,7 +216,6 @@ def load_middlebury(
         )
     warn_unused_alpha([root / v.name for v in views], root)
     ds = Dataset(views, root=root, format="middlebury", mask_source=mask_source)
-    readme = root / "README.txt"
     box = parse_readme_bbox(readme) if readme.is_file() else None
     if box is not None:
         ds.set_bbox(box, "file (README.txt)")
