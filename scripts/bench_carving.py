@@ -13,15 +13,16 @@ ground truth, and the time. ``--scenes`` adds the project's own dimple-box and w
     .venv/bin/python scripts/bench_carving.py [--data ../shared/datasets] [--repeat 5] [--json out.json]
         [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--max-rounds N] [--scenes]
         [--scene-resolution 128]
-        [--depth-search N] [--highlight-margin METHOD=M ...] [--max-angle METHOD=A ...]
+        [--depth-search N] [--inward-test F] [--highlight-margin METHOD=M ...] [--max-angle METHOD=A ...]
         [--spread-factor METHOD=F ...] [--spread-quantile Q] [--calibration-depths D ...]
         [--scene-set [SCENE:]KEY=VALUE ...] [--middlebury]
 
-``--depth-search`` and ``--highlight-margin`` replace ``mvrecon.carving.photo.DEPTH_SEARCH`` and a
-method's ``HIGHLIGHT_MARGIN`` (negative: off) for the run, ``--max-angle`` a method's largest view angle,
-``--spread-factor`` its ``calibrate.SPREAD_FACTOR``, ``--spread-quantile`` and ``--calibration-depths``
-``calibrate.SPREAD_QUANTILE`` and ``CAL_DEPTHS``: the settings the defaults were chosen among on
-the tuning seeds (``--seeds 0 1 ... 15``; docs/carving.md). ``--scene-set`` and ``--middlebury`` shape the
+``--depth-search``, ``--inward-test`` and ``--highlight-margin`` replace
+``mvrecon.carving.photo.DEPTH_SEARCH``, ``INWARD_TEST`` and a method's ``HIGHLIGHT_MARGIN`` (negative:
+off) for the run, ``--max-angle`` a method's largest view angle, ``--spread-factor`` its
+``calibrate.SPREAD_FACTOR``, ``--spread-quantile`` and ``--calibration-depths``
+``calibrate.SPREAD_QUANTILE`` and ``CAL_DEPTHS``: the settings the defaults were chosen among on the
+tuning seeds (``--seeds 0 1 ... 31``; docs/carving.md). ``--scene-set`` and ``--middlebury`` shape the
 ``--scenes`` runs: the issue-13 set-up is ``--scenes dimple-box wedding-cake --scene-set rig.views=24
 rig.second_ring_views=0 rig.width=640 rig.height=480 wedding-cake:object.round=true --middlebury``.
 """
@@ -328,6 +329,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scene-resolution", type=int, default=128, help="grid of the --scenes runs (default 128)")
     ap.add_argument("--depth-search", type=int, help="outward re-test points, half a voxel apart (default: photo's)")
     ap.add_argument(
+        "--inward-test", type=float, help="inward re-test offset in voxel edges, 0 = none (default: photo's)"
+    )
+    ap.add_argument(
         "--highlight-margin",
         nargs="+",
         metavar="METHOD=M",
@@ -407,9 +411,12 @@ def main(argv=None) -> int:
 
     if args.depth_search is not None:
         photo.DEPTH_SEARCH = args.depth_search
+    if args.inward_test is not None:
+        photo.INWARD_TEST = args.inward_test
     photo.HIGHLIGHT_MARGIN = {**photo.HIGHLIGHT_MARGIN, **per_method("--highlight-margin", args.highlight_margin)}
     print(
-        f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, HIGHLIGHT_MARGIN={photo.HIGHLIGHT_MARGIN}, "
+        f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, INWARD_TEST={photo.INWARD_TEST}, "
+        f"HIGHLIGHT_MARGIN={photo.HIGHLIGHT_MARGIN}, "
         f"MAX_ANGLE={photo.MAX_ANGLE} (given: {angles or 'none'}), SPREAD_FACTOR={calibrate.SPREAD_FACTOR}, "
         f"SPREAD_QUANTILE={calibrate.SPREAD_QUANTILE}, CAL_DEPTHS={calibrate.CAL_DEPTHS}"
     )

@@ -398,7 +398,8 @@ def test_photo_methods_start_inside_the_recipe_margin(tmp_path, monkeypatch):
         res[kept] = ((excess & ~g.occupancy).sum() / excess.sum(), (inside & ~g.occupancy).sum() / inside.sum())
     assert "without its 3 px margin" in g.info["start_masks"]
     # from the closing: most of the wide hull's excess goes and the object stays; from the wide hull
-    # carving eats further into the object (measured: 61-71 % removed and 1.2-4.1 % lost, against
-    # 60-64 % and 0.3-0.7 % from the closing, with 2 and 1 numba threads)
+    # less of it goes (with the inward test, photo.INWARD_TEST, measured: 48.6 % removed and 0.08 %
+    # lost, against 52.9 % and 0.14 % from the closing; before that test the wide start also ate
+    # into the object, 1.2-4.1 % against 0.3-0.7 %)
     assert res[0.0][0] > 0.5 and res[0.0][1] < 0.02, res
-    assert res[3.0][1] > 2 * res[0.0][1], res
+    assert res[0.0][0] > res[3.0][0] + 0.02 and res[3.0][1] < 0.02, res

@@ -221,6 +221,21 @@ def test_exposure_jitter_still_removes_most_of_the_excess(jittered_box):
     assert lost <= 0.02
 
 
+def test_top_face_seen_from_a_low_ring_is_not_carved_in():
+    """A ring 15 degrees above a box sees its top face at grazing angles, where a surface voxel whose
+    centre lies a little off the surface samples points about a voxel apart from view to view: the
+    inward test (photo.INWARD_TEST) keeps it. Without that test this scene lost 6.4 % of the object
+    (voxel coloring) and 3.8 % (space carving); with it 1.7 and 1.5 %."""
+    ds, _ = _render(
+        "dimple-box",
+        **{"rig.views": 24, "rig.second_ring_views": 0, "rig.elevation": 15.0, "render.noise": 0.003},
+        **{"render.seed": 4, "texture.seed": 4},
+    )
+    for fn in (mv.voxel_coloring, mv.space_carving):
+        removed, lost = _removed_lost(ds, fn(ds, RES))
+        assert lost <= 0.025 and removed >= 0.3, (fn.__name__, removed, lost)
+
+
 @pytest.mark.parametrize("seed", [5, 17])
 def test_dimple_invisible_to_silhouettes_is_carved(seed):
     ds, _ = _render("dimple-box", **{"texture.seed": seed, "render.seed": seed, "render.noise": 0.005})

@@ -32,17 +32,16 @@ voxels of the starting volume (the visual hull) that many views see:
    pixel count).
 
 The rule and its constants were chosen on the tuning seeds of :mod:`mvrecon.scenes.family` only
-(seeds 0-15, which carry the effects of real captures: glossy highlights, white-balance jitter,
-loose boxes, masks with boundary errors). A false carve exposes the voxel behind it, which then
-sees the surface in front of it and fails in turn, so object loss rises steeply below a
-threshold that differs from seed to seed. For each seed at 96^3, fixed thresholds around the
-estimate gave the one at which voxel coloring (space carving) loses 1.5 % of the object; its
-ratio to a candidate statistic should be the same on every seed, so that one factor fits them
-all. The spread of that log ratio over the seeds was 0.33 (0.30) for the lower quartile of the
-values at the voxel alone (the rule before, with factors 3.5 and 4) and 0.16 (0.15) for the 75th
-percentile of the least values over 0-4 voxels; the search was then extended to 8 voxels and
-the factors set by full runs (docs/carving.md, "The threshold's statistic").
-"""
+(seeds 0-15; 0-31 since the inward test of :mod:`mvrecon.carving.photo`. They carry the effects of
+real captures: glossy highlights, white-balance jitter, loose boxes, masks with boundary errors). A
+false carve exposes the voxel behind it, which then sees the surface in front of it and fails in
+turn, so object loss rises steeply below a threshold that differs from seed to seed. For each seed
+at 96^3, fixed thresholds around the estimate gave the one at which voxel coloring (space carving)
+loses 1.5 % of the object; its ratio to a candidate statistic should be the same on every seed, so
+that one factor fits them all. The spread of that log ratio over the seeds was 0.33 (0.30) for the
+lower quartile of the values at the voxel alone (the rule before, with factors 3.5 and 4) and 0.16
+(0.15) for the 75th percentile of the least values over 0-4 voxels; the search was then extended to
+8 voxels and the factors set by full runs (docs/carving.md, "The threshold's statistic"). """
 
 from __future__ import annotations
 
@@ -66,8 +65,9 @@ CAL_MIN_VIEWS = 4
 SPREAD_QUANTILE = 75.0
 #: Threshold = factor x the consistent spread, per method: space carving tests a surface voxel
 #: again in every sweep and round, so a per-test false-carve rate that voxel coloring's single
-#: test tolerates compounds there and erodes the object.
-SPREAD_FACTOR = {"voxel-coloring": 1.7, "space-carving": 2.0}
+#: test tolerates compounds there and erodes the object. Space carving's 1.9 (2 before) came with
+#: the inward test (photo.INWARD_TEST), chosen on the tuning seeds 0-31 (docs/carving.md).
+SPREAD_FACTOR = {"voxel-coloring": 1.7, "space-carving": 1.9}
 #: Inward offsets (voxel edges) along a sample's normal at which it is tested; its value is the least.
 CAL_DEPTHS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
 # measure codes as module globals: numba freezes them into the kernels as constants (a dict it cannot read)

@@ -66,6 +66,14 @@ SHADE_OFFSET = 0.3
 #: accurate (median 0.0166 against 0.0192, 0.0196 against 0.0212); reaching 2.5 voxels (5), space
 #: carving lost 8.9 and 10.6 % of seeds 11 and 15.
 DEPTH_SEARCH = 3
+#: How far inwards (in voxel edges, along the normal) a voxel inconsistent at its centre is tested
+#: first, before the outward points (0: not at all). A quarter edge stays inside the voxel, which is
+#: consistent when the surface crosses it anywhere, not only through its centre: seen at grazing
+#: angles, a surface voxel whose centre lies a quarter edge above the surface samples surface points
+#: about one edge apart from view to view (cot 15° / 4), and carving it exposes the next one (a ring
+#: 15° above a box carved its top face in). Chosen on the family's tuning seeds 0-31 at 96^3
+#: (docs/carving.md, "The inward test").
+INWARD_TEST = 0.25
 #: Per method, the robust measure sets aside views that exceed the median by more than this many
 #: thresholds in every channel, by a white excess (a highlight; see :func:`inconsistent`); negative:
 #: it does not. Chosen on the family's tuning seeds 0-15 at 96^3. With the threshold's earlier
@@ -117,6 +125,9 @@ class PhotoTest(NamedTuple):
         Offset of the threshold's brightness scaling (:data:`SHADE_OFFSET`); negative: a constant threshold.
     search : int
         Points tested outwards from an inconsistent centre, half a voxel apart (:data:`DEPTH_SEARCH`).
+    inward : float
+        Offset (voxel edges) of the point tested inwards from an inconsistent centre before them
+        (:data:`INWARD_TEST`; 0: none).
     highlights : float
         Margin (in thresholds) by which the robust measure recognises highlight views
         (:data:`HIGHLIGHT_MARGIN`); negative: none.
@@ -129,6 +140,7 @@ class PhotoTest(NamedTuple):
     min_views: int
     shade: float
     search: int
+    inward: float
     highlights: float
 
 
@@ -306,12 +318,13 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
 
     A voxel seen by at least one but fewer than ``test.min_views`` views gets ``few``
     (1: keep and colour it, 0: leave it undecided). A voxel inconsistent at its centre is
-    tested again at ``test.search`` points outwards along its normal, half a voxel apart
-    (:data:`DEPTH_SEARCH`): a voxel of the object whose centre lies below the surface sees,
-    at grazing angles, surface points a voxel or two apart from view to view, and carving it
-    exposes the next, deeper one (a sweep cascades down a top face seen from 35° above). Only
-    outwards: inwards, a voxel of free space would come closer to the surface beneath it and
-    pass; outwards it only moves further from the surface.
+    tested again ``test.inward`` voxel edges inwards along its normal (:data:`INWARD_TEST`), then
+    at ``test.search`` points outwards, half a voxel apart (:data:`DEPTH_SEARCH`), and kept if
+    any of them is consistent: a voxel of the object whose centre lies off the surface sees, at
+    grazing angles, surface points a voxel or two apart from view to view, and carving it
+    exposes the next, deeper one (a sweep cascades down a top face seen from 35° above).
+    Inwards only within the voxel: further in, a voxel of free space would come close to the
+    surface beneath it and pass; outwards it only moves further from the surface.
     """
     seen, means, counts, var, wts = grid_voxel_views(
         occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active
@@ -330,8 +343,8 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
         use = np.empty(V, np.bool_)
         facing_views(x, y, z, nrm, va.centers, test.cos_min, active, use, np.empty(V))
         m2, c2, v2 = np.empty((V, 3)), np.zeros(V), np.empty(V)
-        for step in range(1, test.search + 1):
-            d = 0.5 * lat.size * step
+        for step in range(0 if test.inward > 0 else 1, test.search + 1):
+            d = 0.5 * lat.size * step if step > 0 else -test.inward * lat.size
             px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
             if voxel_views(px, py, pz, 0.5 * lat.size, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
                 continue

@@ -43,6 +43,7 @@ class PhotoSetup:
             int(min_views),
             shade,
             search,
+            float(photo.INWARD_TEST),
             float(photo.HIGHLIGHT_MARGIN[self.method]),
         )
 

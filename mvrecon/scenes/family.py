@@ -23,9 +23,9 @@ from .catalog import build_scene
 from .textures import IMAGES
 
 #: Seeds that defaults may be chosen on.
-TUNE_SEEDS = tuple(range(0, 16))
+TUNE_SEEDS = tuple(range(0, 32))
 #: Seeds that are only reported, never tuned on.
-REPORT_SEEDS = tuple(range(100, 108))
+REPORT_SEEDS = tuple(range(100, 116))
 
 _SIZES = ((320, 240), (480, 360), (640, 480))
 
