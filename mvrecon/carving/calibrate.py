@@ -41,7 +41,8 @@ loses 1.5 % of the object; its ratio to a candidate statistic should be the same
 that one factor fits them all. The spread of that log ratio over the seeds was 0.33 (0.30) for the
 lower quartile of the values at the voxel alone (the rule before, with factors 3.5 and 4) and 0.16
 (0.15) for the 75th percentile of the least values over 0-4 voxels; the search was then extended to
-8 voxels and the factors set by full runs (docs/carving.md, "The threshold's statistic"). """
+8 voxels and the factors set by full runs (docs/carving.md, "The threshold's statistic").
+"""
 
 from __future__ import annotations
 
