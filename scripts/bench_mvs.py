@@ -112,7 +112,7 @@ def main(argv=None):
         "--scenes",
         nargs="*",
         default=["family-100", "family-101"],
-        help="catalogue names, or family-SEED for the seeded photo-like family (report seeds 100-107)",
+        help="catalogue names, or family-SEED for the seeded photo-like family (report seeds 100-115)",
     )
     ap.add_argument("--set", action="append", help="scene spec override key=value (all scenes)")
     ap.add_argument("--no-real", action="store_true", help="skip dinoSparseRing")
