@@ -4,6 +4,8 @@
 Medians of ``--repeat`` runs after a warm-up, on a Middlebury 2003 pair (default teddy, 64
 disparities), at the given numba thread count; the total is ``mvrecon.stereo.match`` with its
 buffers kept, as ``scripts/bench_stereo.py`` times it. The stages call the matcher's own steps.
+Then the two passes' kernel alone with one path direction per pass (horizontal, vertical,
+diagonal) and with the default four: what a path costs against streaming the volumes.
 
     NUMBA_NUM_THREADS=2 .venv/bin/python scripts/profile_sgm.py [--pair teddy] [--threads 1] [--repeat 7]
 """
@@ -63,7 +65,30 @@ def main() -> int:
     for name, t in times.items():
         print(f"  {name:16s} {1e3 * t:7.1f} ms")
     print(f"  paths per path and voxel: {1e9 * times['paths'] / (C.size * o.paths):.2f} ns")
+    print("the two passes' kernel alone (both passes), by the path directions of each pass:")
+    for name, down in (
+        ("one, horizontal", [(0, 1)]),
+        ("one, vertical", [(1, 0)]),
+        ("one, diagonal", [(1, 1)]),
+        ("the four of 8 paths", [(0, 1), (1, 1), (1, 0), (1, -1)]),
+    ):
+        print(f"  {name:20s} {1e3 * _passes_time(C, Lg, p1, p2, down, a.repeat):7.1f} ms")
     return 0
+
+
+def _passes_time(C, guide, p1, p2, down, repeat) -> float:
+    """Median time of :func:`mvrecon.stereo.sgm._sgm_two_passes` with ``down`` (and its reverse)."""
+    from mvrecon.stereo import sgm
+
+    H, W, D = C.shape
+    down = np.array(down, np.int64)
+    K = len(down)
+    rows = np.empty((2, K, 3, W, D + 2), np.uint16)
+    rows[..., 0] = rows[..., D + 1] = 0xFFFF - p1
+    work = sgm.SgmWork(np.empty((2, H, W, D), np.uint16), rows, np.empty((2, K, 3, W), np.uint16))
+    pen = sgm.SgmPenalties(p1, sgm.p2_table(p1, p2, 0.05))
+    g8 = np.rint(np.clip(guide, 0, 1) * 255).astype(np.int32)
+    return median_time(lambda: sgm._sgm_two_passes(C, g8, pen, down, -down, work), repeat)[0]
 
 
 if __name__ == "__main__":

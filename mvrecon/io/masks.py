@@ -37,8 +37,10 @@ class MaskRecipe:
     def __call__(self, image: np.ndarray) -> np.ndarray:
         return threshold_mask(image, self.threshold, self.dilate, self.erode)
 
-    def describe(self) -> str:
-        return f"threshold recipe (luminance > {self.threshold:g}, dilate {self.dilate:g} px, erode {self.erode:g} px)"
+    def describe(self, note: str = "") -> str:
+        """One line for the dataset's mask source, with ``note`` (where the values came from) appended."""
+        steps = f"luminance > {self.threshold:g}, dilate {self.dilate:g} px, erode {self.erode:g} px"
+        return f"threshold recipe ({steps}{'; ' + note if note else ''})"
 
 
 def threshold_mask(image: np.ndarray, threshold: float = 0.19, dilate: float = 10, erode: float = 7) -> np.ndarray:

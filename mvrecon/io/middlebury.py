@@ -75,12 +75,17 @@ def parse_par(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray,
     return out
 
 
-def parse_readme_bbox(path: Path):
-    """Bounding box ``(min_xyz, max_xyz)`` from a Middlebury README.txt, or None."""
+def _read_text(path: Path) -> str:
+    """The file's text ("" when it cannot be read)."""
     try:
-        text = path.read_text(errors="replace")
+        return path.read_text(errors="replace")
     except OSError:
-        return None
+        return ""
+
+
+def parse_readme_bbox(path: Path | str):
+    """Bounding box ``(min_xyz, max_xyz)`` from a Middlebury README.txt (a path, or its text), or None."""
+    text = path if isinstance(path, str) else _read_text(path)
     m = _BOX.search(text)
     if not m:
         return None
@@ -98,16 +103,14 @@ _RECIPE = {
 }
 
 
-def parse_readme_recipe(path: Path) -> dict[str, float]:
+def parse_readme_recipe(path: Path | str) -> dict[str, float]:
     """The silhouette recipe's threshold (in 0..1) and dilate / erode radii (pixels) that a
-    Middlebury README.txt states; the steps it does not state (or states implausibly) are left out.
+    Middlebury README.txt (a path, or its text) states; the steps it does not state (or states
+    implausibly) are left out.
 
     A threshold above 1 is read as 8-bit (divided by 255) when it is at most 255.
     """
-    try:
-        text = path.read_text(errors="replace")
-    except OSError:
-        return {}
+    text = path if isinstance(path, str) else _read_text(path)
     out: dict[str, float] = {}
     for key, pattern in _RECIPE.items():
         m = pattern.search(text)
@@ -150,7 +153,8 @@ def load_middlebury(
     root = par.parent
     entries = parse_par(par)
     readme = root / "README.txt"
-    stated = parse_readme_recipe(readme) if readme.is_file() else {}
+    readme_text = _read_text(readme) if readme.is_file() else ""
+    stated = parse_readme_recipe(readme_text)
     given = {"threshold": mask_threshold, "dilate": mask_dilate, "erode": mask_erode}
     recipe = MaskRecipe(**{**stated, **{k: v for k, v in given.items() if v is not None}})
     from_readme = [k for k in ("threshold", "dilate", "erode") if k in stated and given[k] is None]
@@ -171,11 +175,12 @@ def load_middlebury(
     if mask_dir is not None:
         mask_source = f"{mask_dir} folder"
     else:
-        mask_source = recipe.describe()
+        note = ""
         if from_readme:
             *first, last = from_readme
-            steps = f"{', '.join(first)} and {last}" if first else last
-            mask_source = f"{mask_source[:-1]}; {steps} as README.txt states)"
+            note = f"{', '.join(first)} and {last}" if first else last
+            note += " as README.txt states"
+        mask_source = recipe.describe(note)
 
     views = []
     worst = 0.0
@@ -216,7 +221,7 @@ def load_middlebury(
         )
     warn_unused_alpha([root / v.name for v in views], root)
     ds = Dataset(views, root=root, format="middlebury", mask_source=mask_source)
-    box = parse_readme_bbox(readme) if readme.is_file() else None
+    box = parse_readme_bbox(readme_text)
     if box is not None:
         ds.set_bbox(box, "file (README.txt)")
     ds.meta["par_file"] = par.name
