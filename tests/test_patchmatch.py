@@ -52,7 +52,9 @@ def _inner(a, m=8):
 def test_slanted_plane_depth_and_normal_where_fronto_parallel_cannot(slanted):
     ds, normal = slanted
     gt = ds.views[2].depth
-    d, n, c = P.patchmatch(ds, 2, [0, 1, 3, 4], **FAST)
+    # this plane's texture is white noise at the pixel scale, matched best with wide colour weights
+    # (median depth error 0.23 % at sigma_color 0.1, 0.42 % at the default 0.03, chosen on photo-like scenes)
+    d, n, c = P.patchmatch(ds, 2, [0, 1, 3, 4], sigma_color=0.1, **FAST)
     rel = _inner(np.abs(d - gt) / np.maximum(gt, 1e-6))
     ang = np.degrees(np.arccos(np.clip(n @ _camera_normal(ds, 2, normal), -1, 1)))
     # stated tolerances (a 55-degree slant, 96x72 pixels): median depth error 0.35 %, 88 % of the pixels
@@ -62,7 +64,7 @@ def test_slanted_plane_depth_and_normal_where_fronto_parallel_cannot(slanted):
     assert np.median(_inner(ang)) < 8.0, np.median(_inner(ang))
     assert d.dtype == np.float32 and n.shape == (*gt.shape, 3) and c.min() >= 0 and c.max() <= 1
     assert np.allclose(np.linalg.norm(n, axis=2), 1, atol=1e-4)
-    df, nf, _ = P.patchmatch(ds, 2, [0, 1, 3, 4], fronto_parallel=True, **FAST)
+    df, nf, _ = P.patchmatch(ds, 2, [0, 1, 3, 4], fronto_parallel=True, sigma_color=0.1, **FAST)
     rel_f = _inner(np.abs(df - gt) / np.maximum(gt, 1e-6))
     # fronto-parallel windows on the same slant: about twice the depth error, and no normal
     assert np.median(rel_f) > 1.8 * np.median(rel), (np.median(rel_f), np.median(rel))
@@ -130,7 +132,7 @@ def test_geometric_pass_removes_an_injected_outlier(slanted):
 def test_outlier_view_fails_the_agreement_filter(slanted):
     ds, _ = slanted
     # the filter under test, on good maps: this plane's pixel-scale white-noise texture is matched best
-    # with wide colour weights (median depth error 0.23 % at sigma_color 0.1, 0.30 % at the default 0.05)
+    # with wide colour weights (median depth error 0.23 % at sigma_color 0.1, 0.42 % at the default 0.03)
     res = P.patchmatch_all(ds, P.PatchMatchOptions(**FAST, geom_iterations=1, sigma_color=0.1), progress=False)
     gt = [v.depth for v in ds.views]
     res.depths[0] = (gt[0] * 1.05).astype(np.float32)  # a view whose depth is off everywhere

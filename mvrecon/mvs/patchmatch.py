@@ -90,15 +90,20 @@ class PatchMatchOptions:
     window_step : int
         Window sampled every ``window_step`` pixels (2: 36 of the 121 samples, as Gipuma).
     sigma_color : float
-        Bilateral weight's intensity scale (0.05, images in [0, 1]): a sample that differs from the
-        window's centre by 0.07 weighs 0.37. With 0.1 the weights hardly separated a cake tier's top
-        from the wall next to it, and the window took the wall's plane there. Chosen on the family's tune
-        seeds 0-7: 0.05 was more accurate on all eight and more complete on seven (mean completeness
-        99.47 % against 99.12 %; the eighth level at 99.99 %), and stayed better on both with the image
-        noise raised to 0.03 (seeds 0 and 5, signal-to-noise ratios 25 and 21, below any of the family's
-        seeds). Gipuma's weight, ``exp(-dI / 10)`` on 0..255, falls to 0.37 at 0.04. On texture that is
-        white noise at the pixel scale (the unit tests' 96x72 slanted plane) 0.1 is better: median depth
-        error 0.23 % against 0.30 %; there the intensity steps inside a window carry no structure.
+        Bilateral weight's intensity scale (0.03, images in [0, 1]): a sample that differs from the window's
+        centre by 0.042 weighs 0.37 (Gipuma's ``exp(-dI / 10)`` on 0..255 falls to 0.37 at 0.04). Wider
+        weights hardly separate a tier's or a box's top, seen at 20 degrees of elevation as a band a few
+        working pixels high, from the wall behind it: the window fits the chord across the crease, some
+        3 cm in front of the top, in every view. Chosen on the family's tune seeds 0-7 (``scripts/bench_mvs.py
+        --scenes family-0 ... family-7 --no-real --skip-sweep --pm sigma_color=S``): 0.05 had been more
+        accurate than 0.1 on all eight and more complete on seven; 0.03 was then more accurate than 0.05 on
+        all eight and more complete on six (mean completeness 99.64 % against 99.47 %; seed 1 99.87 against
+        99.95 %, seed 6 99.985 against 99.99 %), and stayed better on both with the image noise raised to
+        0.03 (seeds 0 and 5, ``--set render.noise=0.03``). 0.02 was as complete on average (99.64 %) but,
+        against 0.05, lost 0.41 % on seed 1 and 0.10 % on seed 7. On texture that is white noise at the
+        pixel scale (the unit tests' 96x72 slanted plane) wide weights are better: median depth error 0.23 %
+        at 0.1, 0.30 % at 0.05, 0.42 % at 0.03; there the intensity steps inside a window carry no
+        structure.
     sigma_space : float, optional
         Bilateral weight's spatial scale in pixels (default half the window).
     iterations : int
@@ -140,7 +145,7 @@ class PatchMatchOptions:
     k_best: int = 2
     window: int = 11
     window_step: int = 2
-    sigma_color: float = 0.05
+    sigma_color: float = 0.03
     sigma_space: float | None = None
     iterations: int = 3
     geom_iterations: int = 2
