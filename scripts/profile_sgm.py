@@ -80,14 +80,10 @@ def _passes_time(C, guide, p1, p2, down, repeat) -> float:
     """Median time of :func:`mvrecon.stereo.sgm._sgm_two_passes` with ``down`` (and its reverse)."""
     from mvrecon.stereo import sgm
 
-    H, W, D = C.shape
     down = np.array(down, np.int64)
-    K = len(down)
-    rows = np.empty((2, K, 3, W, D + 2), np.uint16)
-    rows[..., 0] = rows[..., D + 1] = 0xFFFF - p1
-    work = sgm.SgmWork(np.empty((2, H, W, D), np.uint16), rows, np.empty((2, K, 3, W), np.uint16))
+    work = sgm.pass_work(C.shape, len(down), p1, np.empty((2, *C.shape), np.uint16))
     pen = sgm.SgmPenalties(p1, sgm.p2_table(p1, p2, 0.05))
-    g8 = np.rint(np.clip(guide, 0, 1) * 255).astype(np.int32)
+    g8 = sgm.guide_levels(guide)
     return median_time(lambda: sgm._sgm_two_passes(C, g8, pen, down, -down, work), repeat)[0]
 
 

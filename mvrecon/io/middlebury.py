@@ -83,9 +83,12 @@ def _read_text(path: Path) -> str:
         return ""
 
 
-def parse_readme_bbox(path: Path | str):
-    """Bounding box ``(min_xyz, max_xyz)`` from a Middlebury README.txt (a path, or its text), or None."""
-    text = path if isinstance(path, str) else _read_text(path)
+def parse_readme_bbox(path: str | Path):
+    """Bounding box ``(min_xyz, max_xyz)`` from a Middlebury README.txt, or None."""
+    return _bbox_in(_read_text(Path(path)))
+
+
+def _bbox_in(text: str):
     m = _BOX.search(text)
     if not m:
         return None
@@ -103,14 +106,16 @@ _RECIPE = {
 }
 
 
-def parse_readme_recipe(path: Path | str) -> dict[str, float]:
+def parse_readme_recipe(path: str | Path) -> dict[str, float]:
     """The silhouette recipe's threshold (in 0..1) and dilate / erode radii (pixels) that a
-    Middlebury README.txt (a path, or its text) states; the steps it does not state (or states
-    implausibly) are left out.
+    Middlebury README.txt states; the steps it does not state (or states implausibly) are left out.
 
     A threshold above 1 is read as 8-bit (divided by 255) when it is at most 255.
     """
-    text = path if isinstance(path, str) else _read_text(path)
+    return _recipe_in(_read_text(Path(path)))
+
+
+def _recipe_in(text: str) -> dict[str, float]:
     out: dict[str, float] = {}
     for key, pattern in _RECIPE.items():
         m = pattern.search(text)
@@ -152,9 +157,8 @@ def load_middlebury(
         raise DatasetError(f"{path}: no *_par.txt file")
     root = par.parent
     entries = parse_par(par)
-    readme = root / "README.txt"
-    readme_text = _read_text(readme) if readme.is_file() else ""
-    stated = parse_readme_recipe(readme_text)
+    readme_text = _read_text(root / "README.txt")  # read once: the recipe and the box
+    stated = _recipe_in(readme_text)
     given = {"threshold": mask_threshold, "dilate": mask_dilate, "erode": mask_erode}
     recipe = MaskRecipe(**{**stated, **{k: v for k, v in given.items() if v is not None}})
     from_readme = [k for k in ("threshold", "dilate", "erode") if k in stated and given[k] is None]
@@ -221,7 +225,7 @@ def load_middlebury(
         )
     warn_unused_alpha([root / v.name for v in views], root)
     ds = Dataset(views, root=root, format="middlebury", mask_source=mask_source)
-    box = parse_readme_bbox(readme_text)
+    box = _bbox_in(readme_text)
     if box is not None:
         ds.set_bbox(box, "file (README.txt)")
     ds.meta["par_file"] = par.name

@@ -22,7 +22,7 @@ from numba import njit, prange
 
 from ..errors import InputError
 
-__all__ = ["SgmPenalties", "SgmWork", "p2_table", "path_directions", "sgm_aggregate"]
+__all__ = ["SgmPenalties", "SgmWork", "guide_levels", "p2_table", "pass_work", "path_directions", "sgm_aggregate"]
 
 #: the path-cost penalties, packed for the kernels: ``p1`` (int) and ``P2`` by grey step (256,) uint16
 SgmPenalties = namedtuple("SgmPenalties", ["p1", "p2_lut"])
@@ -47,7 +47,7 @@ def _path_step(c, prev, mprev, p1, p2, cur):
     """One step of a path: ``cur = c + min(prev, prev(d +- 1) + p1, mprev + p2) - mprev``; returns min(cur).
 
     ``prev`` and ``cur`` (D + 2,) hold the path costs at 1..D between two sentinels of
-    ``0xFFFF - p1`` (set by :func:`sgm_aggregate` on every call), so that one loop over all D disparities has no
+    ``0xFFFF - p1`` (set by :func:`pass_work` on every call), so that one loop over all D disparities has no
     boundary case: its trip count is D, a multiple of the vector width for the usual disparity
     ranges, where the interior of 1..D-2 left a scalar remainder at every step. The casts keep
     the arithmetic in the array's 16-bit type, so the loop vectorises at full width.
@@ -72,7 +72,7 @@ def _sgm_pass(C, guide, pen, dirs, down, S, buf, mbuf):
     ``buf`` (K, 3, W, D + 2) and ``mbuf`` (K, 3, W): the path costs of the last three rows (steps
     are at most two rows long; the costs at 1..D between sentinels) and their minima; entries
     1..D and the minima are written before they are read, the sentinel columns 0 and D + 1 are
-    set by :func:`sgm_aggregate` on every call and never written here.
+    set by :func:`pass_work` on every call and never written here.
     """
     H, W, D = C.shape
     K = dirs.shape[0]
@@ -167,16 +167,27 @@ def sgm_aggregate(
         )
     if C.shape[2] == 1:  # one disparity: every path cost is the matching cost
         return np.stack([C * len(down), C * len(up)])
-    g8 = np.rint(np.clip(guide, 0, 1) * 255).astype(np.int32)
+    g8 = guide_levels(guide)
     if out is None:
         out = np.empty((2, *C.shape), np.uint16)
     elif out.shape != (2, *C.shape) or out.dtype != np.uint16 or not out.flags.c_contiguous:
         raise InputError(f"SGM buffer must be a contiguous {(2, *C.shape)} uint16 array")
-    alloc = alloc or (lambda name, shape, dtype: np.empty(shape, dtype))
-    H, W, D = C.shape
-    bufs = alloc("sgm rows", (2, len(down), 3, W, D + 2), np.uint16)
-    # the sentinels around each row of path costs: adding P1 to them gives 0xFFFF, never a minimum
-    bufs[..., 0] = bufs[..., D + 1] = 0xFFFF - P1
-    mbufs = alloc("sgm row minima", (2, len(down), 3, W), np.uint16)
+    work = pass_work(C.shape, len(down), P1, out, alloc)
     pen = SgmPenalties(P1, p2_table(P1, P2, edge))
-    return _sgm_two_passes(np.ascontiguousarray(C), g8, pen, down, up, SgmWork(out, bufs, mbufs))
+    return _sgm_two_passes(np.ascontiguousarray(C), g8, pen, down, up, work)
+
+
+def guide_levels(guide: np.ndarray) -> np.ndarray:
+    """The guide's 8-bit grey levels (int32), as :data:`SgmPenalties`' ``P2`` table is indexed."""
+    return np.rint(np.clip(guide, 0, 1) * 255).astype(np.int32)
+
+
+def pass_work(shape: tuple[int, int, int], K: int, P1: int, out: np.ndarray, alloc=None) -> SgmWork:
+    """The passes' arrays for ``K`` paths a pass on an (H, W, D) volume, the sums written to ``out``;
+    the rows' sentinel columns set for ``P1``."""
+    alloc = alloc or (lambda name, shape, dtype: np.empty(shape, dtype))
+    H, W, D = shape
+    rows = alloc("sgm rows", (2, K, 3, W, D + 2), np.uint16)
+    # the sentinels around each row of path costs: adding P1 to them gives 0xFFFF, never a minimum
+    rows[..., 0] = rows[..., D + 1] = 0xFFFF - P1
+    return SgmWork(out, rows, alloc("sgm row minima", (2, K, 3, W), np.uint16))
