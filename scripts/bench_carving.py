@@ -13,16 +13,17 @@ ground truth, and the time. ``--scenes`` adds the project's own dimple-box and w
     .venv/bin/python scripts/bench_carving.py [--data ../shared/datasets] [--repeat 5] [--json out.json]
         [--skip-hull] [--skip-family] [--seeds 100 101 ...] [--family-resolution 96] [--max-rounds N] [--scenes]
         [--scene-resolution 128]
-        [--depth-search N] [--inward-test F] [--highlight-margin METHOD=M ...] [--max-angle METHOD=A ...]
+        [--depth-search N] [--depth-step S] [--cross-section 0|1] [--inward-test F]
+        [--highlight-margin METHOD=M ...] [--max-angle METHOD=A ...]
         [--spread-factor METHOD=F ...] [--spread-quantile Q] [--calibration-depths D ...]
         [--scene-set [SCENE:]KEY=VALUE ...] [--middlebury]
 
-``--depth-search``, ``--inward-test`` and ``--highlight-margin`` replace
-``mvrecon.carving.photo.DEPTH_SEARCH``, ``INWARD_TEST`` and a method's ``HIGHLIGHT_MARGIN`` (negative:
-off) for the run, ``--max-angle`` a method's largest view angle, ``--spread-factor`` its
-``calibrate.SPREAD_FACTOR``, ``--spread-quantile`` and ``--calibration-depths``
+``--depth-search``, ``--depth-step``, ``--cross-section``, ``--inward-test`` and ``--highlight-margin``
+replace ``mvrecon.carving.photo.DEPTH_SEARCH``, ``DEPTH_STEP``, ``CROSS_SECTION``, ``INWARD_TEST`` and a
+method's ``HIGHLIGHT_MARGIN`` (negative: off) for the run, ``--max-angle`` a method's largest view
+angle, ``--spread-factor`` its ``calibrate.SPREAD_FACTOR``, ``--spread-quantile`` and ``--calibration-depths``
 ``calibrate.SPREAD_QUANTILE`` and ``CAL_DEPTHS``: the settings the defaults were chosen among on the
-tuning seeds (``--seeds 0 1 ... 31``; docs/carving.md). ``--scene-set`` and ``--middlebury`` shape the
+tuning seeds (``--seeds 0 1 ... 47``; docs/carving.md). ``--scene-set`` and ``--middlebury`` shape the
 ``--scenes`` runs: the issue-13 set-up is ``--scenes dimple-box wedding-cake --scene-set rig.views=24
 rig.second_ring_views=0 rig.width=640 rig.height=480 wedding-cake:object.round=true --middlebury``.
 """
@@ -264,7 +265,7 @@ def bench_family(seeds, resolution: int, max_rounds: int | None = None, max_angl
 def _family_summary(rows, resolution) -> list[dict]:
     hull = {r["seed"]: r for r in rows if r["method"] == "visual hull"}
     out = []
-    print(f"\nfamily report seeds {sorted(hull)} at {resolution}^3: median (worst)")
+    print(f"\nfamily seeds {sorted(hull)} at {resolution}^3: median (worst)")
     print("| method | hull excess removed | beyond 1 voxel | object lost | accuracy (90 %) | completeness | time |")
     print("|---|---|---|---|---|---|---|")
     for method in ("visual hull", "voxel coloring", "space carving"):
@@ -327,7 +328,15 @@ def main(argv=None) -> int:
         help="also these catalogue scenes at 128^3 (no names: dimple-box and wedding-cake; e.g. photo-box)",
     )
     ap.add_argument("--scene-resolution", type=int, default=128, help="grid of the --scenes runs (default 128)")
-    ap.add_argument("--depth-search", type=int, help="outward re-test points, half a voxel apart (default: photo's)")
+    ap.add_argument("--depth-search", type=int, help="outward re-test points (default: photo's)")
+    ap.add_argument("--depth-step", type=float, help="their spacing in voxel edges (default: photo's)")
+    ap.add_argument(
+        "--cross-section",
+        type=int,
+        choices=(0, 1),
+        help="1: footprints are the voxels' cross-sections in their tangent planes, 0: image squares "
+        "(default: photo.CROSS_SECTION)",
+    )
     ap.add_argument(
         "--inward-test", type=float, help="inward re-test offset in voxel edges, 0 = none (default: photo's)"
     )
@@ -411,11 +420,16 @@ def main(argv=None) -> int:
 
     if args.depth_search is not None:
         photo.DEPTH_SEARCH = args.depth_search
+    if args.depth_step is not None:
+        photo.DEPTH_STEP = args.depth_step
+    if args.cross_section is not None:
+        photo.CROSS_SECTION = bool(args.cross_section)
     if args.inward_test is not None:
         photo.INWARD_TEST = args.inward_test
     photo.HIGHLIGHT_MARGIN = {**photo.HIGHLIGHT_MARGIN, **per_method("--highlight-margin", args.highlight_margin)}
     print(
-        f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, INWARD_TEST={photo.INWARD_TEST}, "
+        f"carving: DEPTH_SEARCH={photo.DEPTH_SEARCH}, DEPTH_STEP={photo.DEPTH_STEP}, "
+        f"CROSS_SECTION={photo.CROSS_SECTION}, INWARD_TEST={photo.INWARD_TEST}, "
         f"HIGHLIGHT_MARGIN={photo.HIGHLIGHT_MARGIN}, "
         f"MAX_ANGLE={photo.MAX_ANGLE} (given: {angles or 'none'}), SPREAD_FACTOR={calibrate.SPREAD_FACTOR}, "
         f"SPREAD_QUANTILE={calibrate.SPREAD_QUANTILE}, CAL_DEPTHS={calibrate.CAL_DEPTHS}"

@@ -30,7 +30,7 @@ from mvrecon.mvs.patchmatch import PatchMatchOptions, patchmatch_all  # noqa: E4
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seed", type=int, default=0, help="family seed (tune seeds: 0-31)")
+    ap.add_argument("--seed", type=int, default=0, help="family seed (tune seeds: 0-47)")
     ap.add_argument("--pm", action="append", help="PatchMatchOptions override key=value")
     a = ap.parse_args(argv)
     pm = B.parse_set(a.pm)

@@ -142,23 +142,45 @@ def test_mesh_has_no_degenerate_faces_and_outward_normals(small_sphere):
     assert (np.einsum("ij,ij->i", mesh.face_normals, mesh.triangles_center) > 0).mean() > 0.99
 
 
-def _numpy_footprint_means(X, half, views, valid, active):
+def _numpy_footprint_pixels(v, X, half, nrm):
+    """The pixels (x, y) of a voxel's footprint in view v: the image square of half size ``half``
+    projected (no normal), or the voxel's square cross-section in the plane normal to ``nrm``,
+    projected affinely and widened to a pixel where it is thinner."""
+    uv, z = v.camera.project(X[None])
+    u, vv = uv[0]
+    if not np.any(nrm):
+        r = half * np.sqrt(v.camera.K[0, 0] * v.camera.K[1, 1]) / z[0]
+        if r < 0.5:
+            return [(int(np.floor(u + 0.5)), int(np.floor(vv + 0.5)))]
+        xs = range(int(np.ceil(u - r)), int(np.floor(u + r)) + 1)
+        ys = range(int(np.ceil(vv - r)), int(np.floor(vv + r)) + 1)
+        return [(x, y) for y in ys for x in xs]
+    n = np.asarray(nrm, float)
+    t1 = np.cross([0.0, 0.0, 1.0], n) if abs(n[2]) < 0.9 else np.cross([1.0, 0.0, 0.0], n)
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)
+    ends, _ = v.camera.project(np.array([X + half * t1, X + half * t2]))
+    A = (ends - uv[0]).T  # columns: the images of the two half sides
+    widths = 2 * abs(np.linalg.det(A)) / np.linalg.norm(A[:, ::-1], axis=0)
+    e = np.maximum(1.0, 1.0 / widths)
+    ext = np.abs(A) @ e
+    out = []
+    for y in range(int(np.ceil(vv - ext[1])), int(np.floor(vv + ext[1])) + 1):
+        for x in range(int(np.ceil(u - ext[0])), int(np.floor(u + ext[0])) + 1):
+            s = np.linalg.solve(A, [x - u, y - vv])
+            if (np.abs(s) <= e + 1e-9).all():
+                out.append((x, y))
+    return out
+
+
+def _numpy_footprint_means(X, half, views, valid, active, nrm=(0.0, 0.0, 0.0)):
     out = {}
     for k, v in enumerate(views):
         if not active[k]:
             continue
-        uv, z = v.camera.project(X[None])
-        u, vv = uv[0]
-        r = half * np.sqrt(v.camera.K[0, 0] * v.camera.K[1, 1]) / z[0]
-        if r < 0.5:
-            xs, ys = [int(np.floor(u + 0.5))], [int(np.floor(vv + 0.5))]
-        else:
-            xs = list(range(int(np.ceil(u - r)), int(np.floor(u + r)) + 1))
-            ys = list(range(int(np.ceil(vv - r)), int(np.floor(vv + r)) + 1))
         px = [
             v.image[y, x]
-            for y in ys
-            for x in xs
+            for x, y in _numpy_footprint_pixels(v, X, half, nrm)
             if 0 <= x < v.camera.width and 0 <= y < v.camera.height and valid[k, y, x]
         ]
         if px:
@@ -177,8 +199,11 @@ def test_photo_kernels_match_numpy_reference(small_dimple_box, measure):
         X = rng.uniform(-0.4, 0.4, 3)
         active = rng.random(V) > 0.3
         means, counts, var = np.zeros((V, 3)), np.zeros(V), np.zeros(V)
-        voxel_views(*X, 0.02, s.views, occl, True, active, means, counts, var)
-        ref = _numpy_footprint_means(X, 0.02, ds.views, s.views.valid, active)
+        # no normal (the image square), and a random one (the voxel's cross-section across it)
+        g = rng.normal(size=3)
+        nrm = (0.0, 0.0, 0.0) if rng.random() < 0.4 else tuple(g / np.linalg.norm(g))
+        voxel_views(*X, 0.02, nrm, s.views, occl, True, active, means, counts, var)
+        ref = _numpy_footprint_means(X, 0.02, ds.views, s.views.valid, active, nrm)
         assert set(np.flatnonzero(counts > 0)) == set(ref)
         for k, m in ref.items():
             assert np.allclose(means[k], m, atol=1e-5)

@@ -225,7 +225,8 @@ def test_top_face_seen_from_a_low_ring_is_not_carved_in():
     """A ring 15 degrees above a box sees its top face at grazing angles, where a surface voxel whose
     centre lies a little off the surface samples points about a voxel apart from view to view: the
     inward test (photo.INWARD_TEST) keeps it. Without that test this scene lost 6.4 % of the object
-    (voxel coloring) and 3.8 % (space carving); with it 1.7 and 1.5 %."""
+    (voxel coloring) and 3.8 % (space carving); with it 1.7 and 1.5 % at first, 1.7 and 2.2 % just
+    before the cross-section footprint and the quarter-voxel re-test, 1.1 and 1.8 % with them."""
     ds, _ = _render(
         "dimple-box",
         **{"rig.views": 24, "rig.second_ring_views": 0, "rig.elevation": 15.0, "render.noise": 0.003},
@@ -234,6 +235,36 @@ def test_top_face_seen_from_a_low_ring_is_not_carved_in():
     for fn in (mv.voxel_coloring, mv.space_carving):
         removed, lost = _removed_lost(ds, fn(ds, RES))
         assert lost <= 0.025 and removed >= 0.3, (fn.__name__, removed, lost)
+
+
+def test_cross_section_footprint_makes_grazing_views_of_a_top_face_agree():
+    """Seen from a ring 15 degrees above, an image-square footprint covers a strip of the top face
+    some four voxels long along each view's own direction; the voxel's cross-section in the face's
+    plane (voxel_views given the normal) is the same patch in every view, so the views' colours of a
+    point on the face agree better (here, with the voxel 5 pixels wide, the spread was about 0.7 of
+    the square's)."""
+    from mvrecon.carving.photo import voxel_views
+    from mvrecon.carving.prepare import photo_setup
+
+    ds, truth = _render(
+        "dimple-box",
+        **{"rig.views": 24, "rig.second_ring_views": 0, "rig.elevation": 15.0, "render.noise": 0.003},
+        **{"rig.width": 320, "rig.height": 240, "render.seed": 4, "texture.seed": 4},
+    )
+    va = photo_setup(ds, "robust", None, True).views
+    centres = truth.triangles_center
+    top = np.flatnonzero((truth.face_normals[:, 2] > 0.999) & (centres[:, 2] > truth.bounds[1, 2] - 1e-6))
+    points = centres[np.random.default_rng(0).choice(top, 60, replace=False)]
+    V, half = len(ds), 0.0134
+    spread = {}
+    for nrm in ((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)):
+        s = []
+        for X in points:
+            m, n, var = np.zeros((V, 3)), np.zeros(V), np.zeros(V)
+            voxel_views(*X, half, nrm, va, np.zeros((1, 1, 1), bool), False, np.ones(V, bool), m, n, var)
+            s.append(np.std(m[n > 0].mean(1)))
+        spread[nrm] = np.median(s)
+    assert spread[(0.0, 0.0, 1.0)] < 0.85 * spread[(0.0, 0.0, 0.0)], spread
 
 
 @pytest.mark.parametrize("seed", [5, 17])
@@ -304,7 +335,7 @@ def test_sample_views_matches_numpy_reference(jittered_box):
         for d, depth in enumerate(depths):
             m, cnt, vr = np.zeros((V, 3)), np.zeros(V), np.zeros(V)
             xs = x - depth * hull.size * nrm  # inward: against the outward normal
-            voxel_views(*xs, 0.5 * hull.size, va, dummy, False, visible, m, cnt, vr)
+            voxel_views(*xs, 0.5 * hull.size, tuple(nrm), va, dummy, False, visible, m, cnt, vr)
             np.testing.assert_allclose(means[n, d], m)
             np.testing.assert_array_equal(counts[n, d], cnt)
     assert (counts[:, 1] != counts[:, 0]).any()  # the offset footprints differ from the voxel's

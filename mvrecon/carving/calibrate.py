@@ -67,8 +67,9 @@ SPREAD_QUANTILE = 75.0
 #: Threshold = factor x the consistent spread, per method: space carving tests a surface voxel
 #: again in every sweep and round, so a per-test false-carve rate that voxel coloring's single
 #: test tolerates compounds there and erodes the object. Space carving's 1.9 (2 before) came with
-#: the inward test (photo.INWARD_TEST), chosen on the tuning seeds 0-31 (docs/carving.md).
-SPREAD_FACTOR = {"voxel-coloring": 1.7, "space-carving": 1.9}
+#: the inward test (photo.INWARD_TEST), chosen on the tuning seeds 0-31; its 1.75 with the
+#: cross-section footprint (photo.CROSS_SECTION), chosen on the tuning seeds 0-47 (docs/carving.md).
+SPREAD_FACTOR = {"voxel-coloring": 1.7, "space-carving": 1.75}
 #: Inward offsets (voxel edges) along a sample's normal at which it is tested; its value is the least.
 CAL_DEPTHS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
 # measure codes as module globals: numba freezes them into the kernels as constants (a dict it cannot read)
@@ -128,14 +129,15 @@ def _blocked(occ, lat, x, y, z, cx, cy, cz):
 
 
 @njit(cache=True, parallel=True)
-def sample_views(occ, cells, lat, va, cos_min, depths, means, counts, var, wts):
+def sample_views(occ, cells, lat, va, cos_min, depths, means, counts, var, wts, cross=True):
     """Footprint statistics of surface voxels ``cells`` (N, 3) in the views that face and see them.
 
     ``depths`` (S,): offsets (voxel edges) inward along the voxel's outward normal at which the
     footprints are taken, with the views chosen at the voxel itself. Outputs ``means``
     (N, S, V, 3), ``counts``, ``var`` (N, S, V) and ``wts`` (N, V) as
     :func:`~.photo.voxel_views` and :func:`~.photo.facing_views` fill them; views blocked
-    by the volume (:func:`_blocked`) get a count of 0.
+    by the volume (:func:`_blocked`) get a count of 0. ``cross``: footprints are the voxels'
+    cross-sections in their tangent planes (else image squares).
     """
     V = va.P.shape[0]
     dummy = np.zeros((1, 1, 1), np.bool_)
@@ -152,7 +154,8 @@ def sample_views(occ, cells, lat, va, cos_min, depths, means, counts, var, wts):
         for s in range(depths.shape[0]):
             o = depths[s] * lat.size
             xs, ys, zs = x - o * nrm[0], y - o * nrm[1], z - o * nrm[2]
-            voxel_views(xs, ys, zs, 0.5 * lat.size, va, dummy, False, use, means[c, s], counts[c, s], var[c, s])
+            fp = nrm if cross else (0.0, 0.0, 0.0)
+            voxel_views(xs, ys, zs, 0.5 * lat.size, fp, va, dummy, False, use, means[c, s], counts[c, s], var[c, s])
 
 
 def estimate_noise(images, masks=None) -> float:
@@ -288,7 +291,17 @@ def _shade_scales(means, counts, shade):
 
 
 def calibrate(
-    ds, grid, va, lat, measure: str, agree: float, factor: float, *, max_angle: float = photo.MAX_ANGLE, seed: int = 0
+    ds,
+    grid,
+    va,
+    lat,
+    measure: str,
+    agree: float,
+    factor: float,
+    *,
+    max_angle: float = photo.MAX_ANGLE,
+    cross: bool | None = None,
+    seed: int = 0,
 ) -> Calibration:
     """Gains, noise and threshold of a dataset from the starting volume ``grid`` (see the module docstring).
 
@@ -307,6 +320,9 @@ def calibrate(
     max_angle : float
         Largest angle (degrees) between a sample's normal and a view used: the method's own
         (a test that uses grazing views must be calibrated on them).
+    cross : bool, optional
+        Footprints are the samples' cross-sections in their tangent planes, as the methods test
+        them (default :data:`~.photo.CROSS_SECTION`).
     seed : int
         Seed of the sample choice.
     """
@@ -324,7 +340,9 @@ def calibrate(
     )
     means, counts = np.zeros((N, S, V, 3)), np.zeros((N, S, V))
     var, wts = np.zeros((N, S, V)), np.ones((N, V))
-    sample_views(grid.occupancy, cells, lat, va, float(np.cos(np.radians(max_angle))), depths, means, counts, var, wts)
+    cos_min = float(np.cos(np.radians(max_angle)))
+    cross = photo.CROSS_SECTION if cross is None else bool(cross)
+    sample_views(grid.occupancy, cells, lat, va, cos_min, depths, means, counts, var, wts, cross)
     seen = counts[:, 0] > 0
     # one gain per view and colour channel: white balance differs between views as exposure does
     gains = np.stack([estimate_gains(means[:, 0, :, c], seen) for c in range(3)], axis=1)

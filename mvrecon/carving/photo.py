@@ -1,7 +1,11 @@
 """Photo-consistency of a voxel: footprint sampling and the consistency measures.
 
-A voxel's footprint in a view is the square of pixels whose centres fall within
-the voxel's projected half-width (at least the nearest pixel). Only pixels not yet
+A voxel's footprint in a view is its square cross-section in the plane normal to its outward
+normal, projected (:func:`tangent_footprint`; widened to a pixel where it is thinner): every view
+then averages the same patch of a surface lying in that plane, where an image-space square
+covers, in a view that sees the surface at 15 degrees, a strip some four voxels long along that
+view's own direction. A voxel without a normal takes the square of pixels whose centres fall
+within its projected half-width (at least the nearest pixel). Only pixels not yet
 explained by a nearer voxel (the occlusion bitmap) and, when masks exist, inside
 the silhouette are used. :func:`voxel_views` returns per view the mean colour of
 those pixels, their count and their colour variance; the measures compare them:
@@ -55,17 +59,24 @@ AGREE = 0.6
 #: (75: 2.9 % at 55.1 %; 85: 3.3 % at 56.6 %). Grazing views are those in which the shallow
 #: hull excess over a face lands farthest from where the face itself is seen.
 MAX_ANGLE = 80.0
-#: Radius of the tested footprint in projected half voxel edges (1 = inscribed square, sqrt(3) = circumscribed).
+#: Radius of the image-square footprint of a voxel without a normal, in projected half voxel edges
+#: (1 = inscribed square, sqrt(3) = circumscribed).
 FOOTPRINT = 1.0
 #: Offset of the brightness scaling of the threshold (colour values; see the module docstring).
 SHADE_OFFSET = 0.3
-#: Points tested outwards from an inconsistent voxel's centre, half a voxel apart (0: the centre only).
+#: Points tested outwards from an inconsistent voxel's centre, :data:`DEPTH_STEP` apart (0: the centre only).
 #: On the family's tuning seeds 0-15 at 96^3, reaching 1.5 voxels (3) instead of 0.5 (1) took the
 #: worst object loss from 3.4 % to 1.3 % (voxel coloring) and from 4.9 % to 3.0 % (space carving) at
 #: about one point less of the hull's excess removed (medians 58.9 and 52.0 %), and made both more
 #: accurate (median 0.0166 against 0.0192, 0.0196 against 0.0212); reaching 2.5 voxels (5), space
-#: carving lost 8.9 and 10.6 % of seeds 11 and 15.
-DEPTH_SEARCH = 3
+#: carving lost 8.9 and 10.6 % of seeds 11 and 15. Since the cross-section footprint the same reach
+#: is tested in 6 quarter-voxel steps (tuning seeds 0-47).
+DEPTH_SEARCH = 6
+#: Spacing of those points in voxel edges (a quarter: docs/carving.md, "The cross-section footprint").
+DEPTH_STEP = 0.25
+#: Whether a voxel's footprint is its cross-section in its tangent plane (True) or the image square
+#: of its projected half-width (:func:`voxel_views`; docs/carving.md, "The cross-section footprint").
+CROSS_SECTION = True
 #: How far inwards (in voxel edges, along the normal) a voxel inconsistent at its centre is tested
 #: first, before the outward points (0: not at all). A quarter edge stays inside the voxel, which is
 #: consistent when the surface crosses it anywhere, not only through its centre: seen at grazing
@@ -124,7 +135,11 @@ class PhotoTest(NamedTuple):
     shade : float
         Offset of the threshold's brightness scaling (:data:`SHADE_OFFSET`); negative: a constant threshold.
     search : int
-        Points tested outwards from an inconsistent centre, half a voxel apart (:data:`DEPTH_SEARCH`).
+        Points tested outwards from an inconsistent centre (:data:`DEPTH_SEARCH`).
+    step : float
+        Their spacing in voxel edges (:data:`DEPTH_STEP`).
+    cross : bool
+        Footprints are the voxels' cross-sections in their tangent planes (:data:`CROSS_SECTION`).
     inward : float
         Offset (voxel edges) of the point tested inwards from an inconsistent centre before them
         (:data:`INWARD_TEST`; 0: none).
@@ -140,6 +155,8 @@ class PhotoTest(NamedTuple):
     min_views: int
     shade: float
     search: int
+    step: float
+    cross: bool
     inward: float
     highlights: float
 
@@ -231,14 +248,64 @@ def facing_views(x, y, z, nrm, centers, cos_min, active, out, wts):
     return n
 
 
+@njit(cache=True, inline="always")
+def tangent_footprint(P, k, x, y, z, u, v, half, t1, t2):
+    """The image in view k of a voxel's square of half side ``half`` spanned by ``t1``, ``t2`` about
+    its centre (x, y, z), which projects to (u, v).
+
+    Returns ``(ok, m00, m01, m10, m11, e1, e2, ex, ey)``: ``ok`` False where the square is seen
+    edge-on (its image has no area); the inverse of ``[a b]``, ``a`` and ``b`` the images (pixels) of
+    the two half sides, which maps a pixel offset from (u, v) to square coordinates; the bounds
+    ``e1``, ``e2`` on those coordinates (1, more where the image is less than a pixel wide across
+    that pair of sides); the half extents ``ex``, ``ey`` (pixels) of the widened image.
+    """
+    u1, v1, _ = project(P, k, x + half * t1[0], y + half * t1[1], z + half * t1[2])
+    u2, v2, _ = project(P, k, x + half * t2[0], y + half * t2[1], z + half * t2[2])
+    ax, ay, bx, by = u1 - u, v1 - v, u2 - u, v2 - v
+    det = ax * by - ay * bx
+    if abs(det) < 1e-9:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    # the square's widths across its two pairs of sides, in pixels: 2 |det| / |b| and 2 |det| / |a|
+    w1 = 2.0 * abs(det) / max(np.sqrt(bx * bx + by * by), 1e-12)
+    w2 = 2.0 * abs(det) / max(np.sqrt(ax * ax + ay * ay), 1e-12)
+    e1, e2 = max(1.0, 1.0 / w1), max(1.0, 1.0 / w2)  # at least a pixel wide
+    ex = e1 * abs(ax) + e2 * abs(bx)
+    ey = e1 * abs(ay) + e2 * abs(by)
+    return True, by / det, -bx / det, -ay / det, ax / det, e1, e2, ex, ey
+
+
+@njit(cache=True, inline="always")
+def tangent_basis(n0, n1, n2):
+    """Two unit vectors that span the plane normal to the unit vector (n0, n1, n2)."""
+    if abs(n2) < 0.9:
+        a0, a1, a2 = -n1, n0, 0.0  # e_z x n: horizontal
+    else:
+        a0, a1, a2 = 0.0, n2, -n1  # n x e_x
+    L = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    a0, a1, a2 = a0 / L, a1 / L, a2 / L
+    return (a0, a1, a2), (n1 * a2 - n2 * a1, n2 * a0 - n0 * a2, n0 * a1 - n1 * a0)
+
+
 @njit(cache=True)
-def voxel_views(x, y, z, half, va, occl, use_occl, active, means, counts, var):
+def voxel_views(x, y, z, half, nrm, va, occl, use_occl, active, means, counts, var):
     """Footprint statistics of a voxel in each active view.
+
+    The footprint is the voxel's cross-section in the plane normal to ``nrm`` (a square of one
+    voxel edge) as each view sees it: so every view averages the same patch of a surface that
+    lies in that plane. An image-space square (the fallback where ``nrm`` is zero) covers, in a
+    view that sees the surface at 15 degrees, a strip of surface four voxels long (1 / sin 15°)
+    along that view's own direction, and the views of a textured top face then disagree at its
+    true height. The square's sides follow :func:`tangent_basis` (one side horizontal, unless the
+    normal is near vertical: then along y), so that on axis-aligned faces it is the voxel's own
+    cross-section. It is projected affinely (through the images of two half sides) and widened
+    to a pixel across where it is thinner.
 
     Parameters
     ----------
     x, y, z : float
         Voxel centre; ``half`` half its edge (scene units).
+    nrm : tuple of 3 float
+        Unit outward normal of the voxel's surface, or zeros.
     va : ViewArrays
         Projections, images and the pixels that may be used (see :class:`ViewArrays`).
     occl : (V, H, W) bool
@@ -253,6 +320,8 @@ def voxel_views(x, y, z, half, va, occl, use_occl, active, means, counts, var):
     int : number of views with at least one usable pixel.
     """
     images, valid = va.images, va.valid
+    tangent = nrm[0] != 0.0 or nrm[1] != 0.0 or nrm[2] != 0.0
+    t1, t2 = tangent_basis(nrm[0], nrm[1], nrm[2]) if tangent else ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
     seen = 0
     for k in range(va.P.shape[0]):
         counts[k] = 0
@@ -261,12 +330,24 @@ def voxel_views(x, y, z, half, va, occl, use_occl, active, means, counts, var):
         u, v, zc = project(va.P, k, x, y, z)
         if zc <= 0:
             continue
-        r = FOOTPRINT * half * va.f[k] / zc
-        x0, x1, y0, y1 = footprint(u, v, r, va.wh[k, 0], va.wh[k, 1])
+        ok = False
+        m00 = m01 = m10 = m11 = e1 = e2 = ex = ey = 0.0
+        if tangent:
+            ok, m00, m01, m10, m11, e1, e2, ex, ey = tangent_footprint(va.P, k, x, y, z, u, v, half, t1, t2)
+        if ok:
+            w, h = va.wh[k, 0], va.wh[k, 1]
+            x0, x1 = max(int(np.ceil(u - ex)), 0), min(int(np.floor(u + ex)) + 1, w)
+            y0, y1 = max(int(np.ceil(v - ey)), 0), min(int(np.floor(v + ey)) + 1, h)
+        else:
+            x0, x1, y0, y1 = footprint(u, v, FOOTPRINT * half * va.f[k] / zc, va.wh[k, 0], va.wh[k, 1])
         s0 = s1 = s2 = q = 0.0
         n = 0
         for yy in range(y0, y1):
             for xx in range(x0, x1):
+                if ok:
+                    du, dv = xx - u, yy - v
+                    if abs(m00 * du + m01 * dv) > e1 or abs(m10 * du + m11 * dv) > e2:
+                        continue
                 if (use_occl and occl[k, yy, xx]) or not valid[k, yy, xx]:
                     continue
                 c0 = images[k, yy, xx, 0]
@@ -288,7 +369,7 @@ def voxel_views(x, y, z, half, va, occl, use_occl, active, means, counts, var):
 
 
 @njit(cache=True)
-def grid_voxel_views(occ, i, j, k, lat, va, cos_min, min_facing, occl, use_occl, active):
+def grid_voxel_views(occ, i, j, k, lat, va, cos_min, min_facing, occl, use_occl, active, cross):
     """:func:`voxel_views` of grid voxel (i, j, k) over the active views that face it.
 
     Views farther than ``acos(cos_min)`` from the voxel's outward normal are dropped; when
@@ -306,9 +387,11 @@ def grid_voxel_views(occ, i, j, k, lat, va, cos_min, min_facing, occl, use_occl,
     wts = np.empty(V)
     x, y, z = voxel_center(lat, i, j, k)
     use = np.empty(V, np.bool_)
-    if facing_views(x, y, z, outward_normal(occ, i, j, k), va.centers, cos_min, active, use, wts) < min_facing:
+    nrm = outward_normal(occ, i, j, k)
+    if facing_views(x, y, z, nrm, va.centers, cos_min, active, use, wts) < min_facing:
         return 0, means, counts, var, wts
-    seen = voxel_views(x, y, z, 0.5 * lat.size, va, occl, use_occl, use, means, counts, var)
+    fp = nrm if cross else (0.0, 0.0, 0.0)
+    seen = voxel_views(x, y, z, 0.5 * lat.size, fp, va, occl, use_occl, use, means, counts, var)
     return seen, means, counts, var, wts
 
 
@@ -319,7 +402,8 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
     A voxel seen by at least one but fewer than ``test.min_views`` views gets ``few``
     (1: keep and colour it, 0: leave it undecided). A voxel inconsistent at its centre is
     tested again ``test.inward`` voxel edges inwards along its normal (:data:`INWARD_TEST`), then
-    at ``test.search`` points outwards, half a voxel apart (:data:`DEPTH_SEARCH`), and kept if
+    at ``test.search`` points outwards, ``test.step`` voxel edges apart (:data:`DEPTH_SEARCH`,
+    :data:`DEPTH_STEP`), and kept if
     any of them is consistent: a voxel of the object whose centre lies off the surface sees, at
     grazing angles, surface points a voxel or two apart from view to view, and carving it
     exposes the next, deeper one (a sweep cascades down a top face seen from 35° above).
@@ -327,7 +411,7 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
     surface beneath it and pass; outwards it only moves further from the surface.
     """
     seen, means, counts, var, wts = grid_voxel_views(
-        occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active
+        occ, i, j, k, lat, va, test.cos_min, min_facing, occl, use_occl, active, test.cross
     )
     if seen == 0:
         return 0, means, counts
@@ -344,9 +428,10 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
         facing_views(x, y, z, nrm, va.centers, test.cos_min, active, use, np.empty(V))
         m2, c2, v2 = np.empty((V, 3)), np.zeros(V), np.empty(V)
         for step in range(0 if test.inward > 0 else 1, test.search + 1):
-            d = 0.5 * lat.size * step if step > 0 else -test.inward * lat.size
+            d = test.step * lat.size * step if step > 0 else -test.inward * lat.size
             px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
-            if voxel_views(px, py, pz, 0.5 * lat.size, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
+            fp = nrm if test.cross else (0.0, 0.0, 0.0)
+            if voxel_views(px, py, pz, 0.5 * lat.size, fp, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
                 continue
             if not inconsistent(m2, c2, v2, wts, test.measure, test.threshold, test.agree, test.shade, test.highlights):
                 return 1, m2, c2

@@ -43,6 +43,8 @@ class PhotoSetup:
             int(min_views),
             shade,
             search,
+            float(photo.DEPTH_STEP),
+            bool(photo.CROSS_SECTION),
             float(photo.INWARD_TEST),
             float(photo.HIGHLIGHT_MARGIN[self.method]),
         )

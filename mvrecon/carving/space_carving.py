@@ -133,8 +133,9 @@ def multi_sweep_check(occ, cells, lat, va, test, vis, sweeps_seen, slot):
 
 
 @njit(cache=True, parallel=True)
-def surface_colors(occ, cells, lat, va, vis, slot, colors):
-    """Colour surface voxels from the views recorded as seeing them (pixel-weighted mean)."""
+def surface_colors(occ, cells, lat, va, vis, slot, colors, cross):
+    """Colour surface voxels from the views recorded as seeing them (pixel-weighted mean; ``cross``:
+    footprints as :data:`~.photo.CROSS_SECTION`)."""
     V = va.P.shape[0]
     dummy = np.zeros((1, 1, 1), np.bool_)
     for c in prange(cells.shape[0]):
@@ -146,7 +147,7 @@ def surface_colors(occ, cells, lat, va, vis, slot, colors):
         if _active_from_bits(vis[sl], V, active) == 0:
             continue
         # colour from every view that saw the voxel (no normal filter: cos_min -1)
-        _, means, counts, _, _ = grid_voxel_views(occ, i, j, k, lat, va, -1.0, 0, dummy, False, active)
+        _, means, counts, _, _ = grid_voxel_views(occ, i, j, k, lat, va, -1.0, 0, dummy, False, active, cross)
         store_color(colors, i, j, k, means, counts)
 
 
@@ -249,7 +250,7 @@ def space_carving(
         stopped = f"after {cap} rounds"
     bar.close()
     surf = np.ascontiguousarray(np.argwhere(grid.surface_mask()), np.int64)
-    surface_colors(occ, surf, lat, va, vis, slot, grid.colors)
+    surface_colors(occ, surf, lat, va, vis, slot, grid.colors, test.cross)
     finish_sdf(grid)
     dt = time.perf_counter() - t0
     grid.info.update(

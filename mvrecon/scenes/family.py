@@ -22,8 +22,9 @@ import numpy as np
 from .catalog import build_scene
 from .textures import IMAGES
 
-#: Seeds that defaults may be chosen on.
-TUNE_SEEDS = tuple(range(0, 32))
+#: Seeds that defaults may be chosen on (0-15 at first; 16-31 added for the carvers' inward test,
+#: 32-47 for their cross-section footprint: docs/carving.md).
+TUNE_SEEDS = tuple(range(0, 48))
 #: Seeds that are only reported, never tuned on.
 REPORT_SEEDS = tuple(range(100, 116))
 
