@@ -143,34 +143,43 @@ def test_mesh_has_no_degenerate_faces_and_outward_normals(small_sphere):
 
 
 def _numpy_footprint_pixels(v, X, half, nrm):
-    """The pixels (x, y) of a voxel's footprint in view v: the image square of half size ``half``
-    projected (no normal), or the voxel's square cross-section in the plane normal to ``nrm``,
-    projected affinely and widened to a pixel where it is thinner."""
+    """The pixels (x, y) of a voxel's footprint in view v, as photo.voxel_views defines it: the image
+    square of half size ``half`` projected (no normal, or a cross-section within 3 degrees of
+    edge-on), or the voxel's square cross-section in the plane normal to ``nrm`` projected affinely,
+    each pair of sides at least a pixel apart, within the voxel's circumscribed image (possibly no
+    pixel)."""
     uv, z = v.camera.project(X[None])
     u, vv = uv[0]
-    if not np.any(nrm):
-        r = half * np.sqrt(v.camera.K[0, 0] * v.camera.K[1, 1]) / z[0]
-        if r < 0.5:
-            return [(int(np.floor(u + 0.5)), int(np.floor(vv + 0.5)))]
-        xs = range(int(np.ceil(u - r)), int(np.floor(u + r)) + 1)
-        ys = range(int(np.ceil(vv - r)), int(np.floor(vv + r)) + 1)
-        return [(x, y) for y in ys for x in xs]
-    n = np.asarray(nrm, float)
-    t1 = np.cross([0.0, 0.0, 1.0], n) if abs(n[2]) < 0.9 else np.cross([1.0, 0.0, 0.0], n)
-    t1 /= np.linalg.norm(t1)
-    t2 = np.cross(n, t1)
-    ends, _ = v.camera.project(np.array([X + half * t1, X + half * t2]))
-    A = (ends - uv[0]).T  # columns: the images of the two half sides
-    widths = 2 * abs(np.linalg.det(A)) / np.linalg.norm(A[:, ::-1], axis=0)
-    e = np.maximum(1.0, 1.0 / widths)
-    ext = np.abs(A) @ e
-    out = []
-    for y in range(int(np.ceil(vv - ext[1])), int(np.floor(vv + ext[1])) + 1):
-        for x in range(int(np.ceil(u - ext[0])), int(np.floor(u + ext[0])) + 1):
-            s = np.linalg.solve(A, [x - u, y - vv])
-            if (np.abs(s) <= e + 1e-9).all():
-                out.append((x, y))
-    return out
+    r = half * np.sqrt(v.camera.K[0, 0] * v.camera.K[1, 1]) / z[0]
+    if np.any(nrm):
+        n = np.asarray(nrm, float)
+        t1 = np.cross([0.0, 0.0, 1.0], n) if abs(n[2]) < 0.9 else np.cross([1.0, 0.0, 0.0], n)
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(n, t1)
+        ends, _ = v.camera.project(np.array([X + half * t1, X + half * t2]))
+        A = (ends - uv[0]).T  # columns: the images a, b of the two half sides
+        a, b = A[:, 0], A[:, 1]
+        if abs(a[0] * b[1] - a[1] * b[0]) > 0.05 * np.linalg.norm(a) * np.linalg.norm(b):
+            corners = np.array([s * a + t * b for s in (-1, 1) for t in (-1, 1)])
+
+            def width_across(side):  # extent of the corners along the unit normal of ``side``
+                p = corners @ (np.array([-side[1], side[0]]) / np.linalg.norm(side))
+                return p.max() - p.min()
+
+            e = np.array([max(1.0, 1.0 / width_across(b)), max(1.0, 1.0 / width_across(a))])
+            cap = max(np.sqrt(3) * r, 1.0)
+            out = [
+                (x, y)
+                for y in range(int(np.ceil(vv - cap)), int(np.floor(vv + cap)) + 1)
+                for x in range(int(np.ceil(u - cap)), int(np.floor(u + cap)) + 1)
+                if (np.abs(np.linalg.solve(A, [x - u, y - vv])) <= e + 1e-9).all()
+            ]
+            return out
+    if r < 0.5:
+        return [(int(np.floor(u + 0.5)), int(np.floor(vv + 0.5)))]
+    xs = range(int(np.ceil(u - r)), int(np.floor(u + r)) + 1)
+    ys = range(int(np.ceil(vv - r)), int(np.floor(vv + r)) + 1)
+    return [(x, y) for y in ys for x in xs]
 
 
 def _numpy_footprint_means(X, half, views, valid, active, nrm=(0.0, 0.0, 0.0)):

@@ -226,7 +226,7 @@ def test_top_face_seen_from_a_low_ring_is_not_carved_in():
     centre lies a little off the surface samples points about a voxel apart from view to view: the
     inward test (photo.INWARD_TEST) keeps it. Without that test this scene lost 6.4 % of the object
     (voxel coloring) and 3.8 % (space carving); with it 1.7 and 1.5 % at first, 1.7 and 2.2 % just
-    before the cross-section footprint and the quarter-voxel re-test, 1.1 and 1.8 % with them."""
+    before the cross-section footprint and the quarter-voxel re-test, 1.0 and 1.7 % with them."""
     ds, _ = _render(
         "dimple-box",
         **{"rig.views": 24, "rig.second_ring_views": 0, "rig.elevation": 15.0, "render.noise": 0.003},
@@ -235,6 +235,35 @@ def test_top_face_seen_from_a_low_ring_is_not_carved_in():
     for fn in (mv.voxel_coloring, mv.space_carving):
         removed, lost = _removed_lost(ds, fn(ds, RES))
         assert lost <= 0.025 and removed >= 0.3, (fn.__name__, removed, lost)
+
+
+def test_grid_voxel_views_samples_the_footprint_it_is_told(jittered_box):
+    """grid_voxel_views with ``cross`` samples the voxel's cross-section across its outward normal,
+    without it the image square: as voxel_views given that normal, or zeros, over the facing views."""
+    from mvrecon.carving.photo import facing_views, grid_voxel_views, on_surface_mask, outward_normal, voxel_views
+    from mvrecon.carving.prepare import lattice, photo_setup
+
+    ds, _ = jittered_box
+    hull = mv.visual_hull(ds, 24)
+    va, lat = photo_setup(ds, "robust", None, True).views, lattice(hull)
+    V, dummy, every = len(ds), np.zeros((1, 1, 1), bool), np.ones(len(ds), bool)
+    cos_min = np.cos(np.radians(80))
+    differ = 0
+    for ijk in np.argwhere(on_surface_mask(hull.occupancy))[::11]:
+        x = hull.origin + (ijk + 0.5) * hull.size
+        nrm = outward_normal(hull.occupancy, *ijk)
+        use, w = np.zeros(V, bool), np.zeros(V)
+        facing_views(*x, nrm, va.centers, cos_min, every, use, w)
+        got = {}
+        for cross, fp in ((True, nrm), (False, (0.0, 0.0, 0.0))):
+            _, m, n, _, _ = grid_voxel_views(hull.occupancy, *ijk, lat, va, cos_min, 0, dummy, False, every, cross)
+            m0, n0, v0 = np.zeros((V, 3)), np.zeros(V), np.zeros(V)
+            voxel_views(*x, 0.5 * hull.size, fp, va, dummy, False, use, m0, n0, v0)
+            np.testing.assert_array_equal(n, n0)
+            np.testing.assert_allclose(m[n > 0], m0[n0 > 0])
+            got[cross] = n
+        differ += not np.array_equal(got[True], got[False])
+    assert differ > 0  # the two footprints are not the same pixels
 
 
 def test_cross_section_footprint_makes_grazing_views_of_a_top_face_agree():
@@ -256,15 +285,18 @@ def test_cross_section_footprint_makes_grazing_views_of_a_top_face_agree():
     top = np.flatnonzero((truth.face_normals[:, 2] > 0.999) & (centres[:, 2] > truth.bounds[1, 2] - 1e-6))
     points = centres[np.random.default_rng(0).choice(top, 60, replace=False)]
     V, half = len(ds), 0.0134
-    spread = {}
+    spread, pixels = {}, {}
     for nrm in ((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)):
-        s = []
+        s, c = [], []
         for X in points:
             m, n, var = np.zeros((V, 3)), np.zeros(V), np.zeros(V)
             voxel_views(*X, half, nrm, va, np.zeros((1, 1, 1), bool), False, np.ones(V, bool), m, n, var)
             s.append(np.std(m[n > 0].mean(1)))
-        spread[nrm] = np.median(s)
+            c.append(np.median(n[n > 0]))
+        spread[nrm], pixels[nrm] = np.median(s), np.median(c)
     assert spread[(0.0, 0.0, 1.0)] < 0.85 * spread[(0.0, 0.0, 0.0)], spread
+    # a patch of several pixels, a quarter or so of the square's (4 voxels of face against 1), not one
+    assert 3 <= pixels[(0.0, 0.0, 1.0)] <= 0.5 * pixels[(0.0, 0.0, 0.0)], pixels
 
 
 @pytest.mark.parametrize("seed", [5, 17])
@@ -318,7 +350,7 @@ def test_sample_views_matches_numpy_reference(jittered_box):
     means, counts, var = np.zeros((N, 2, V, 3)), np.zeros((N, 2, V)), np.zeros((N, 2, V))
     wts = np.ones((N, V))
     cos_min = np.cos(np.radians(60))
-    sample_views(hull.occupancy, cells, lat, va, cos_min, depths, means, counts, var, wts)
+    sample_views(hull.occupancy, cells, lat, va, cos_min, depths, means, counts, var, wts, True)
     dummy = np.zeros((1, 1, 1), bool)
     for n, ijk in enumerate(cells):
         x = hull.origin + (ijk + 0.5) * hull.size

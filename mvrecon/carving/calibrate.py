@@ -32,16 +32,17 @@ voxels of the starting volume (the visual hull) that many views see:
    pixel count).
 
 The rule and its constants were chosen on the tuning seeds of :mod:`mvrecon.scenes.family` only
-(seeds 0-15; 0-31 since the inward test of :mod:`mvrecon.carving.photo`. They carry the effects of
-real captures: glossy highlights, white-balance jitter, loose boxes, masks with boundary errors). A
-false carve exposes the voxel behind it, which then sees the surface in front of it and fails in
-turn, so object loss rises steeply below a threshold that differs from seed to seed. For each seed
-at 96^3, fixed thresholds around the estimate gave the one at which voxel coloring (space carving)
-loses 1.5 % of the object; its ratio to a candidate statistic should be the same on every seed, so
-that one factor fits them all. The spread of that log ratio over the seeds was 0.33 (0.30) for the
-lower quartile of the values at the voxel alone (the rule before, with factors 3.5 and 4) and 0.16
-(0.15) for the 75th percentile of the least values over 0-4 voxels; the search was then extended to
-8 voxels and the factors set by full runs (docs/carving.md, "The threshold's statistic").
+(seeds 0-15; 0-31 since the inward test of :mod:`mvrecon.carving.photo`, 0-47 since its
+cross-section footprint. They carry the effects of real captures: glossy highlights, white-balance
+jitter, loose boxes, masks with boundary errors). A false carve exposes the voxel behind it, which
+then sees the surface in front of it and fails in turn, so object loss rises steeply below a
+threshold that differs from seed to seed. For each seed at 96^3, fixed thresholds around the
+estimate gave the one at which voxel coloring (space carving) loses 1.5 % of the object; its ratio
+to a candidate statistic should be the same on every seed, so that one factor fits them all. The
+spread of that log ratio over the seeds was 0.33 (0.30) for the lower quartile of the values at the
+voxel alone (the rule before, with factors 3.5 and 4) and 0.16 (0.15) for the 75th percentile of the
+least values over 0-4 voxels; the search was then extended to 8 voxels and the factors set by full
+runs (docs/carving.md, "The threshold's statistic").
 """
 
 from __future__ import annotations
@@ -129,7 +130,7 @@ def _blocked(occ, lat, x, y, z, cx, cy, cz):
 
 
 @njit(cache=True, parallel=True)
-def sample_views(occ, cells, lat, va, cos_min, depths, means, counts, var, wts, cross=True):
+def sample_views(occ, cells, lat, va, cos_min, depths, means, counts, var, wts, cross):
     """Footprint statistics of surface voxels ``cells`` (N, 3) in the views that face and see them.
 
     ``depths`` (S,): offsets (voxel edges) inward along the voxel's outward normal at which the
@@ -151,10 +152,10 @@ def sample_views(occ, cells, lat, va, cos_min, depths, means, counts, var, wts, 
         for t in range(V):
             if use[t] and _blocked(occ, lat, x, y, z, va.centers[t, 0], va.centers[t, 1], va.centers[t, 2]):
                 use[t] = False
+        fp = nrm if cross else (0.0, 0.0, 0.0)
         for s in range(depths.shape[0]):
             o = depths[s] * lat.size
             xs, ys, zs = x - o * nrm[0], y - o * nrm[1], z - o * nrm[2]
-            fp = nrm if cross else (0.0, 0.0, 0.0)
             voxel_views(xs, ys, zs, 0.5 * lat.size, fp, va, dummy, False, use, means[c, s], counts[c, s], var[c, s])
 
 
@@ -300,7 +301,6 @@ def calibrate(
     factor: float,
     *,
     max_angle: float = photo.MAX_ANGLE,
-    cross: bool | None = None,
     seed: int = 0,
 ) -> Calibration:
     """Gains, noise and threshold of a dataset from the starting volume ``grid`` (see the module docstring).
@@ -320,9 +320,6 @@ def calibrate(
     max_angle : float
         Largest angle (degrees) between a sample's normal and a view used: the method's own
         (a test that uses grazing views must be calibrated on them).
-    cross : bool, optional
-        Footprints are the samples' cross-sections in their tangent planes, as the methods test
-        them (default :data:`~.photo.CROSS_SECTION`).
     seed : int
         Seed of the sample choice.
     """
@@ -341,8 +338,8 @@ def calibrate(
     means, counts = np.zeros((N, S, V, 3)), np.zeros((N, S, V))
     var, wts = np.zeros((N, S, V)), np.ones((N, V))
     cos_min = float(np.cos(np.radians(max_angle)))
-    cross = photo.CROSS_SECTION if cross is None else bool(cross)
-    sample_views(grid.occupancy, cells, lat, va, cos_min, depths, means, counts, var, wts, cross)
+    # the footprints the methods test (photo.CROSS_SECTION)
+    sample_views(grid.occupancy, cells, lat, va, cos_min, depths, means, counts, var, wts, bool(photo.CROSS_SECTION))
     seen = counts[:, 0] > 0
     # one gain per view and colour channel: white balance differs between views as exposure does
     gains = np.stack([estimate_gains(means[:, 0, :, c], seen) for c in range(3)], axis=1)

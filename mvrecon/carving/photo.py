@@ -59,6 +59,9 @@ AGREE = 0.6
 #: (75: 2.9 % at 55.1 %; 85: 3.3 % at 56.6 %). Grazing views are those in which the shallow
 #: hull excess over a face lands farthest from where the face itself is seen.
 MAX_ANGLE = 80.0
+#: A cross-section seen more nearly edge-on than this (the sine of the angle, 3 degrees) is
+#: sampled as the image square: its image has hardly any area.
+EDGE_ON = 0.05
 #: Radius of the image-square footprint of a voxel without a normal, in projected half voxel edges
 #: (1 = inscribed square, sqrt(3) = circumscribed).
 FOOTPRINT = 1.0
@@ -254,7 +257,7 @@ def tangent_footprint(P, k, x, y, z, u, v, half, t1, t2):
     its centre (x, y, z), which projects to (u, v).
 
     Returns ``(ok, m00, m01, m10, m11, e1, e2, ex, ey)``: ``ok`` False where the square is seen
-    edge-on (its image has no area); the inverse of ``[a b]``, ``a`` and ``b`` the images (pixels) of
+    within 3 degrees of edge-on (:data:`EDGE_ON`); the inverse of ``[a b]``, ``a`` and ``b`` the images (pixels) of
     the two half sides, which maps a pixel offset from (u, v) to square coordinates; the bounds
     ``e1``, ``e2`` on those coordinates (1, more where the image is less than a pixel wide across
     that pair of sides); the half extents ``ex``, ``ey`` (pixels) of the widened image.
@@ -262,13 +265,13 @@ def tangent_footprint(P, k, x, y, z, u, v, half, t1, t2):
     u1, v1, _ = project(P, k, x + half * t1[0], y + half * t1[1], z + half * t1[2])
     u2, v2, _ = project(P, k, x + half * t2[0], y + half * t2[1], z + half * t2[2])
     ax, ay, bx, by = u1 - u, v1 - v, u2 - u, v2 - v
+    la, lb = np.sqrt(ax * ax + ay * ay), np.sqrt(bx * bx + by * by)
     det = ax * by - ay * bx
-    if abs(det) < 1e-9:
+    # seen within 3 degrees of edge-on (only colouring uses such views): the image square instead
+    if abs(det) <= EDGE_ON * la * lb or la == 0.0 or lb == 0.0:
         return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     # the square's widths across its two pairs of sides, in pixels: 2 |det| / |b| and 2 |det| / |a|
-    w1 = 2.0 * abs(det) / max(np.sqrt(bx * bx + by * by), 1e-12)
-    w2 = 2.0 * abs(det) / max(np.sqrt(ax * ax + ay * ay), 1e-12)
-    e1, e2 = max(1.0, 1.0 / w1), max(1.0, 1.0 / w2)  # at least a pixel wide
+    e1, e2 = max(1.0, lb / (2.0 * abs(det))), max(1.0, la / (2.0 * abs(det)))  # at least a pixel wide
     ex = e1 * abs(ax) + e2 * abs(bx)
     ey = e1 * abs(ay) + e2 * abs(by)
     return True, by / det, -bx / det, -ay / det, ax / det, e1, e2, ex, ey
@@ -297,8 +300,11 @@ def voxel_views(x, y, z, half, nrm, va, occl, use_occl, active, means, counts, v
     along that view's own direction, and the views of a textured top face then disagree at its
     true height. The square's sides follow :func:`tangent_basis` (one side horizontal, unless the
     normal is near vertical: then along y), so that on axis-aligned faces it is the voxel's own
-    cross-section. It is projected affinely (through the images of two half sides) and widened
-    to a pixel across where it is thinner.
+    cross-section. It is projected affinely (through the images of two half sides), widened to a
+    pixel across where it is thinner and kept within the voxel's circumscribed image. A view in
+    which it then holds no pixel centre does not sample the voxel: its nearest pixel would show
+    surface some ``1 / sin`` (angle to the surface) pixels away. A cross-section seen within 3
+    degrees of edge-on is sampled as the image square.
 
     Parameters
     ----------
@@ -334,12 +340,15 @@ def voxel_views(x, y, z, half, nrm, va, occl, use_occl, active, means, counts, v
         m00 = m01 = m10 = m11 = e1 = e2 = ex = ey = 0.0
         if tangent:
             ok, m00, m01, m10, m11, e1, e2, ex, ey = tangent_footprint(va.P, k, x, y, z, u, v, half, t1, t2)
+        w, h = va.wh[k, 0], va.wh[k, 1]
         if ok:
-            w, h = va.wh[k, 0], va.wh[k, 1]
+            # never beyond the voxel's circumscribed image, however thin the widened square
+            cap = max(1.7320508 * half * va.f[k] / zc, 1.0)
+            ex, ey = min(ex, cap), min(ey, cap)
             x0, x1 = max(int(np.ceil(u - ex)), 0), min(int(np.floor(u + ex)) + 1, w)
             y0, y1 = max(int(np.ceil(v - ey)), 0), min(int(np.floor(v + ey)) + 1, h)
         else:
-            x0, x1, y0, y1 = footprint(u, v, FOOTPRINT * half * va.f[k] / zc, va.wh[k, 0], va.wh[k, 1])
+            x0, x1, y0, y1 = footprint(u, v, FOOTPRINT * half * va.f[k] / zc, w, h)
         s0 = s1 = s2 = q = 0.0
         n = 0
         for yy in range(y0, y1):
@@ -373,7 +382,9 @@ def grid_voxel_views(occ, i, j, k, lat, va, cos_min, min_facing, occl, use_occl,
     """:func:`voxel_views` of grid voxel (i, j, k) over the active views that face it.
 
     Views farther than ``acos(cos_min)`` from the voxel's outward normal are dropped; when
-    fewer than ``min_facing`` remain, no footprint is sampled and 0 views are reported.
+    fewer than ``min_facing`` remain, no footprint is sampled and 0 views are reported. ``cross``:
+    the footprints are the voxel's cross-section in its tangent plane (:data:`CROSS_SECTION`),
+    else image squares.
 
     Returns
     -------
@@ -427,10 +438,10 @@ def judge_voxel(occ, i, j, k, lat, va, test, min_facing, few, occl, use_occl, ac
         use = np.empty(V, np.bool_)
         facing_views(x, y, z, nrm, va.centers, test.cos_min, active, use, np.empty(V))
         m2, c2, v2 = np.empty((V, 3)), np.zeros(V), np.empty(V)
+        fp = nrm if test.cross else (0.0, 0.0, 0.0)
         for step in range(0 if test.inward > 0 else 1, test.search + 1):
             d = test.step * lat.size * step if step > 0 else -test.inward * lat.size
             px, py, pz = x + d * nrm[0], y + d * nrm[1], z + d * nrm[2]
-            fp = nrm if test.cross else (0.0, 0.0, 0.0)
             if voxel_views(px, py, pz, 0.5 * lat.size, fp, va, occl, use_occl, use, m2, c2, v2) < test.min_views:
                 continue
             if not inconsistent(m2, c2, v2, wts, test.measure, test.threshold, test.agree, test.shade, test.highlights):
@@ -582,9 +593,10 @@ def store_color(colors, i, j, k, means, counts):
 def mark_footprint(x, y, z, half, va, occl, active):
     """Mark a voxel's footprint as explained in the occlusion bitmaps of the active views.
 
-    Marks the circumscribed square (radius ``sqrt(3) * half`` projected), larger than the
-    tested footprint: gaps between the marks of neighbouring voxels would let voxels
-    behind the surface see the surface's pixels, fail the test and be carved.
+    Marks the circumscribed square (radius ``sqrt(3) * half`` projected), which holds the
+    tested footprint (:func:`voxel_views` keeps it within that radius): gaps between the marks
+    of neighbouring voxels would let voxels behind the surface see the surface's pixels, fail
+    the test and be carved.
     """
     for k in range(va.P.shape[0]):
         if not active[k]:
