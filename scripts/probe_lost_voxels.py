@@ -25,6 +25,7 @@ from bench_photo import method_options  # noqa: E402
 
 import mvrecon as mv  # noqa: E402
 from mvrecon.carving import photo  # noqa: E402
+from mvrecon.evaluate.raycast import MeshCaster  # noqa: E402
 from mvrecon.scenes import scene_shape  # noqa: E402
 from mvrecon.scenes.family import cached_family_scene  # noqa: E402
 
@@ -59,13 +60,8 @@ def main(argv=None) -> int:
     )
     if not lost.any():
         return 0
-    mesh = o3d.t.geometry.TriangleMesh()
-    mesh.vertex.positions = o3d.core.Tensor(np.asarray(truth.vertices, np.float32))
-    mesh.triangle.indices = o3d.core.Tensor(np.asarray(truth.faces, np.int32))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(mesh)
     pts = centres[lost].astype(np.float32)
-    near = scene.compute_closest_points(o3d.core.Tensor(pts))
+    near = MeshCaster(truth).scene.compute_closest_points(o3d.core.Tensor(pts))
     depth = np.linalg.norm(near["points"].numpy() - pts, axis=1) / g.size
     nz = np.asarray(truth.face_normals)[near["primitive_ids"].numpy(), 2]
     for label, m in (("top", nz > 0.7), ("side", np.abs(nz) <= 0.7), ("bottom", nz < -0.7)):

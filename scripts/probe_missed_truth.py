@@ -23,6 +23,7 @@ import open3d as o3d
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_mvs as B  # noqa: E402
 
+from mvrecon.evaluate.raycast import MeshCaster  # noqa: E402
 from mvrecon.evaluate.surface import _distance_to, sample_surface, seen_by  # noqa: E402
 from mvrecon.fusion.consistent import ConsistentFuseOptions, consistent_depths  # noqa: E402
 from mvrecon.mvs.patchmatch import PatchMatchOptions, patchmatch_all  # noqa: E402
@@ -54,11 +55,8 @@ def main(argv=None) -> int:
     P = T[miss_pm]
     if len(P) == 0:
         return 0
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(truth.vertices, np.float32)), o3d.core.Tensor(np.asarray(truth.faces, np.uint32))
-    )
-    tri = scene.compute_closest_points(o3d.core.Tensor(P.astype(np.float32)))["primitive_ids"].numpy()
+    near = MeshCaster(truth).scene.compute_closest_points(o3d.core.Tensor(P.astype(np.float32)))
+    tri = near["primitive_ids"].numpy()
     nz = truth.face_normals[tri][:, 2]
     up, side = (nz > 0.7).mean(), (np.abs(nz) < 0.3).mean()
     print(f"PatchMatch's misses facing up (normal z > 0.7): {up:.2f}, sideways {side:.2f}")
