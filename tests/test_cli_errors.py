@@ -228,9 +228,14 @@ def test_existing_outputs_are_kept_and_inputs_untouched(env, tmp_path):
 
 
 def test_sigint_leaves_no_partial_output(env, tmp_path):
-    out = tmp_path / "rec"
+    out, scratch = tmp_path / "rec", tmp_path / "tmp"
+    scratch.mkdir()
     p = subprocess.Popen(
-        [*CLI, "scene", "wedding-cake", "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [*CLI, "scene", "wedding-cake", "-o", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=os.environ | {"TMPDIR": str(scratch)},
     )
     time.sleep(4)
     p.send_signal(signal.SIGINT)
@@ -239,6 +244,7 @@ def test_sigint_leaves_no_partial_output(env, tmp_path):
     assert "interrupted" in err
     assert not out.exists()
     assert [f for f in tmp_path.iterdir() if f.name.startswith(".rec")] == []
+    assert list(scratch.iterdir()) == []  # the depth maps' scratch folder went with the command
 
 
 def test_info_check_decodes_every_file(env, tmp_path):

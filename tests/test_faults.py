@@ -131,8 +131,11 @@ def test_unwritable_output_folder_is_one_line(data, tmp_path, monkeypatch, capsy
     assert rc == 2 and len(err) == 1 and "Permission denied" in err[0]
 
 
-def _signal_at(argv: list[str], sig: int, delay: float) -> tuple[int, str]:
-    p = subprocess.Popen([*CLI, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def _signal_at(argv: list[str], sig: int, delay: float, scratch: Path) -> tuple[int, str]:
+    """Run the CLI with ``scratch`` as its temporary folder and send ``sig`` after ``delay`` seconds."""
+    scratch.mkdir()
+    env = os.environ | {"TMPDIR": str(scratch)}
+    p = subprocess.Popen([*CLI, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     time.sleep(delay)
     p.send_signal(sig)
     _, err = p.communicate(timeout=300)
@@ -143,7 +146,9 @@ def _signal_at(argv: list[str], sig: int, delay: float) -> tuple[int, str]:
 def test_ctrl_c_at_any_time_exits_130_and_leaves_nothing(data, tmp_path, delay):
     out = tmp_path / "rec"
     argv = ["reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "32", "-o", str(out), "--quiet"]
-    rc, err = _signal_at(argv, signal.SIGINT, delay)
+    scratch = tmp_path.with_name(tmp_path.name + "-tmp")
+    rc, err = _signal_at(argv, signal.SIGINT, delay, scratch)
+    assert list(scratch.iterdir()) == []  # temporary folders (the depth maps') went with the command
     if rc == 0:  # finished before the signal: complete output
         assert (out / "report.html").is_file()
         return

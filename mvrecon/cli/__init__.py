@@ -9,6 +9,7 @@ exits).
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -84,13 +85,17 @@ def main(argv: list[str] | None = None) -> int:
     previous_hook, sys.unraisablehook = sys.unraisablehook, _unraisable
     entry = argv is None
     try:
-        return _main(sys.argv[1:] if entry else list(argv))
-    except KeyboardInterrupt:  # in the command, or while the parser is built
-        return _interrupted(entry)
-    except Exception:
-        if not _INTERRUPTED:
-            raise
-        # an interrupt that a C callback swallowed (numba's cache writer) left a library half built
+        try:
+            return _main(sys.argv[1:] if entry else list(argv))
+        except KeyboardInterrupt:  # in the command, or while the parser is built
+            pass
+        except Exception:
+            if not _INTERRUPTED:
+                raise
+            # an interrupt that a C callback swallowed (numba's cache writer) left a library half built
+        # Out of the handler, the traceback and the frames it held are gone: temporary folders that
+        # only they referenced (a depth result's scratch maps) are removed now, before os._exit.
+        gc.collect()
         return _interrupted(entry)
     finally:
         _RUNNING.clear()
