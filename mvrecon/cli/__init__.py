@@ -94,8 +94,13 @@ def main(argv: list[str] | None = None) -> int:
                 raise
             # an interrupt that a C callback swallowed (numba's cache writer) left a library half built
         # Out of the handler, the traceback and the frames it held are gone: temporary folders that
-        # only they referenced (a depth result's scratch maps) are removed now, before os._exit.
-        gc.collect()
+        # only they referenced (a depth result's scratch maps) are removed now, before os._exit. The
+        # command is over first, so that an interrupt re-delivered by _unraisable does not land here.
+        _RUNNING.clear()
+        try:
+            gc.collect()
+        except KeyboardInterrupt:  # a second Ctrl-C: leave as the first one asked
+            pass
         return _interrupted(entry)
     finally:
         _RUNNING.clear()
