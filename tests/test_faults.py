@@ -148,12 +148,14 @@ def test_ctrl_c_at_any_time_exits_130_and_leaves_nothing(data, tmp_path, delay):
     argv = ["reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "32", "-o", str(out), "--quiet"]
     scratch = tmp_path.with_name(tmp_path.name + "-tmp")
     rc, err = _signal_at(argv, signal.SIGINT, delay, scratch)
-    assert list(scratch.iterdir()) == []  # temporary folders (the depth maps') went with the command
+    left_over = list(scratch.iterdir())  # temporary folders (the depth maps') go with the command
     if rc == 0:  # finished before the signal: complete output
         assert (out / "report.html").is_file()
+        assert left_over == [], err
         return
     assert rc == 130, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err
+    assert left_over == [], err
     left = list(tmp_path.iterdir())
     if left == [out]:  # the signal came after the one rename that publishes the folder: complete
         assert (out / "report.html").is_file() and (out / "mesh.ply").is_file() and (out / "run.json").is_file()
@@ -164,8 +166,12 @@ def test_ctrl_c_at_any_time_exits_130_and_leaves_nothing(data, tmp_path, delay):
 def test_after_sigkill_the_same_command_succeeds_without_overwrite(data, tmp_path):
     out = tmp_path / "rec"
     argv = ["reconstruct", str(data / "scene"), "--method", "tsdf", "--planes", "32", "-o", str(out), "--quiet"]
-    # killed as soon as the staging folder appears, so the kill lands mid-write on fast and slow machines
-    p = subprocess.Popen([*CLI, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # killed as soon as the staging folder appears, so the kill lands mid-write on fast and slow machines;
+    # nothing runs at a SIGKILL, so the temporary folders it leaves go to a scratch folder of the test's
+    scratch = tmp_path.with_name(tmp_path.name + "-tmp")
+    scratch.mkdir()
+    env = os.environ | {"TMPDIR": str(scratch)}
+    p = subprocess.Popen([*CLI, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 120
     while p.poll() is None and not list(tmp_path.glob(".rec.*.part")) and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -239,3 +245,12 @@ def test_an_interrupt_swallowed_by_a_c_callback_still_exits_130(monkeypatch, cap
     monkeypatch.setattr(datasets, "cmd_info", lambda args: (_ for _ in ()).throw(RuntimeError("a bug")))
     with pytest.raises(RuntimeError, match="a bug"):
         cli.main(["info", "whatever"])
+
+
+def test_main_in_process_restores_the_callers_sigint_handler(tmp_path, capsys):
+    import mvrecon.cli as cli
+
+    before = signal.getsignal(signal.SIGINT)
+    assert cli.main(["info", str(tmp_path / "missing")]) == 2
+    capsys.readouterr()
+    assert signal.getsignal(signal.SIGINT) is before

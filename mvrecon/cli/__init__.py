@@ -77,36 +77,38 @@ def main(argv: list[str] | None = None) -> int:
     As the process's entry (``argv`` None) a Ctrl-C that comes after the command has finished is
     ignored: the outputs are complete, and an interrupt during the interpreter's shutdown would
     otherwise end the process by the signal, with no message. An interrupted command leaves by
-    ``os._exit(130)`` once its clean-up has run, so that no destructor prints at shutdown.
+    ``os._exit(130)`` once its clean-up has run (its temporary folders removed), so that no
+    destructor prints at shutdown. Called with ``argv``, it restores the caller's SIGINT handler.
     """
     _INTERRUPTED.clear()
-    _RUNNING[:] = [object()]  # this command's token
-    signal.signal(signal.SIGINT, _on_sigint)
+    with _LOCK:
+        _RUNNING[:] = [object()]  # this command's token
+    previous_sigint = signal.signal(signal.SIGINT, _on_sigint)
     previous_hook, sys.unraisablehook = sys.unraisablehook, _unraisable
     entry = argv is None
     try:
         try:
             return _main(sys.argv[1:] if entry else list(argv))
         except KeyboardInterrupt:  # in the command, or while the parser is built
-            pass
+            _end_command()
         except Exception:
+            _end_command()
             if not _INTERRUPTED:
                 raise
             # an interrupt that a C callback swallowed (numba's cache writer) left a library half built
-        # Out of the handler, the traceback and the frames it held are gone: temporary folders that
-        # only they referenced (a depth result's scratch maps) are removed now, before os._exit. The
-        # command is over first, so that an interrupt re-delivered by _unraisable does not land here.
-        _RUNNING.clear()
-        try:
-            gc.collect()
-        except KeyboardInterrupt:  # a second Ctrl-C: leave as the first one asked
-            pass
+        # The command is over: a further Ctrl-C or a re-delivered one no longer raises. Out of the
+        # handler the traceback has gone with the frames it held, and with them the temporary folders
+        # only they referenced (a depth result's scratch maps); collect those held in reference cycles
+        # too, before os._exit skips the interpreter's own clean-up.
+        gc.collect()
         return _interrupted(entry)
     finally:
-        _RUNNING.clear()
+        _end_command()
         sys.unraisablehook = previous_hook
         if entry:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+        else:
+            signal.signal(signal.SIGINT, previous_sigint if previous_sigint is not None else signal.default_int_handler)
 
 
 def _interrupted(entry: bool) -> int:
@@ -125,9 +127,19 @@ def _interrupted(entry: bool) -> int:
 _INTERRUPTED: list[bool] = []
 #: The running command's token (a re-delivered interrupt must not reach whatever runs after it).
 _RUNNING: list[object] = []
+#: Guards ``_RUNNING`` between the command's end and :func:`_interrupt_again` on a timer thread.
+_LOCK = threading.Lock()
+
+
+def _end_command() -> None:
+    with _LOCK:
+        _RUNNING.clear()
 
 
 def _on_sigint(signum, frame) -> None:
+    # no lock here: the handler runs on the main thread, which may hold it in _end_command
+    if not _RUNNING:  # the command is over: its outputs are complete, or its clean-up is running
+        return
     _INTERRUPTED.append(True)
     raise KeyboardInterrupt
 
@@ -146,8 +158,9 @@ def _unraisable(unraisable) -> None:
 
 
 def _interrupt_again(token) -> None:
-    if token is not None and _RUNNING and _RUNNING[0] is token:
-        os.kill(os.getpid(), signal.SIGINT)
+    with _LOCK:  # checked and sent while the command cannot end
+        if token is not None and _RUNNING and _RUNNING[0] is token:
+            os.kill(os.getpid(), signal.SIGINT)
 
 
 def _main(argv: list[str]) -> int:
