@@ -250,7 +250,16 @@ def test_an_interrupt_swallowed_by_a_c_callback_still_exits_130(monkeypatch, cap
 def test_main_in_process_restores_the_callers_sigint_handler(tmp_path, capsys):
     import mvrecon.cli as cli
 
-    before = signal.getsignal(signal.SIGINT)
-    assert cli.main(["info", str(tmp_path / "missing")]) == 2
+    def mine(signum, frame):
+        raise KeyboardInterrupt
+
+    original = signal.signal(signal.SIGINT, mine)
+    try:
+        assert cli.main(["info", str(tmp_path / "missing")]) == 2  # bad input
+        assert signal.getsignal(signal.SIGINT) is mine
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        assert cli.main(["info", str(tmp_path / "missing")]) == 2
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, original)
     capsys.readouterr()
-    assert signal.getsignal(signal.SIGINT) is before

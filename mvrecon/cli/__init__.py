@@ -25,7 +25,7 @@ def _interrupted_at_start(signum, frame):
 
 # Ctrl-C while numba, Open3D and the kernels load (a few seconds) exits 130 without a traceback;
 # main() restores Python's KeyboardInterrupt so that interrupted writes clean up after themselves.
-signal.signal(signal.SIGINT, _interrupted_at_start)
+_SIGINT_BEFORE_IMPORT = signal.signal(signal.SIGINT, _interrupted_at_start)
 if "--quiet" in sys.argv[1:]:
     # tqdm reads TQDM_DISABLE when it is first imported, which the imports below do: set it first,
     # so that every bar (the library's included) stays hidden. Each command also passes progress=False.
@@ -78,37 +78,43 @@ def main(argv: list[str] | None = None) -> int:
     ignored: the outputs are complete, and an interrupt during the interpreter's shutdown would
     otherwise end the process by the signal, with no message. An interrupted command leaves by
     ``os._exit(130)`` once its clean-up has run (its temporary folders removed), so that no
-    destructor prints at shutdown. Called with ``argv``, it restores the caller's SIGINT handler.
+    destructor prints at shutdown. Called with ``argv``, it puts back the SIGINT handler it found
+    (the one from before ``mvrecon.cli`` was imported, or Python's default when that one was set
+    outside Python).
     """
     _INTERRUPTED.clear()
-    with _LOCK:
-        _RUNNING[:] = [object()]  # this command's token
-    previous_sigint = signal.signal(signal.SIGINT, _on_sigint)
-    previous_hook, sys.unraisablehook = sys.unraisablehook, _unraisable
+    previous_sigint, previous_hook = signal.getsignal(signal.SIGINT), sys.unraisablehook
     entry = argv is None
     try:
         try:
+            _RUNNING[:] = [object()]  # this command's token
+            sys.unraisablehook = _unraisable
+            signal.signal(signal.SIGINT, _on_sigint)
             return _main(sys.argv[1:] if entry else list(argv))
         except KeyboardInterrupt:  # in the command, or while the parser is built
-            _end_command()
+            _RUNNING.clear()  # first: from here on a Ctrl-C, or one re-delivered, does not raise
         except Exception:
-            _end_command()
+            _RUNNING.clear()
             if not _INTERRUPTED:
                 raise
             # an interrupt that a C callback swallowed (numba's cache writer) left a library half built
-        # The command is over: a further Ctrl-C or a re-delivered one no longer raises. Out of the
-        # handler the traceback has gone with the frames it held, and with them the temporary folders
-        # only they referenced (a depth result's scratch maps); collect those held in reference cycles
-        # too, before os._exit skips the interpreter's own clean-up.
+        # Out of the handler the traceback has gone with the frames it held, and with them the temporary
+        # folders only they referenced (a depth result's scratch maps); collect those held in reference
+        # cycles too, before os._exit skips the interpreter's own clean-up.
         gc.collect()
         return _interrupted(entry)
     finally:
-        _end_command()
+        _RUNNING.clear()
+        with _LOCK:  # a re-delivery already sent lands in _on_sigint, which ignores it, not in the caller's handler
+            pass
         sys.unraisablehook = previous_hook
-        if entry:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-        else:
-            signal.signal(signal.SIGINT, previous_sigint if previous_sigint is not None else signal.default_int_handler)
+        signal.signal(signal.SIGINT, signal.SIG_IGN if entry else _callers_handler(previous_sigint))
+
+
+def _callers_handler(handler):
+    if handler is _interrupted_at_start:  # ours, from the import: the one before it
+        handler = _SIGINT_BEFORE_IMPORT
+    return signal.default_int_handler if handler is None else handler
 
 
 def _interrupted(entry: bool) -> int:
@@ -127,19 +133,15 @@ def _interrupted(entry: bool) -> int:
 _INTERRUPTED: list[bool] = []
 #: The running command's token (a re-delivered interrupt must not reach whatever runs after it).
 _RUNNING: list[object] = []
-#: Guards ``_RUNNING`` between the command's end and :func:`_interrupt_again` on a timer thread.
+#: Held by :func:`_interrupt_again` (on a timer thread) from its check of ``_RUNNING`` to its signal.
 _LOCK = threading.Lock()
 
 
-def _end_command() -> None:
-    with _LOCK:
-        _RUNNING.clear()
-
-
 def _on_sigint(signum, frame) -> None:
-    # no lock here: the handler runs on the main thread, which may hold it in _end_command
     if not _RUNNING:  # the command is over: its outputs are complete, or its clean-up is running
         return
+    if isinstance(sys.exc_info()[1], KeyboardInterrupt):
+        return  # a second Ctrl-C while the first one unwinds: let the clean-up it runs finish
     _INTERRUPTED.append(True)
     raise KeyboardInterrupt
 
@@ -150,7 +152,9 @@ def _unraisable(unraisable) -> None:
     again a moment later, when the callback has returned."""
     if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
         _INTERRUPTED.append(True)
-        threading.Timer(0.05, _interrupt_again, (_RUNNING[0] if _RUNNING else None,)).start()
+        timer = threading.Timer(0.05, _interrupt_again, (_RUNNING[0] if _RUNNING else None,))
+        timer.daemon = True
+        timer.start()
         return
     if _INTERRUPTED:  # a destructor of what the interrupt left half built (llvmlite's): not news
         return
@@ -158,7 +162,7 @@ def _unraisable(unraisable) -> None:
 
 
 def _interrupt_again(token) -> None:
-    with _LOCK:  # checked and sent while the command cannot end
+    with _LOCK:  # checked and sent before main() passes its barrier
         if token is not None and _RUNNING and _RUNNING[0] is token:
             os.kill(os.getpid(), signal.SIGINT)
 
