@@ -263,3 +263,35 @@ def test_main_in_process_restores_the_callers_sigint_handler(tmp_path, capsys):
     finally:
         signal.signal(signal.SIGINT, original)
     capsys.readouterr()
+
+
+def test_main_in_process_puts_back_the_handler_from_before_the_import(tmp_path, capsys):
+    import mvrecon.cli as cli
+
+    original = signal.signal(signal.SIGINT, cli._interrupted_at_start)  # as the import leaves it
+    try:
+        assert cli.main(["info", str(tmp_path / "missing")]) == 2
+        expected = cli._SIGINT_BEFORE_IMPORT or signal.default_int_handler
+        assert signal.getsignal(signal.SIGINT) is expected
+    finally:
+        signal.signal(signal.SIGINT, original)
+    capsys.readouterr()
+
+
+def test_a_second_ctrl_c_lets_the_first_ones_clean_up_finish(monkeypatch, capsys):
+    import mvrecon.cli as cli
+    import mvrecon.cli.datasets as datasets
+
+    done = []
+
+    def command(args):
+        try:
+            signal.raise_signal(signal.SIGINT)  # the first Ctrl-C: the command unwinds
+        finally:
+            signal.raise_signal(signal.SIGINT)  # a second one, during the clean-up
+            done.append(True)
+
+    monkeypatch.setattr(datasets, "cmd_info", command)
+    rc = cli.main(["info", "whatever"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 130 and done == [True] and len(err) == 1 and "interrupted" in err[0], err

@@ -140,7 +140,7 @@ _LOCK = threading.Lock()
 def _on_sigint(signum, frame) -> None:
     if not _RUNNING:  # the command is over: its outputs are complete, or its clean-up is running
         return
-    if isinstance(sys.exc_info()[1], KeyboardInterrupt):
+    if _INTERRUPTED and sys.exc_info()[1] is not None:
         return  # a second Ctrl-C while the first one unwinds: let the clean-up it runs finish
     _INTERRUPTED.append(True)
     raise KeyboardInterrupt
@@ -152,7 +152,7 @@ def _unraisable(unraisable) -> None:
     again a moment later, when the callback has returned."""
     if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
         _INTERRUPTED.append(True)
-        timer = threading.Timer(0.05, _interrupt_again, (_RUNNING[0] if _RUNNING else None,))
+        timer = threading.Timer(0.05, _interrupt_again, (next(iter(_RUNNING), None),))
         timer.daemon = True
         timer.start()
         return
@@ -163,7 +163,7 @@ def _unraisable(unraisable) -> None:
 
 def _interrupt_again(token) -> None:
     with _LOCK:  # checked and sent before main() passes its barrier
-        if token is not None and _RUNNING and _RUNNING[0] is token:
+        if token is not None and token in _RUNNING:
             os.kill(os.getpid(), signal.SIGINT)
 
 
