@@ -265,17 +265,16 @@ def test_main_in_process_restores_the_callers_sigint_handler(tmp_path, capsys):
     capsys.readouterr()
 
 
-def test_main_in_process_puts_back_the_handler_from_before_the_import(tmp_path, capsys):
-    import mvrecon.cli as cli
-
-    original = signal.signal(signal.SIGINT, cli._interrupted_at_start)  # as the import leaves it
-    try:
-        assert cli.main(["info", str(tmp_path / "missing")]) == 2
-        expected = cli._SIGINT_BEFORE_IMPORT or signal.default_int_handler
-        assert signal.getsignal(signal.SIGINT) is expected
-    finally:
-        signal.signal(signal.SIGINT, original)
-    capsys.readouterr()
+def test_importing_the_cli_leaves_ctrl_c_as_it_was():
+    code = (
+        "import signal\n"
+        "def mine(signum, frame): raise KeyboardInterrupt\n"
+        "signal.signal(signal.SIGINT, mine)\n"
+        "import mvrecon.cli\n"
+        "assert signal.getsignal(signal.SIGINT) is mine, signal.getsignal(signal.SIGINT)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
 
 
 def test_a_second_ctrl_c_lets_the_first_ones_clean_up_finish(monkeypatch, capsys):

@@ -24,7 +24,8 @@ def _interrupted_at_start(signum, frame):
 
 
 # Ctrl-C while numba, Open3D and the kernels load (a few seconds) exits 130 without a traceback;
-# main() restores Python's KeyboardInterrupt so that interrupted writes clean up after themselves.
+# once they have loaded the importer's handler is back, and main() installs one that raises
+# KeyboardInterrupt, so that interrupted writes clean up after themselves.
 _SIGINT_BEFORE_IMPORT = signal.signal(signal.SIGINT, _interrupted_at_start)
 if "--quiet" in sys.argv[1:]:
     # tqdm reads TQDM_DISABLE when it is first imported, which the imports below do: set it first,
@@ -39,6 +40,9 @@ from ..errors import InputError, MvreconError  # noqa: E402
 from ..versions import __version__  # noqa: E402
 from . import datasets, photos, reconstruction, stereo  # noqa: E402
 from .parser import Parser, apply_config, explicit_options  # noqa: E402
+
+# Imported as a library (build_parser, main called in process), this module leaves Ctrl-C as it found it.
+signal.signal(signal.SIGINT, signal.default_int_handler if _SIGINT_BEFORE_IMPORT is None else _SIGINT_BEFORE_IMPORT)
 
 
 def build_parser() -> Parser:
@@ -79,8 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     otherwise end the process by the signal, with no message. An interrupted command leaves by
     ``os._exit(130)`` once its clean-up has run (its temporary folders removed), so that no
     destructor prints at shutdown. Called with ``argv``, it puts back the SIGINT handler it found
-    (the one from before ``mvrecon.cli`` was imported, or Python's default when that one was set
-    outside Python).
+    (Python's default when that one was set outside Python).
     """
     _INTERRUPTED.clear()
     previous_sigint, previous_hook = signal.getsignal(signal.SIGINT), sys.unraisablehook
@@ -108,13 +111,10 @@ def main(argv: list[str] | None = None) -> int:
         with _LOCK:  # a re-delivery already sent lands in _on_sigint, which ignores it, not in the caller's handler
             pass
         sys.unraisablehook = previous_hook
-        signal.signal(signal.SIGINT, signal.SIG_IGN if entry else _callers_handler(previous_sigint))
-
-
-def _callers_handler(handler):
-    if handler is _interrupted_at_start:  # ours, from the import: the one before it
-        handler = _SIGINT_BEFORE_IMPORT
-    return signal.default_int_handler if handler is None else handler
+        if entry:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        else:
+            signal.signal(signal.SIGINT, signal.default_int_handler if previous_sigint is None else previous_sigint)
 
 
 def _interrupted(entry: bool) -> int:
