@@ -86,15 +86,20 @@ def render(page_html: str, tmp_path: Path, status: str = "rendered") -> list[dic
     head = re.search(r"<head[^>]*>", page_html)
     at = head.end() if head else 0
     page.write_text(page_html[:at] + CONSOLE_PROBE + page_html[at:])
-    r = subprocess.run(
-        [browser(), *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom", page.as_uri()],
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    tags = re.findall(r'<div id="[^"]+" class="mvrecon-viewer"[^>]*>', r.stdout)
-    assert tags, f"no viewer in the page Chromium returned (exit {r.returncode}):\n{r.stderr[-2000:]}"
-    views = [dict(re.findall(r'data-([a-z-]+)="([^"]*)"', t)) for t in tags]
+    # Chromium's virtual time does not wait for off-thread work (the texture's decoding): on a busy
+    # machine it can dump the page before a viewer has set any status. Only then is it opened again.
+    for attempt in range(3):
+        r = subprocess.run(
+            [browser(), *FLAGS, f"--user-data-dir={tmp_path / f'profile{attempt}'}", "--dump-dom", page.as_uri()],
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
+        tags = re.findall(r'<div id="[^"]+" class="mvrecon-viewer"[^>]*>', r.stdout)
+        assert tags, f"no viewer in the page Chromium returned (exit {r.returncode}):\n{r.stderr[-2000:]}"
+        views = [dict(re.findall(r'data-([a-z-]+)="([^"]*)"', t)) for t in tags]
+        if all("status" in v for v in views):
+            break
     for v in views:
         assert v.get("status") == status, f"viewer status is not {status!r}: {v}\n{r.stderr[-2000:]}"
     if status == "rendered":
