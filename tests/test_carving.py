@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -356,6 +357,18 @@ def test_cli_carve_end_to_end(tmp_path):
     assert f"wrote {out}" in r.stdout
     m = trimesh.load(out, force="mesh")
     assert len(m.faces) > 100
+    # scored as the benchmarks score: inside the box, completeness over the truth two views see
+    ds = mv.load(d)
+    truth = ds.ground_truth["mesh"]
+    j = tmp_path / "m.json"
+    r = subprocess.run(
+        [*base, "evaluate", str(out), str(truth), "--dataset", str(d), "--json", str(j)], capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    got = json.loads(j.read_text())["metrics"]
+    want = surface_metrics(mv.load_mesh(out), mv.load_mesh(truth), ds.views, region=ds.bbox)
+    assert got == pytest.approx(want, rel=1e-6)
+    assert got != pytest.approx(surface_metrics(mv.load_mesh(out), mv.load_mesh(truth)), rel=1e-3)
     # existing output is kept without --overwrite; bad values give one line and status 2
     r = subprocess.run([*base, "carve", str(d), "-o", str(out)], capture_output=True, text=True)
     assert r.returncode == 2 and "exists" in r.stderr and len(r.stderr.strip().splitlines()) == 1

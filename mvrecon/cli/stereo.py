@@ -162,8 +162,20 @@ def cmd_evaluate(args) -> int:
         from ..evaluate.surface import surface_metrics
         from ..io.mesh import load_mesh
 
-        metrics = surface_metrics(load_mesh(res), load_mesh(args.truth), threshold=args.threshold)
+        recon, truth = load_mesh(res), load_mesh(args.truth)
+        if args.dataset is None:
+            metrics = surface_metrics(recon, truth, threshold=args.threshold)
+        else:
+            from ..io import load
+
+            ds = load(args.dataset)
+            # as the benchmarks and the report score: what the cameras could reconstruct
+            metrics = surface_metrics(recon, truth, ds.views, threshold=args.threshold, region=ds.bbox)
+            n = len(ds.views)
+            print(f"scored inside {args.dataset}'s box, completeness over the truth seen by 2+ of its {n} views")
     else:
+        if args.dataset is not None:
+            raise InputError(f"--dataset {args.dataset}: only a mesh is scored against a dataset's views, not a {kind}")
         from ..io.images import read_depth, read_pfm
 
         est = read_pfm(res) if suffix == ".pfm" else read_depth(res)
@@ -179,6 +191,8 @@ def cmd_evaluate(args) -> int:
         print(f"{k:{width}s}  {v:.4f}" if isinstance(v, float) else f"{k:{width}s}  {v}")
     if args.json:
         doc = {"result": str(res), "truth": str(args.truth), "kind": kind, "metrics": metrics}
+        if args.dataset is not None:
+            doc["dataset"] = str(args.dataset)
         write_text(args.json, json.dumps(doc, indent=1), overwrite=args.overwrite)
         print(f"wrote {args.json}")
     return 0
@@ -235,6 +249,7 @@ def _evaluate_parser(sub) -> None:
     epilog = (
         "examples:\n  mvrecon evaluate teddy.pfm ../shared/datasets/middlebury-stereo/teddy/disp2.png"
         " --scale 4\n  mvrecon evaluate out/mesh.ply scene/ground_truth/mesh.ply --json m.json\n"
+        "  mvrecon evaluate out/mesh.ply scene/ground_truth/mesh.ply --dataset scene   # as the benchmarks score\n"
     )
     help = "score a disparity map, depth map or mesh against ground truth"
     with command(sub, "evaluate", help, cmd_evaluate, epilog=epilog) as s:
@@ -247,6 +262,11 @@ def _evaluate_parser(sub) -> None:
             help="ground-truth disparity scale (2001 nine-view sets: 8, Tsukuba: 16, 2003 quarter size: 4)",
         )
         s.add_argument("--threshold", type=positive_float, help="mesh completeness distance (default 1.25 %% of size)")
+        s.add_argument(
+            "--dataset",
+            type=Path,
+            help="mesh: score only inside this dataset's box, completeness over the truth seen by 2+ of its views",
+        )
         s.add_argument("--json", type=Path, help="also write the metrics as JSON")
         s.add_argument("--overwrite", action="store_true", help="replace an existing JSON")
 
