@@ -271,6 +271,7 @@ def test_reconstruct_plain_photos_runs_sfm_first_and_textures(turntable, tmp_pat
     )
     assert r.returncode == 0, r.stderr
     assert "structure from motion first" in r.stdout and "registered" in r.stdout
+    assert f"wrote {out}/mesh.ply, mesh.glb (untextured), mesh_textured.glb, report.html, run.json" in r.stdout
     assert (tmp_path / "rec_sfm" / "sparse" / "0").is_dir()
     rec = json.loads((out / "run.json").read_text())
     assert rec["metrics"]["silhouette_iou"] > 0.8 and "texture" in rec["timings_s"]

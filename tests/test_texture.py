@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import trimesh
@@ -131,3 +133,30 @@ def test_cli_texture(scene, tmp_path, capsys):
     args = p.parse_args(["texture", str(ds.root), gt, "-o", str(tmp_path / "t.ply")])
     with pytest.raises(InputError, match="PLY and STL hold no texture"):
         args.func(args)
+
+
+def test_cli_texture_caps_a_large_mesh_as_reconstruct_does(scene, tmp_path, capsys, monkeypatch):
+    """A fused mesh of some 10^5 faces kept xatlas busy for over ten minutes: the command decimates it."""
+    from mvrecon import pipeline
+    from mvrecon.cli import photos
+    from mvrecon.cli.parser import Parser
+
+    ds, mesh = scene[0], scene[1]
+    cap = len(mesh.faces) // 4
+    monkeypatch.setattr(pipeline, "TEXTURE_FACES", cap)
+    p = Parser(prog="mvrecon")
+    photos.register(p.add_subparsers(dest="command", parser_class=Parser))
+    gt = str(ds.root / "ground_truth" / "mesh.ply")
+    out = tmp_path / "t.glb"
+    args = p.parse_args(["texture", str(ds.root), gt, "-o", str(out), "--size", "64", "--quiet"])
+    assert args.func(args) == 0
+    assert f"{len(mesh.faces)} faces decimated to {cap}" in capsys.readouterr().out
+    got = trimesh.load(out, force="mesh")
+    assert 0.5 * cap < len(got.faces) <= cap
+    assert json.loads((tmp_path / "t.glb.run.json").read_text())["options"]["decimate"] == cap
+    # an explicit --decimate wins over the cap
+    u = tmp_path / "u.glb"
+    args = p.parse_args(["texture", str(ds.root), gt, "-o", str(u), "--size", "64", "--decimate", "100"])
+    assert args.func(args) == 0
+    assert "decimated to" not in capsys.readouterr().out
+    assert len(trimesh.load(u, force="mesh").faces) <= 100

@@ -63,6 +63,7 @@ def cmd_sfm(args) -> int:
 
 
 def cmd_texture(args) -> int:
+    from .. import pipeline
     from ..fusion.texture import texture_mesh
     from ..io.mesh import decimate, load_mesh, mesh_files
     from .reconstruction import write_outputs
@@ -72,8 +73,13 @@ def cmd_texture(args) -> int:
         raise InputError(f"{out}: a texture needs {', '.join(TEXTURE_FORMATS)} (PLY and STL hold no texture)")
     ds = load_dataset(args)
     mesh = load_mesh(args.mesh)
-    if args.decimate:  # before texturing: decimation would drop the UVs
-        mesh = decimate(mesh, args.decimate)
+    faces = args.decimate
+    if faces is None and len(mesh.faces) > pipeline.TEXTURE_FACES:
+        # the UV atlas (xatlas) takes minutes on a fused mesh of some 10^5 faces; reconstruct caps it too
+        faces = pipeline.TEXTURE_FACES
+        print(f"texture: {len(mesh.faces)} faces decimated to {faces} for the UV atlas (--decimate FACES for another)")
+    if faces:  # before texturing: decimation would drop the UVs
+        mesh = decimate(mesh, faces)
     textured = texture_mesh(ds, mesh, size=args.size, progress=not args.quiet)
     info = textured.metadata["texture"]
     files = mesh_files(textured, out, up=ds.up if args.up == "auto" else args.up, recenter=args.recenter)
@@ -81,7 +87,7 @@ def cmd_texture(args) -> int:
         check_writable(p, args.overwrite)
     record = run_record(
         None,
-        {"size": args.size, "decimate": args.decimate, "up": args.up, "recenter": args.recenter},
+        {"size": args.size, "decimate": faces, "up": args.up, "recenter": args.recenter},
         mesh=str(args.mesh),
         faces=len(textured.faces),
         texture={"size": list(info.size), "charts": info.charts, "views_used": info.views_used,

@@ -275,7 +275,8 @@ def cmd_reconstruct(args) -> int:
     if "silhouette_iou" in m:
         bits.append(f"silhouette IoU {m['silhouette_iou']:.4f}")
     print("  ".join(bits))
-    print(f"wrote {args.output}/mesh.ply, mesh.glb, report.html, run.json")
+    textured = " (untextured), mesh_textured.glb" if args.texture else ""
+    print(f"wrote {args.output}/mesh.ply, mesh.glb{textured}, report.html, run.json")
     return 0
 
 
