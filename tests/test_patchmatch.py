@@ -105,6 +105,44 @@ def test_propagation_and_refinement_reduce_the_cost_monotonically(slanted):
     assert np.allclose(again, state.cost, atol=1e-5)
 
 
+@pytest.mark.parametrize("adaptive", [True, False])
+def test_adaptive_propagation_reaches_the_cheapest_plane_along_a_row(slanted, adaptive):
+    """ACMH's sampling tries, per region, the plane of the region's cheapest pixel: a true plane 15 pixels
+    along the row reaches a pixel whose neighbours all hold a wrong one; Gipuma's fixed neighbours at 1
+    and 5 pixels do not reach it."""
+    ds, normal = slanted
+    o = P.PatchMatchOptions(**FAST, sigma_color=0.1)  # this plane's white-noise texture (see above)
+    view = P._prepare(ds, 2, o)
+    pb = P._problem(view, [P._prepare(ds, s, o) for s in (1, 3)], o)
+    gt = ds.views[2].depth
+    h, w = gt.shape
+    depth = (gt * 1.1).astype(np.float32)  # everywhere a wrong fronto-parallel plane
+    nmap = np.zeros((h, w, 3), np.float32)
+    nmap[..., 2] = -1
+    y, x, q = 36, 40, 55  # q - x = 15: the other colour, in the strip to the right
+    depth[y, q], nmap[y, q] = gt[y, q], _camera_normal(ds, 2, normal)
+    geo = (P._NO_GEO, 0.3, 3.0, False)
+    cost = np.zeros((h, w), np.float32)
+    K.evaluate(view.active, depth, nmap, pb, geo, 2, cost)
+    assert cost[y, q] < cost[y, q - 2] - 0.1
+    pattern = K.ADAPTIVE_PROPAGATION if adaptive else K.PROPAGATION
+    before = cost[y, x]
+    K.half_sweep((x + y) % 2, 1, 0, view.active, view.near, view.far, depth, nmap, cost, pb, geo, 2, False,
+                 (1e-4, 1e-4), pattern)  # fmt: skip
+    err = abs(depth[y, x] - gt[y, x]) / gt[y, x]
+    if adaptive:
+        assert err < 0.005 and cost[y, x] < before - 0.1, (err, cost[y, x], before)
+    else:
+        assert err > 0.05, err
+    # the patterns: 8 regions, every offset a pixel of the other colour (odd sum), 7 + 11 per direction
+    offs = K.ADAPTIVE_PROPAGATION.reshape(-1, 2)
+    offs = offs[np.any(offs != 0, axis=1)]
+    assert K.ADAPTIVE_PROPAGATION.shape[0] == 8 and len(offs) == 4 * (7 + 11) == len(np.unique(offs, axis=0))
+    assert np.all(np.abs(offs).sum(1) % 2 == 1) and np.abs(offs).max() == 23
+    assert sorted(map(tuple, K.PROPAGATION[:, 0])) == sorted([(0, -1), (0, 1), (-1, 0), (1, 0), (0, -5), (0, 5),
+                                                               (-5, 0), (5, 0)])  # fmt: skip
+
+
 def test_geometric_pass_removes_an_injected_outlier(slanted):
     ds, _ = slanted
     o = P.PatchMatchOptions(**FAST)

@@ -1,4 +1,4 @@
-"""PatchMatch multi-view stereo on the CPU: per-pixel slanted planes, checkerboard propagation,
+"""PatchMatch multi-view stereo on the CPU: per-pixel slanted planes, adaptive checkerboard propagation,
 random refinement, per-pixel view selection and a geometric-consistency pass.
 
 :func:`patchmatch` computes the depth, normal and confidence of one view against its source
@@ -25,7 +25,8 @@ References
 M. Bleyer, C. Rhemann, C. Rother, "PatchMatch Stereo - Stereo Matching with Slanted Support Windows",
 BMVC 2011. S. Galliani, K. Lasinger, K. Schindler, "Massively Parallel Multiview Stereopsis by Surface
 Normal Diffusion" (Gipuma), ICCV 2015. J. L. Schönberger, E. Zheng, M. Pollefeys, J.-M. Frahm,
-"Pixelwise View Selection for Unstructured Multi-View Stereo", ECCV 2016.
+"Pixelwise View Selection for Unstructured Multi-View Stereo", ECCV 2016. Q. Xu, W. Tao, "Multi-Scale
+Geometric Consistency Guided Multi-View Stereo" (ACMH, ACMM), CVPR 2019.
 """
 
 from __future__ import annotations
@@ -138,6 +139,14 @@ class PatchMatchOptions:
     fine_window : int
         Matching window of the full-resolution iterations, odd (7: at full size it spans what 3.5
         working pixels do).
+    adaptive_propagation : bool
+        Adaptive checkerboard sampling (Xu & Tao, ACMH, CVPR 2019; True): in each of four directions a
+        pixel takes the plane of the cheapest pixel of a V-shaped region of 7 near pixels and of a strip
+        of 11 reaching 23 pixels, instead of Gipuma's fixed neighbours at 1 and 5 pixels (False). On the
+        family's tune seeds 0-7 (``scripts/bench_mvs.py --scenes family-0 ... family-7 --no-real --skip-sweep
+        --pm adaptive_propagation=false``) it was more accurate on all eight (mean 90 % distance 0.00157
+        -> 0.00138) and more complete on six (mean 99.64 -> 99.71 %; seed 1 99.87 -> 99.80 %): a plane
+        found on a thin band, a cake tier's top seen at 20 degrees, reaches along the band.
     """
 
     neighbors: int = 4
@@ -158,6 +167,7 @@ class PatchMatchOptions:
     seed: int = 0
     fine_iterations: int = 0
     fine_window: int = 7
+    adaptive_propagation: bool = True
 
     def __post_init__(self) -> None:
         check_positive_int("neighbors", self.neighbors)
@@ -180,7 +190,7 @@ class PatchMatchOptions:
         check_odd_window("fine_window", self.fine_window, 31)
         if self.window_step > self.fine_window // 2 + 1 and self.fine_window > 1:
             raise InputError(f"window_step must be at most half the fine_window + 1 (got {self.window_step!r})")
-        for name in ("use_mask", "hull_range", "fronto_parallel"):
+        for name in ("use_mask", "hull_range", "fronto_parallel", "adaptive_propagation"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} must be true or false (got {getattr(self, name)!r})")
 
@@ -492,7 +502,7 @@ def _solve(
                 k_best,
                 o.fronto_parallel,
                 (step, 2.0 * step),
-                K.PROPAGATION,
+                K.ADAPTIVE_PROPAGATION if o.adaptive_propagation else K.PROPAGATION,
             )
         history.append(float(cost[view.active].sum() / n_act))
     return PlaneState(depth, normal, cost), history

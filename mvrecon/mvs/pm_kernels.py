@@ -317,19 +317,49 @@ def evaluate(active, depth, normal, pb, geo, k_best, cost):
             cost[y, x] = plane_cost(pb, geo, y, x, depth[y, x], n0, n1, n2, k_best, costs, Hm)
 
 
-#: Neighbours a pixel takes planes from: all of the other colour (odd offset sums), near and far (Gipuma).
-PROPAGATION = np.array([[0, -1], [0, 1], [-1, 0], [1, 0], [0, -5], [0, 5], [-5, 0], [5, 0]], np.int64)
+def _regions(near, far):
+    """(8, K, 2) offsets: per region, the pixels one plane is taken from (padded with (0, 0))."""
+    k = max(len(near), len(far))
+    out = np.zeros((8, k, 2), np.int64)
+    for r, (ax, sg) in enumerate(((1, -1), (1, 1), (0, -1), (0, 1))):
+        for kind, offs in ((0, near), (1, far)):
+            for i, (a, b) in enumerate(offs):  # a: along the axis (away from the pixel), b: across
+                o = [0, 0]
+                o[ax] = sg * a
+                o[1 - ax] = b
+                out[2 * r + kind, i] = o
+    return out
+
+
+#: Gipuma's neighbours, one per region: 1 and 5 pixels away in each direction (``adaptive_propagation=False``).
+#: Every offset here and below has an odd sum, so it is a pixel of the other colour.
+PROPAGATION = _regions([(1, 0)], [(5, 0)])
+#: Adaptive checkerboard sampling (Xu & Tao, ACMH, CVPR 2019): per direction a V-shaped near region of
+#: 7 pixels and a strip of 11 reaching 23 pixels; each region gives the plane of its cheapest pixel.
+ADAPTIVE_PROPAGATION = _regions(
+    [(1, 0), (2, -1), (2, 1), (3, -2), (3, 2), (4, -3), (4, 3)], [(a, 0) for a in range(3, 25, 2)]
+)
 
 
 @njit(cache=True, inline="always")
-def _propagate(pb, geo, k_best, active, depth, normal, y, x, lo, hi, best, costs, Hm, propagation):
-    """Try the planes of the neighbours in ``propagation`` at (x, y); ``best`` = (cost, d, n0, n1, n2)."""
+def _propagate(pb, geo, k_best, active, depth, normal, cost, y, x, lo, hi, best, costs, Hm, propagation):
+    """Try at (x, y) the plane of the cheapest pixel of each region of ``propagation`` (R, K, 2);
+    ``best`` = (cost, d, n0, n1, n2)."""
     H, W = active.shape
     bc, bd, b0, b1, b2 = best
     for p in range(propagation.shape[0]):
-        qx = x + propagation[p, 0]
-        qy = y + propagation[p, 1]
-        if qx < 0 or qy < 0 or qx >= W or qy >= H or not active[qy, qx]:
+        qx, qy = -1, -1
+        qc = np.inf
+        for k in range(propagation.shape[1]):
+            ox, oy = propagation[p, k, 0], propagation[p, k, 1]
+            if ox == 0 and oy == 0:
+                break
+            ax, ay = x + ox, y + oy
+            if ax < 0 or ay < 0 or ax >= W or ay >= H or not active[ay, ax]:
+                continue
+            if cost[ay, ax] < qc:
+                qc, qx, qy = cost[ay, ax], ax, ay
+        if qx < 0:
             continue
         m0, m1, m2 = normal[qy, qx, 0], normal[qy, qx, 1], normal[qy, qx, 2]
         dn = depth_on_plane(pb.Kinv, qx, qy, depth[qy, qx], m0, m1, m2, pb.Kinv, x, y)
@@ -393,7 +423,7 @@ def half_sweep(
                 continue
             lo, hi = near[y, x], far[y, x]
             best = (cost[y, x], depth[y, x], normal[y, x, 0], normal[y, x, 1], normal[y, x, 2])
-            best = _propagate(pb, geo, k_best, active, depth, normal, y, x, lo, hi, best, costs, Hm, propagation)
+            best = _propagate(pb, geo, k_best, active, depth, normal, cost, y, x, lo, hi, best, costs, Hm, propagation)
             best = _refine(pb, geo, k_best, seed, it, y * W + x, y, x, lo, hi, best, steps, fixed_normal, costs, Hm)
             cost[y, x], depth[y, x] = best[0], best[1]
             normal[y, x, 0], normal[y, x, 1], normal[y, x, 2] = best[2], best[3], best[4]
