@@ -145,7 +145,9 @@ def test_adaptive_propagation_reaches_the_cheapest_plane_along_a_row(slanted, ad
 
 def test_geometric_pass_removes_an_injected_outlier(slanted):
     ds, _ = slanted
-    o = P.PatchMatchOptions(**FAST)
+    # this plane's white-noise texture is matched best with wide colour weights (see above): at the
+    # default 0.03 only about 77 % of the photometric depths lie within 1 %, and the block recovers to that
+    o = P.PatchMatchOptions(**FAST, sigma_color=0.1)
     views = [P._prepare(ds, i, o) for i in range(len(ds))]
     srcs = {i: [j for j in range(len(ds)) if j != i] for i in range(len(ds))}
     states = [P._solve(P._problem(views[i], [views[j] for j in srcs[i]], o), views[i], o)[0] for i in range(len(ds))]
@@ -160,7 +162,7 @@ def test_geometric_pass_removes_an_injected_outlier(slanted):
     geo = [states[j].depth for j in srcs[2]]
     fixed, _ = P._solve(pb, views[2], o, init=bad, geo=geo, iterations=2)
     rel = np.abs(fixed.depth[blk] - gt[blk]) / gt[blk]
-    assert (rel < 0.01).mean() > 0.9, (rel < 0.01).mean()
+    assert (rel < 0.01).mean() > 0.97, (rel < 0.01).mean()  # measured 0.992 (Gipuma's propagation: 0.990)
     # and the geometric term is what refutes it: the outlier's own reprojection error is large
     X = views[2]
     err = K.geometric_error(pb.Kinv, pb.Ks[0], pb.Rs[0], pb.ts[0], geo[0], 96, 72, 47, 35, gt[35, 47] * 1.08, 3.0)
