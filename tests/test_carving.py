@@ -369,6 +369,11 @@ def test_cli_carve_end_to_end(tmp_path):
     want = surface_metrics(mv.load_mesh(out), mv.load_mesh(truth), ds.views, region=ds.bbox)
     assert got == pytest.approx(want, rel=1e-6)
     assert got != pytest.approx(surface_metrics(mv.load_mesh(out), mv.load_mesh(truth)), rel=1e-3)
+    away = tmp_path / "away.ply"  # a mesh in another frame (a recentred GLB, another dataset's mesh)
+    mv.load_mesh(out).apply_translation((100.0, 0.0, 0.0)).export(away)
+    r = subprocess.run([*base, "evaluate", str(away), str(truth), "--dataset", str(d)], capture_output=True, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "no part of the mesh lies inside" in r.stderr and "drop --dataset" in r.stderr
     # existing output is kept without --overwrite; bad values give one line and status 2
     r = subprocess.run([*base, "carve", str(d), "-o", str(out)], capture_output=True, text=True)
     assert r.returncode == 2 and "exists" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -97,7 +97,7 @@ CASES = [
     ("info_missing", ["info", "{d}/nope"], "no such file"),
     ("evaluate_scale", ["evaluate", "{d}/bad.pfm", "{d}/a.png"], "bad.pfm"),
     ("evaluate_missing", ["evaluate", "{d}/nope.ply", "{d}/nope2.ply"], "mesh file not found"),
-    ("evaluate_dataset", ["evaluate", "{d}/bad.pfm", "{d}/a.png", "--dataset", "{scene}"], "only a mesh"),
+    ("evaluate_dataset", ["evaluate", "{d}/bad.pfm", "{d}/a.png", "--dataset", "{scene}"], "for meshes only"),
     ("threads", ["info", "{scene}", "--threads", "0"], "--threads"),
     ("unknown_option", ["info", "{scene}", "--colour", "red"], "unrecognized arguments"),
     ("up_choice", ["carve", "{scene}", "--resolution", "8", "--up", "sideways", "-o", "{out}/m.glb"], "invalid choice"),

@@ -314,3 +314,14 @@ def test_multi_baseline_costs_and_confidence():
     assert np.array_equal(multi_baseline(imgs, 3, options=MultiBaselineOptions(max_disp=4, cost="ad")), ref_d["sad"])
     with pytest.raises(mv.InputError, match="unknown cost"):
         multi_baseline(imgs, 0, 4, cost="variance")
+
+
+def test_surface_metrics_of_a_mesh_outside_the_region_are_the_worst_not_an_error():
+    """A mesh with no sample in the scored region (another frame, another dataset) scores the worst
+    values instead of failing on an empty percentile."""
+    truth = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    away = truth.copy().apply_translation((10.0, 0.0, 0.0))
+    m = surface_metrics(away, truth, region=((-1, -1, -1), (1, 1, 1)), n_points=2000)
+    assert m["accuracy"] == np.inf and m["completeness"] == 0.0 and m["fscore"] == 0.0
+    same = surface_metrics(truth, truth, region=((-1, -1, -1), (1, 1, 1)), n_points=2000)
+    assert same["completeness"] > 0.99 and same["accuracy"] < 0.01

@@ -135,8 +135,9 @@ def test_cli_texture(scene, tmp_path, capsys):
         args.func(args)
 
 
-def test_cli_texture_caps_a_large_mesh_as_reconstruct_does(scene, tmp_path, capsys, monkeypatch):
-    """A fused mesh of some 10^5 faces kept xatlas busy for over ten minutes: the command decimates it."""
+def test_cli_texture_decimates_a_large_mesh_first(scene, tmp_path, capsys, monkeypatch):
+    """A fused mesh of some 10^5 faces kept xatlas busy for over ten minutes: the command decimates a mesh
+    above ``pipeline.TEXTURE_FACES`` to that count, unless ``--decimate`` asks for another."""
     from mvrecon import pipeline
     from mvrecon.cli import photos
     from mvrecon.cli.parser import Parser
@@ -154,9 +155,9 @@ def test_cli_texture_caps_a_large_mesh_as_reconstruct_does(scene, tmp_path, caps
     got = trimesh.load(out, force="mesh")
     assert 0.5 * cap < len(got.faces) <= cap
     assert json.loads((tmp_path / "t.glb.run.json").read_text())["options"]["decimate"] == cap
-    # an explicit --decimate wins over the cap
+    # an explicit --decimate wins over the cap, above it too
     u = tmp_path / "u.glb"
-    args = p.parse_args(["texture", str(ds.root), gt, "-o", str(u), "--size", "64", "--decimate", "100"])
+    args = p.parse_args(["texture", str(ds.root), gt, "-o", str(u), "--size", "64", "--decimate", str(2 * cap)])
     assert args.func(args) == 0
     assert "decimated to" not in capsys.readouterr().out
-    assert len(trimesh.load(u, force="mesh").faces) <= 100
+    assert cap < len(trimesh.load(u, force="mesh").faces) <= 2 * cap

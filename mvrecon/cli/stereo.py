@@ -169,13 +169,20 @@ def cmd_evaluate(args) -> int:
             from ..io import load
 
             ds = load(args.dataset)
-            # as the benchmarks and the report score: what the cameras could reconstruct
+            lo, hi = (np.asarray(b, float) for b in ds.bbox)
+            for name, path, m in (("mesh", res, recon), ("ground truth", args.truth, truth)):
+                if not np.all((m.vertices >= lo) & (m.vertices <= hi), axis=1).any():
+                    raise InputError(
+                        f"{path}: no part of the {name} lies inside {args.dataset}'s box; give it in the dataset's "
+                        "frame (mesh.ply, not a Y-up or recentred GLB) or drop --dataset"
+                    )
+            # as bench_mvs, bench_methods and the report score: what the cameras could reconstruct
             metrics = surface_metrics(recon, truth, ds.views, threshold=args.threshold, region=ds.bbox)
             n = len(ds.views)
             print(f"scored inside {args.dataset}'s box, completeness over the truth seen by 2+ of its {n} views")
     else:
         if args.dataset is not None:
-            raise InputError(f"--dataset {args.dataset}: only a mesh is scored against a dataset's views, not a {kind}")
+            raise InputError(f"--dataset {args.dataset}: for meshes only ({res} is read as a {kind}); drop --dataset")
         from ..io.images import read_depth, read_pfm
 
         est = read_pfm(res) if suffix == ".pfm" else read_depth(res)

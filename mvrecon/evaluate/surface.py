@@ -105,6 +105,9 @@ def surface_metrics(
         t = t[np.all((t >= lo) & (t <= hi), axis=1)]
     if views is not None:
         t = t[seen_by(t, views)]
+    if len(r) == 0 or len(t) == 0:  # nothing of one mesh in the region, or no truth seen by two views
+        return {"accuracy": float("inf"), "completeness": 0.0, "chamfer": float("inf"), "fscore": 0.0,
+                "threshold": float(threshold)}  # fmt: skip
     d_r = _distance_to(truth, r)
     d_t = _distance_to(recon, t)
     precision = float((d_r < threshold).mean())

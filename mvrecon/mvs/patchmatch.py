@@ -141,7 +141,7 @@ class PatchMatchOptions:
         working pixels do).
     adaptive_propagation : bool
         Adaptive checkerboard sampling (Xu & Tao, ACMH, CVPR 2019; True): in each of four directions a
-        pixel takes the plane of the cheapest pixel of a V-shaped region of 7 near pixels and of a strip
+        pixel tries the plane of the cheapest pixel of a V-shaped region of 7 near pixels and of a strip
         of 11 reaching 23 pixels, instead of Gipuma's fixed neighbours at 1 and 5 pixels (False). On the
         family's tune seeds 0-7 (``scripts/bench_mvs.py --scenes family-0 ... family-7 --no-real --skip-sweep
         --pm adaptive_propagation=false``) it was more accurate on all eight (mean 90 % distance 0.00157
