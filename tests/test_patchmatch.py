@@ -143,6 +143,20 @@ def test_adaptive_propagation_reaches_the_cheapest_plane_along_a_row(slanted, ad
                                                                (-5, 0), (5, 0)])  # fmt: skip
 
 
+def test_adaptive_propagation_is_the_option_that_switches_the_pattern(slanted):
+    ds, _ = slanted
+    runs = {}
+    for adaptive in (True, False):
+        o = P.PatchMatchOptions(**{**FAST, "iterations": 1}, adaptive_propagation=adaptive)
+        view = P._prepare(ds, 2, o)
+        runs[adaptive] = P._solve(P._problem(view, [P._prepare(ds, s, o) for s in (1, 3)], o), view, o)[1]
+    # one iteration from the same random planes: the adaptive sampling reaches cheaper planes sooner
+    assert runs[True][0] == runs[False][0] and runs[True][-1] < runs[False][-1], runs
+    assert P.PatchMatchOptions().adaptive_propagation is True
+    with pytest.raises(InputError, match="adaptive_propagation must be true or false"):
+        P.PatchMatchOptions(adaptive_propagation="False")
+
+
 def test_geometric_pass_removes_an_injected_outlier(slanted):
     ds, _ = slanted
     # this plane's white-noise texture is matched best with wide colour weights (see above): at the

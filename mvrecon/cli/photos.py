@@ -75,7 +75,8 @@ def cmd_texture(args) -> int:
     mesh = load_mesh(args.mesh)
     faces = args.decimate
     if faces is None and len(mesh.faces) > pipeline.TEXTURE_FACES:
-        # the UV atlas (xatlas) takes minutes on a fused mesh of some 10^5 faces; reconstruct caps it too
+        # the UV atlas (xatlas) takes minutes on a fused mesh of some 10^5 faces (reconstruct --texture
+        # always caps at this count; here --decimate may ask for more)
         faces = pipeline.TEXTURE_FACES
         print(f"texture: {len(mesh.faces)} faces decimated to {faces} for the UV atlas (--decimate FACES for another)")
     if faces:  # before texturing: decimation would drop the UVs

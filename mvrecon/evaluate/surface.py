@@ -85,7 +85,8 @@ def surface_metrics(
     Returns
     -------
     dict with ``accuracy`` (90 % distance), ``completeness`` (share in [0, 1]), ``chamfer``,
-    ``fscore``, ``threshold``.
+    ``fscore``, ``threshold``; an empty reconstruction, or none of it or of the (seen) truth inside
+    ``region``, gives ``inf`` accuracy and Chamfer distance and 0 completeness and F-score.
     """
     if threshold is None:
         threshold = 0.0125 * float(np.max(truth.bounds[1] - truth.bounds[0]))

@@ -9,7 +9,8 @@ the pose of the source relative to the reference).
 The matching cost of a plane in one source is ``1 - ZNCC`` over a window sampled every
 ``step`` pixels with bilateral weights (Gipuma, Galliani et al. 2015); the multi-view cost is the
 mean of the best ``k`` per-source costs (per-pixel view selection). Red-black checkerboard
-updates (a half-sweep only reads the other colour) make each half-sweep parallel and the result
+updates (a half-sweep only reads the other colour; each pixel tries the plane of the cheapest pixel of
+each of eight regions, ACMH's adaptive sampling) make each half-sweep parallel and the result
 independent of the thread count; every random draw is a hash of (seed, iteration, pixel, draw),
 so a run is reproducible.
 
@@ -18,7 +19,8 @@ References
 M. Bleyer, C. Rhemann, C. Rother, "PatchMatch Stereo - Stereo Matching with Slanted Support
 Windows", BMVC 2011. S. Galliani, K. Lasinger, K. Schindler, "Massively Parallel Multiview
 Stereopsis by Surface Normal Diffusion", ICCV 2015. J. L. Schönberger, E. Zheng, M. Pollefeys,
-J.-M. Frahm, "Pixelwise View Selection for Unstructured Multi-View Stereo", ECCV 2016.
+J.-M. Frahm, "Pixelwise View Selection for Unstructured Multi-View Stereo", ECCV 2016. Q. Xu, W. Tao,
+"Multi-Scale Geometric Consistency Guided Multi-View Stereo", CVPR 2019 (adaptive checkerboard sampling).
 """
 
 from __future__ import annotations
