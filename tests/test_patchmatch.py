@@ -15,7 +15,8 @@ from mvrecon.fusion.meshing import face_components, keep_components, largest_sha
 from mvrecon.fusion.tsdf import TSDFVolume
 from mvrecon.mvs import patchmatch as P
 from mvrecon.mvs import pm_kernels as K
-from mvrecon.mvs.filtering import agreement_count
+from mvrecon.mvs.depthmaps import DepthResult
+from mvrecon.mvs.filtering import agreement_and_witnesses, agreement_count
 from mvrecon.scenes import Renderer, Surface, build_scene, line
 from mvrecon.scenes.shapes import plane_mesh
 
@@ -299,6 +300,57 @@ def test_geometric_error_and_agreement_match_numpy(slanted):
     cnt = agreement_count(ds.views[2].depth, c0, nb, 1.0, 0.01)
     assert (_inner(cnt, 12) == 2).mean() > 0.98
     assert (agreement_count(ds.views[2].depth * 1.05, c0, nb) == 0).all()
+
+
+def test_witnesses_are_the_neighbours_not_occluded_at_the_point(slanted):
+    ds, _ = slanted
+    c0 = ds.views[2].camera
+    gt = ds.views[2].depth
+    near = (ds.views[1].depth * 0.5, ds.views[1].camera)  # an occluder in front of the plane in view 1
+    far = (ds.views[3].depth, ds.views[3].camera)
+    cnt, seen = agreement_and_witnesses(gt, c0, [near, far], 1.0, 0.01)
+    # view 1 sees the occluder, not the plane: the plane agrees with view 3 alone, its one witness
+    assert (_inner(cnt, 12) == 1).mean() > 0.98 and (_inner(seen, 12) == 1).mean() > 0.98
+    nb = [(ds.views[j].depth, ds.views[j].camera) for j in (1, 3)]
+    # a point in front of the surface: both neighbours see through it (witnesses that disagree)
+    cnt, seen = agreement_and_witnesses(gt * 0.95, c0, nb, 1.0, 0.01)
+    assert (cnt == 0).all() and (_inner(seen, 12) == 2).mean() > 0.98
+    # behind it: hidden from both, no witness
+    cnt, seen = agreement_and_witnesses(gt * 1.05, c0, nb, 1.0, 0.01)
+    assert (cnt == 0).all() and (seen == 0).all()
+    # a numpy reference at random pixels and depths
+    rng = np.random.default_rng(5)
+    d = (gt * rng.uniform(0.97, 1.03, gt.shape)).astype(np.float32)
+    _, seen = agreement_and_witnesses(d, c0, nb, 1.0, 0.01)
+    for _ in range(20):
+        x, y = int(rng.integers(0, 96)), int(rng.integers(0, 72))
+        X = c0.unproject([[x, y]], [d[y, x]])
+        want = 0
+        for dn, c in nb:
+            uv, z = c.project(X)
+            ui, vi = np.floor(uv[0] + 0.5).astype(int)
+            if 0 <= ui < c.width and 0 <= vi < c.height and dn[vi, ui] > 0 and dn[vi, ui] >= 0.99 * z[0]:
+                want += 1
+        assert seen[y, x] == want, (x, y)
+
+
+def test_witness_rule_keeps_a_surface_that_one_other_view_sees(slanted):
+    ds, _ = slanted
+    gt = [v.depth.astype(np.float32) for v in ds.views]
+    depths = [g.copy() for g in gt]
+    depths[1] = gt[1] * 0.5  # view 1 sees an occluder in front of the plane
+    depths[2] = gt[2] * 0.95  # and view 2 a floater in front of it
+    res = DepthResult(depths, [np.ones_like(g) for g in gt], [[1, 3], [0, 2], [1, 3], [2, 4], [3, 2]])
+    kept = consistent_depths(ds, res, ConsistentFuseOptions(min_conf=0.0, witness_agree=False))
+    # view 0's plane: view 1 cannot see it and view 3 agrees, one of the two required
+    assert (_inner(kept[0], 12) > 0).mean() < 0.02
+    kept = consistent_depths(ds, res, ConsistentFuseOptions(min_conf=0.0, witness_agree=True))
+    # with the rule, one agreeing witness is enough for it (where view 3 sees it); view 3 sees through view
+    # 2's floater, which goes
+    in3 = agreement_count(gt[0], ds.views[0].camera, [(gt[3], ds.views[3].camera)]) == 1
+    assert in3.mean() > 0.5
+    assert (kept[0][in3] > 0).mean() > 0.98 and (kept[0][~in3] > 0).mean() < 0.01
+    assert (kept[2] > 0).mean() < 0.01
 
 
 def test_bilateral_window_rand_and_upsampling_match_numpy():

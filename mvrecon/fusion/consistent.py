@@ -7,7 +7,13 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
   point, projected into the other view, lands on a pixel whose own point projects back within
   ``max_reproj`` pixels of where it started (forward-backward reprojection error) and at a depth
   within ``rel_depth`` of it (defaults 2 views, 2 pixels, 1 %, COLMAP's fusion defaults; 1 pixel lost
-  half the object on the family's tune seed 0);
+  half the object on the family's tune seed 0). With ``witness_agree`` (default) the count required is
+  lowered to the number of other views that can see the point, its witnesses, but not below one: a
+  view where the point lands behind that view's own depth has it occluded and cannot vote. A wall
+  inside a pocket that one other view looks into then survives when that view agrees, while a floater
+  in front of the surface keeps every view that sees through it as a witness and still needs two (on
+  the family's tune seeds 0-8 the rule made every seed more complete, 99.71 to 99.73 % on average
+  over 0-7, seed 8 99.74 to 99.80 %, the points it kept being sideways walls that two views see);
 - **weights**: a surviving depth enters the TSDF with weight ``confidence * cos(angle)`` between its
   normal and the viewing ray (at least ``min_weight_cos``), so grazing and doubtful samples count less;
   depth without normals (``res.normals`` None: plane sweep, old depth folders) is weighted by its
@@ -40,7 +46,7 @@ from ..dataset import Dataset
 from ..errors import InputError
 from ..kernels.checks import check_choice, check_positive_int, check_range
 from ..mvs.depthmaps import DepthResult
-from ..mvs.filtering import agreement_count
+from ..mvs.filtering import agreement_and_witnesses
 from .meshing import keep_components, poisson_mesh
 from .tsdf import TSDFVolume
 
@@ -69,6 +75,9 @@ class ConsistentFuseOptions:
         Forward-backward reprojection error allowed, in pixels (2.0).
     rel_depth : float
         Relative depth difference allowed (0.01).
+    witness_agree : bool
+        Lower ``min_agree`` to the number of other views that see the point (not occluded there), but not
+        below 1 (True).
     min_weight_cos : float
         Floor of the cosine term of the TSDF weight (0.1).
     hull_tolerance : float
@@ -94,6 +103,7 @@ class ConsistentFuseOptions:
     min_agree: int = 2
     max_reproj: float = 2.0
     rel_depth: float = 0.01
+    witness_agree: bool = True
     min_weight_cos: float = 0.1
     hull_tolerance: float = 2.0
     hull_views: int = 2
@@ -136,8 +146,11 @@ def consistent_depths(ds: Dataset, res: DepthResult, o: ConsistentFuseOptions) -
         nb = [(res.depths[j], ds.views[j].camera) for j in res.neighbors[i] if j != i]
         d = first[i].copy()
         if nb and o.min_agree > 0:
-            cnt = agreement_count(d, v.camera, nb, o.max_reproj, o.rel_depth)
-            d[cnt < min(o.min_agree, len(nb))] = 0
+            cnt, seen = agreement_and_witnesses(d, v.camera, nb, o.max_reproj, o.rel_depth)
+            need = min(o.min_agree, len(nb))
+            if o.witness_agree:
+                need = np.clip(seen, 1, need)
+            d[cnt < need] = 0
         out.append(d)
     return out
 

@@ -17,15 +17,18 @@ from ..kernels.arrays import read_only
 
 
 @njit(cache=True, parallel=True)
-def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_reproj, rel_depth, out):
-    """Per pixel, the neighbours whose depth maps agree: forward-backward reprojection within ``max_reproj``
-    pixels and relative depth, or (``max_reproj < 0``) the forward depth test alone."""
+def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_reproj, rel_depth, out, seen):
+    """Per pixel, the neighbours whose depth maps agree (``out``): forward-backward reprojection within
+    ``max_reproj`` pixels and relative depth, or (``max_reproj < 0``) the forward depth test alone; and
+    the neighbours that see the point (``seen``): their depth where it lands is not in front of it by
+    more than ``rel_depth`` (agreeing, or seeing through it), so it is not occluded there."""
     H, W = depth.shape
     N = Kn.shape[0]
     for y in prange(H):
         for x in range(W):
             d = depth[y, x]
             out[y, x] = 0
+            seen[y, x] = 0
             if not (d > 0):
                 continue
             # world point of this pixel
@@ -37,6 +40,7 @@ def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_re
             X1 = R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2
             X2 = R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2
             n_ok = 0
+            n_seen = 0
             for n in range(N):
                 q0 = Rn[n, 0, 0] * X0 + Rn[n, 0, 1] * X1 + Rn[n, 0, 2] * X2 + tn[n, 0]
                 q1 = Rn[n, 1, 0] * X0 + Rn[n, 1, 1] * X1 + Rn[n, 1, 2] * X2 + tn[n, 1]
@@ -52,6 +56,8 @@ def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_re
                 dn = nbr_depths[n, vi, ui]
                 if not (dn > 0):
                     continue
+                if dn >= (1.0 - rel_depth) * q2:
+                    n_seen += 1
                 if max_reproj < 0:
                     # forward test only: the neighbour's depth at the pixel against the point's depth there
                     if abs(dn - q2) <= rel_depth * q2:
@@ -73,7 +79,10 @@ def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_re
                 bv = K[1, 1] * a1 / z + K[1, 2]
                 if (bu - x) ** 2 + (bv - y) ** 2 <= max_reproj**2 and abs(z - d) <= rel_depth * d:
                     n_ok += 1
+                    if dn < (1.0 - rel_depth) * q2:
+                        n_seen += 1  # agrees in this view's frame: it sees the point after all
             out[y, x] = n_ok
+            seen[y, x] = n_seen
 
 
 def agreement_count(
@@ -91,9 +100,28 @@ def agreement_count(
     forward test alone, the neighbour's depth at that pixel within ``rel_depth`` of the point's depth
     in the neighbour (:func:`consistency_count`).
     """
+    return agreement_and_witnesses(depth, camera, neighbors, max_reproj, rel_depth)[0]
+
+
+def agreement_and_witnesses(
+    depth: np.ndarray,
+    camera: Camera,
+    neighbors: Sequence[tuple[np.ndarray, Camera]],
+    max_reproj: float | None = 2.0,
+    rel_depth: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the agreeing neighbours (:func:`agreement_count`) and the witnesses (int32 (H, W) each).
+
+    A witness is a neighbour that sees the pixel's point: the point lands inside its image on a pixel
+    with a depth, and that depth is not in front of the point by more than ``rel_depth`` (so the point
+    is not occluded there). Agreeing neighbours are witnesses; the others see through the point
+    (free space where it claims a surface). A wall inside a pocket, hidden from all the neighbours but
+    one, has one witness at most; a floater in front of the surface has as many as see through it.
+    """
     out = np.zeros(depth.shape, np.int32)
+    seen = np.zeros(depth.shape, np.int32)
     if not neighbors:
-        return out
+        return out, seen
     H = max(c.height for _, c in neighbors)
     W = max(c.width for _, c in neighbors)
     nd = np.zeros((len(neighbors), H, W), np.float32)
@@ -117,8 +145,9 @@ def agreement_count(
         -1.0 if max_reproj is None else float(max_reproj),
         float(rel_depth),
         out,
+        seen,
     )
-    return out
+    return out, seen
 
 
 def consistency_count(
