@@ -318,18 +318,26 @@ def test_witnesses_are_the_neighbours_not_occluded_at_the_point(slanted):
     # behind it: hidden from both, no witness
     cnt, seen = agreement_and_witnesses(gt * 1.05, c0, nb, 1.0, 0.01)
     assert (cnt == 0).all() and (seen == 0).all()
-    # a numpy reference at random pixels and depths
+    # a view with no depth where the point lands is no witness: masks err at the boundary, and a point of
+    # the surface landing just outside another view's mask must not count as seen through
+    empty = (np.zeros_like(ds.views[1].depth), ds.views[1].camera)
+    cnt, seen = agreement_and_witnesses(gt, c0, [empty, far], 1.0, 0.01)
+    assert (_inner(cnt, 12) == 1).mean() > 0.98 and (_inner(seen, 12) == 1).mean() > 0.98
+    # a numpy reference at random pixels and depths, a hole in one neighbour
     rng = np.random.default_rng(5)
     d = (gt * rng.uniform(0.97, 1.03, gt.shape)).astype(np.float32)
+    holed = ds.views[1].depth.copy()
+    holed[20:50, 30:60] = 0
+    nb = [(holed, ds.views[1].camera), far]
     _, seen = agreement_and_witnesses(d, c0, nb, 1.0, 0.01)
-    for _ in range(20):
+    for _ in range(40):
         x, y = int(rng.integers(0, 96)), int(rng.integers(0, 72))
         X = c0.unproject([[x, y]], [d[y, x]])
         want = 0
         for dn, c in nb:
             uv, z = c.project(X)
             ui, vi = np.floor(uv[0] + 0.5).astype(int)
-            if 0 <= ui < c.width and 0 <= vi < c.height and dn[vi, ui] > 0 and dn[vi, ui] >= 0.99 * z[0]:
+            if 0 <= ui < c.width and 0 <= vi < c.height and dn[vi, ui] >= 0.99 * z[0] > 0:
                 want += 1
         assert seen[y, x] == want, (x, y)
 
@@ -351,6 +359,14 @@ def test_witness_rule_keeps_a_surface_that_one_other_view_sees(slanted):
     assert in3.mean() > 0.5
     assert (kept[0][in3] > 0).mean() > 0.98 and (kept[0][~in3] > 0).mean() < 0.01
     assert (kept[2] > 0).mean() < 0.01
+    # where view 1 sees through the plane instead (its depth behind it), it is a witness that disagrees:
+    # one of two agreeing is not enough, with the rule too
+    depths[1] = gt[1] * 1.5
+    res = DepthResult(depths, [np.ones_like(g) for g in gt], [[1, 3], [0, 2], [1, 3], [2, 4], [3, 2]])
+    kept = consistent_depths(ds, res, ConsistentFuseOptions(min_conf=0.0, witness_agree=True))
+    assert (_inner(kept[0], 12) > 0).mean() < 0.02
+    with pytest.raises(InputError, match="witness_agree"):
+        ConsistentFuseOptions(witness_agree="False")
 
 
 def test_bilateral_window_rand_and_upsampling_match_numpy():

@@ -334,7 +334,11 @@ def _fuse_parser(sub) -> None:
         s.add_argument("--voxel-size", type=positive_float, help="voxel edge in scene units (default box / 256)")
         s.add_argument("--truncation", type=positive_float, help="truncation in scene units (default 4 voxels)")
         s.add_argument("--min-conf", type=float, help="drop depths with lower confidence (0.1; patchmatch depth 0.2)")
-        s.add_argument("--min-agree", type=int, help="neighbour maps that must agree (2)")
+        s.add_argument(
+            "--min-agree",
+            type=int,
+            help="neighbour maps that must agree (2; patchmatch depth: fewer where fewer views can see the point)",
+        )
         s.add_argument("--mesher", choices=MESHERS, default="tsdf", help="patchmatch depth: TSDF (default) or Poisson")
         scheduler_args(s)
 

@@ -3,17 +3,24 @@ screened Poisson, component selection and the visual-hull limit.
 
 The rules (defaults in :class:`ConsistentFuseOptions`):
 
-- **agreement**: a depth survives when at least ``min_agree`` other views see the same surface: the
-  point, projected into the other view, lands on a pixel whose own point projects back within
-  ``max_reproj`` pixels of where it started (forward-backward reprojection error) and at a depth
-  within ``rel_depth`` of it (defaults 2 views, 2 pixels, 1 %, COLMAP's fusion defaults; 1 pixel lost
-  half the object on the family's tune seed 0). With ``witness_agree`` (default) the count required is
-  lowered to the number of other views that can see the point, its witnesses, but not below one: a
-  view where the point lands behind that view's own depth has it occluded and cannot vote. A wall
+- **agreement**: a depth survives when at least ``min_agree`` of the view's fusion neighbours
+  (``res.neighbors``) see the same surface: the point, projected into the other view, lands on a pixel
+  whose own point projects back within ``max_reproj`` pixels of where it started (forward-backward
+  reprojection error) and at a depth within ``rel_depth`` of it (defaults 2 views, 2 pixels, 1 %,
+  COLMAP's fusion defaults; 1 pixel lost half the object on the family's tune seed 0). With
+  ``witness_agree`` (default) the count required is lowered to the number of the point's witnesses,
+  but not below one. A witness is a neighbour where the point lands inside the image on a depth that
+  is not in front of it by more than ``rel_depth`` (or that agrees): a neighbour whose depth there is
+  nearer has the point occluded, and one without depth there (outside its mask) cannot tell. A wall
   inside a pocket that one other view looks into then survives when that view agrees, while a floater
-  in front of the surface keeps every view that sees through it as a witness and still needs two (on
-  the family's tune seeds 0-8 the rule made every seed more complete, 99.71 to 99.73 % on average
-  over 0-7, seed 8 99.74 to 99.80 %, the points it kept being sideways walls that two views see);
+  in front of the surface keeps every neighbour that sees through it as a witness and needs as many
+  agreeing, up to ``min_agree``. On the family's tune seeds 0-8 the rule made eight seeds more
+  complete and left seed 2 as it was (mean over 0-7 99.71 to 99.73 %; seed 8, a dimple box whose
+  misses were sideways walls seen by two views, 99.74 to 99.80 %). Two stricter variants were measured
+  and not kept: counting a neighbour without depth there as a witness (mask errors then cut true
+  surface: seed 0 lost 0.05 %), and an occlusion margin of 2 % instead of ``rel_depth`` (less complete
+  on six seeds, seed 8 99.80 to 99.76 %; it did restore seed 4's accuracy, 0.00220 to 0.00213, which a
+  depth wrongly behind the surface costs when one other view agrees with it);
 - **weights**: a surviving depth enters the TSDF with weight ``confidence * cos(angle)`` between its
   normal and the viewing ray (at least ``min_weight_cos``), so grazing and doubtful samples count less;
   depth without normals (``res.normals`` None: plane sweep, old depth folders) is weighted by its
@@ -70,14 +77,14 @@ class ConsistentFuseOptions:
     min_conf : float
         Depths with lower confidence are dropped first (0.2).
     min_agree : int
-        Other views that must agree (2).
+        Other views that must agree (2; fewer where fewer can see the point, with ``witness_agree``).
     max_reproj : float
         Forward-backward reprojection error allowed, in pixels (2.0).
     rel_depth : float
         Relative depth difference allowed (0.01).
     witness_agree : bool
-        Lower ``min_agree`` to the number of other views that see the point (not occluded there), but not
-        below 1 (True).
+        Lower ``min_agree`` to the number of the point's witnesses, but not below 1 (True): the neighbours
+        where it lands inside the image on a depth not in front of it by more than ``rel_depth``.
     min_weight_cos : float
         Floor of the cosine term of the TSDF weight (0.1).
     hull_tolerance : float
@@ -123,6 +130,8 @@ class ConsistentFuseOptions:
         check_positive_int("min_agree", self.min_agree, 0)
         check_range("max_reproj", self.max_reproj, 0, None, open_lo=True)
         check_range("rel_depth", self.rel_depth, 0, None, open_lo=True)
+        if not isinstance(self.witness_agree, bool):
+            raise InputError(f"witness_agree must be true or false (got {self.witness_agree!r})")
         check_range("min_weight_cos", self.min_weight_cos, 0, 1)
         check_range("hull_tolerance", self.hull_tolerance, None, None)
         check_positive_int("hull_views", self.hull_views, 1)

@@ -20,8 +20,8 @@ from ..kernels.arrays import read_only
 def _agreement(depth, Kinv, R, t, K, Kn, Rn, tn, Knv, nbr_depths, nbr_wh, max_reproj, rel_depth, out, seen):
     """Per pixel, the neighbours whose depth maps agree (``out``): forward-backward reprojection within
     ``max_reproj`` pixels and relative depth, or (``max_reproj < 0``) the forward depth test alone; and
-    the neighbours that see the point (``seen``): their depth where it lands is not in front of it by
-    more than ``rel_depth`` (agreeing, or seeing through it), so it is not occluded there."""
+    the witnesses (``seen``): the agreeing neighbours and those where the point lands inside the image
+    on a depth that is not in front of it by more than ``rel_depth``."""
     H, W = depth.shape
     N = Kn.shape[0]
     for y in prange(H):
