@@ -9,6 +9,7 @@ of the surface). The diagnosis behind the colour weight's choice (README, PatchM
 it on tune seeds only.
 
     NUMBA_NUM_THREADS=2 .venv/bin/python scripts/probe_missed_truth.py --seed 0 [--pm sigma_color=0.05 ...]
+                                                                       [--fuse witness_agree=false ...]
 """
 
 from __future__ import annotations
@@ -33,11 +34,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=0, help="family seed (tune seeds: 0-47)")
     ap.add_argument("--pm", action="append", help="PatchMatchOptions override key=value")
+    ap.add_argument("--fuse", action="append", help="ConsistentFuseOptions override key=value")
     a = ap.parse_args(argv)
-    pm = B.parse_set(a.pm)
+    pm, fo = B.parse_set(a.pm), ConsistentFuseOptions(**B.parse_set(a.fuse))
     ds, truth = B.load_scene(f"family-{a.seed}", {})
     res = patchmatch_all(ds, PatchMatchOptions(**pm), progress=False)
-    mesh, _ = B.fuse_consistent(ds, res, ConsistentFuseOptions(), progress=False)
+    mesh, _ = B.fuse_consistent(ds, res, fo, progress=False)
     sweep = B.compute_depths(ds, progress=False)
     smesh, _ = B.fuse_depths(ds, sweep, B.FuseOptions(), progress=False)
 
@@ -61,7 +63,7 @@ def main(argv=None) -> int:
     up, side = (nz > 0.7).mean(), (np.abs(nz) < 0.3).mean()
     print(f"PatchMatch's misses facing up (normal z > 0.7): {up:.2f}, sideways {side:.2f}")
 
-    kept = consistent_depths(ds, res, ConsistentFuseOptions())
+    kept = consistent_depths(ds, res, fo)
     seen, raw, fused, swept = (np.zeros(len(P), int) for _ in range(4))
     errors = []
     for i, v in enumerate(ds.views):
