@@ -330,14 +330,18 @@ def test_witnesses_are_the_neighbours_not_occluded_at_the_point(slanted):
     holed[20:50, 30:60] = 0
     nb = [(holed, ds.views[1].camera), far]
     _, seen = agreement_and_witnesses(d, c0, nb, 1.0, 0.01)
+    # each neighbour's agreement alone (a neighbour that agrees is a witness even where its forward depth
+    # lies more than 1 % in front)
+    agrees = [agreement_count(d, c0, [n], 1.0, 0.01) for n in nb]
     for _ in range(40):
         x, y = int(rng.integers(0, 96)), int(rng.integers(0, 72))
         X = c0.unproject([[x, y]], [d[y, x]])
         want = 0
-        for dn, c in nb:
+        for (dn, c), a in zip(nb, agrees, strict=True):
             uv, z = c.project(X)
             ui, vi = np.floor(uv[0] + 0.5).astype(int)
-            if 0 <= ui < c.width and 0 <= vi < c.height and dn[vi, ui] >= 0.99 * z[0] > 0:
+            inside = 0 <= ui < c.width and 0 <= vi < c.height
+            if inside and (dn[vi, ui] >= 0.99 * z[0] > 0 or a[y, x] == 1):
                 want += 1
         assert seen[y, x] == want, (x, y)
 

@@ -11,7 +11,8 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
   ``witness_agree`` (default) the count required is lowered to the number of the point's witnesses,
   but not below one. A witness is a neighbour where the point lands inside the image on a depth that
   is not in front of it by more than ``rel_depth`` (or that agrees): a neighbour whose depth there is
-  nearer has the point occluded, and one without depth there (outside its mask) cannot tell. A wall
+  nearer has the point occluded, and one without depth there (as outside its mask: the neighbours'
+  raw maps are read, before their own confidence rule) cannot tell. A wall
   inside a pocket that one other view looks into then survives when that view agrees, while a floater
   in front of the surface keeps every neighbour that sees through it as a witness and needs as many
   agreeing, up to ``min_agree``. On the family's tune seeds 0-8 the rule made eight seeds more
@@ -84,7 +85,8 @@ class ConsistentFuseOptions:
         Relative depth difference allowed (0.01).
     witness_agree : bool
         Lower ``min_agree`` to the number of the point's witnesses, but not below 1 (True): the neighbours
-        where it lands inside the image on a depth not in front of it by more than ``rel_depth``.
+        where it lands inside the image on a depth not in front of it by more than ``rel_depth``, and
+        the agreeing ones.
     min_weight_cos : float
         Floor of the cosine term of the TSDF weight (0.1).
     hull_tolerance : float
