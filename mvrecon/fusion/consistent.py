@@ -17,7 +17,7 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
   in front of the surface keeps every neighbour that sees through it as a witness and needs as many
   agreeing, up to ``min_agree``. On the family's tune seeds 0-8 the rule made eight seeds more
   complete and left seed 2 as it was (mean over 0-7 99.71 to 99.73 %; seed 8, a dimple box whose
-  misses were sideways walls seen by two views, 99.74 to 99.80 %). Two stricter variants were measured
+  misses faced sideways and were seen by a median of two views, 99.74 to 99.80 %). Two stricter variants were measured
   and not kept: counting a neighbour without depth there as a witness (mask errors then cut true
   surface: seed 0 lost 0.05 %), and an occlusion margin of 2 % instead of ``rel_depth`` (less complete
   on six seeds, seed 8 99.80 to 99.76 %; it did restore seed 4's accuracy, 0.00220 to 0.00213, which a
