@@ -12,16 +12,17 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
   but not below one. A witness is a neighbour where the point lands inside the image on a depth that
   is not in front of it by more than ``rel_depth`` (or that agrees): a neighbour whose depth there is
   nearer has the point occluded, and one without depth there (as outside its mask: the neighbours'
-  raw maps are read, before their own confidence rule) cannot tell. A wall
-  inside a pocket that one other view looks into then survives when that view agrees, while a floater
-  in front of the surface keeps every neighbour that sees through it as a witness and needs as many
-  agreeing, up to ``min_agree``. On the family's tune seeds 0-8 the rule made eight seeds more
-  complete and left seed 2 as it was (mean over 0-7 99.71 to 99.73 %; seed 8, a dimple box whose
-  misses faced sideways and were seen by a median of two views, 99.74 to 99.80 %). Two stricter variants were measured
-  and not kept: counting a neighbour without depth there as a witness (mask errors then cut true
-  surface: seed 0 lost 0.05 %), and an occlusion margin of 2 % instead of ``rel_depth`` (less complete
-  on six seeds, seed 8 99.80 to 99.76 %; it did restore seed 4's accuracy, 0.00220 to 0.00213, which a
-  depth wrongly behind the surface costs when one other view agrees with it);
+  raw maps are read, before their own confidence rule) cannot tell. A wall inside a pocket that one
+  other view looks into then survives when that view agrees, while a floater in front of the surface
+  keeps every neighbour that sees through it as a witness and needs as many agreeing, up to
+  ``min_agree``. On the family's tune seeds 0-8 the rule made eight seeds more complete and left
+  seed 2 as it was (mean over 0-7 99.71 to 99.73 %; seed 8, a dimple box whose misses faced sideways
+  and were seen by a median of two views, 99.74 to 99.80 %). Two stricter variants were measured
+  (temporary changes) and not kept: counting a neighbour without depth there as a witness (mask
+  errors then cut true surface: seed 0 lost 0.05 %), and an occlusion margin of 2 % instead of
+  ``rel_depth`` (less complete on six seeds, seed 8 99.80 to 99.76 %; it did restore seed 4's
+  accuracy, 0.00220 to 0.00213, which a depth wrongly behind the surface costs when one other view
+  agrees with it);
 - **weights**: a surviving depth enters the TSDF with weight ``confidence * cos(angle)`` between its
   normal and the viewing ray (at least ``min_weight_cos``), so grazing and doubtful samples count less;
   depth without normals (``res.normals`` None: plane sweep, old depth folders) is weighted by its
