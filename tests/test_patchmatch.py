@@ -363,6 +363,11 @@ def test_witness_rule_keeps_a_surface_that_one_other_view_sees(slanted):
     assert in3.mean() > 0.5
     assert (kept[0][in3] > 0).mean() > 0.98 and (kept[0][~in3] > 0).mean() < 0.01
     assert (kept[2] > 0).mean() < 0.01
+    # PatchMatch's confidence there is near 0 (its cost is the mean over the best two sources, one of which
+    # cannot see the plane): the default keeps such depth for the agreement rules to judge, a floor drops it
+    low = DepthResult(depths, [np.full_like(g, 0.05) for g in gt], res.neighbors)
+    assert (consistent_depths(ds, low, ConsistentFuseOptions())[0][in3] > 0).mean() > 0.98
+    assert (consistent_depths(ds, low, ConsistentFuseOptions(min_conf=0.2))[0] > 0).mean() == 0
     # where view 1 sees through the plane instead (its depth behind it), it is a witness that disagrees:
     # one of two agreeing is not enough, with the rule too
     depths[1] = gt[1] * 1.5

@@ -23,6 +23,17 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
   ``rel_depth`` (less complete on six seeds, seed 8 99.80 to 99.76 %; it did restore seed 4's
   accuracy, 0.00220 to 0.00213, which a depth wrongly behind the surface costs when one other view
   agrees with it);
+- **confidence**: no depth is dropped for its confidence by default (``min_conf`` 0). PatchMatch's
+  confidence is one minus its cost, the mean over the best two sources, so a surface that only one
+  source sees (a wall inside a pocket) gets a confidence near 0 from the source that cannot see it
+  even where its depth is right; the agreement rules above judge such depth, and the confidence
+  still weights it in the TSDF. With a floor of 0.2, on tune seed 8, 149 of the 178 right depths on
+  the truth the fused mesh missed were below it. Chosen on the family's tune seeds 0-8: against 0.2,
+  more complete on seeds 1, 7 and 8 (99.80 to 99.92, 99.87 to 99.92, 99.80 to 99.90 %: past the
+  sweep's 99.85), the same on 0, 2, 3, 5 and 6 and 0.01 % less on seed 4, less accurate by 0.00001
+  on most and by 0.0001 on seed 4 (0.00230 against 0.00220). Lowering the floor only where fewer
+  than ``min_agree`` neighbours witness the point (a temporary change) gained less (seed 8 99.85 %,
+  seed 1 99.82 %);
 - **weights**: a surviving depth enters the TSDF with weight ``confidence * cos(angle)`` between its
   normal and the viewing ray (at least ``min_weight_cos``), so grazing and doubtful samples count less;
   depth without normals (``res.normals`` None: plane sweep, old depth folders) is weighted by its
@@ -77,7 +88,7 @@ class ConsistentFuseOptions:
     truncation : float, optional
         TSDF truncation (default 4 voxels).
     min_conf : float
-        Depths with lower confidence are dropped first (0.2).
+        Depths with lower confidence are dropped first (0: none; see the module docstring).
     min_agree : int
         Other views that must agree (2; fewer where fewer can see the point, with ``witness_agree``).
     max_reproj : float
@@ -109,7 +120,7 @@ class ConsistentFuseOptions:
     mesher: str = "tsdf"
     voxel_size: float | None = None
     truncation: float | None = None
-    min_conf: float = 0.2
+    min_conf: float = 0.0
     min_agree: int = 2
     max_reproj: float = 2.0
     rel_depth: float = 0.01

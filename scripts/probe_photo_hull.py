@@ -1,0 +1,129 @@
+"""How much of the hull's excess any colour-consistency test could carve on one family scene.
+
+An oracle bound for voxel coloring and space carving: with the *true* shape's visibility, a voxel of
+the visual hull's excess (centre outside the object, at least a voxel edge from its surface: the
+bench's "beyond 1 voxel") is seen by every view whose ray through it reaches the true surface behind
+it, and those views see the colours of unrelated surface points. Points on the true surface are seen
+by the views where they are not occluded. Both are sampled in the images blurred to the voxel's
+projected width (the footprint's averaging), divided by per-view gains estimated from the surface
+points (:func:`mvrecon.carving.calibrate.estimate_gains`), and judged by the robust measure of
+:mod:`mvrecon.carving.photo` (60 % of the views within a brightness-scaled threshold of the median)
+over a range of thresholds. For each threshold it prints the share of surface points found
+inconsistent (what a carver at that threshold would cut from the object) and the share of the far
+excess found inconsistent (the most it could remove). A carver sees fewer views of a voxel than the
+oracle (the rest of the hull hides it) and averages footprints rather than sampling at the centre,
+so its removal at a given loss is at most about the oracle's: where the oracle falls short of half
+the excess within 2 % of the surface, no threshold of this test reaches the carving issue's target
+on that texture.
+
+    NUMBA_NUM_THREADS=2 .venv/bin/python scripts/probe_photo_hull.py --seed 105 [--seed 110 ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import map_coordinates, uniform_filter
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_carving import far_excess  # noqa: E402
+from bench_photo import method_options  # noqa: E402
+
+import mvrecon as mv  # noqa: E402
+from mvrecon.carving.calibrate import estimate_gains  # noqa: E402
+from mvrecon.carving.photo import AGREE, SHADE_OFFSET  # noqa: E402
+from mvrecon.evaluate.surface import sample_surface  # noqa: E402
+from mvrecon.scenes import scene_shape  # noqa: E402
+from mvrecon.scenes.family import cached_family_scene  # noqa: E402
+
+THRESHOLDS = np.round(np.geomspace(0.005, 0.4, 40), 4)
+
+
+def colours(ds, points, voxel, surface):
+    """(N, V, 3) colours the views see at ``points`` (nan where not seen) and the (N, V) seen mask."""
+    N, V = len(points), len(ds)
+    out = np.full((N, V, 3), np.nan)
+    for k, v in enumerate(ds.views):
+        cam = v.camera
+        uv, z = cam.project(points)
+        ok = cam.in_image(uv) & (z > 0)
+        u = np.clip(np.floor(uv[:, 0] + 0.5).astype(int), 0, cam.width - 1)
+        w = np.clip(np.floor(uv[:, 1] + 0.5).astype(int), 0, cam.height - 1)
+        g = v.depth[w, u]
+        if surface:
+            ok &= (g > 0) & (np.abs(g - z) < 0.01 * z)
+        else:  # free space in front of the true surface, inside the silhouette
+            ok &= (g > z + 0.5 * voxel) & (v.mask[w, u] if v.mask is not None else True)
+        img = np.asarray(v.image, np.float64)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        width = max(1, int(round(cam.K[0, 0] * voxel / max(float(np.median(z[ok])) if ok.any() else 1.0, 1e-6))))
+        blurred = [uniform_filter(img[..., c], width, mode="nearest") for c in range(3)]
+        # pixel centres at integer coordinates (the project's convention): sample at (row, col) = (v, u)
+        coords = np.stack([uv[ok, 1], uv[ok, 0]])
+        for c in range(3):
+            out[ok, k, c] = map_coordinates(blurred[c], coords, order=1, mode="nearest")
+    return out, ~np.isnan(out[..., 0])
+
+
+def inconsistent(col, seen, t):
+    """The robust measure with uniform weights, vectorised: (N,) bool."""
+    ref = np.nanmedian(col, axis=1)  # (N, 3)
+    b = np.nanmean(col, axis=(1, 2))
+    thr = t * (b + SHADE_OFFSET) / (0.5 + SHADE_OFFSET)
+    d = np.nanmax(np.abs(col - ref[:, None, :]), axis=2)  # (N, V)
+    agree = (d <= thr[:, None]) & seen
+    n = seen.sum(axis=1)
+    return (agree.sum(axis=1) < 2) | (agree.sum(axis=1) < AGREE * n)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seed", type=int, action="append", required=True, help="family seed (repeatable)")
+    ap.add_argument("--resolution", type=int, default=96)
+    ap.add_argument("--surface-points", type=int, default=40_000)
+    a = ap.parse_args(argv)
+    print(
+        "seed | texture | views | calibrated threshold | at it: surface inconsistent / excess inconsistent | "
+        "excess inconsistent at 1 % / 2 % surface"
+    )
+    for seed in a.seed:
+        ds, truth = cached_family_scene(seed)
+        shape = scene_shape(ds)
+        hull = mv.visual_hull(ds, a.resolution)
+        far = far_excess(hull, truth, shape)
+        X = hull.centers().reshape(-1, 3)[far.reshape(-1)]
+        vc = mv.voxel_coloring(ds, a.resolution, **method_options("voxel coloring", None))
+        t_cal = float(vc.info["threshold"])
+        S = sample_surface(truth, a.surface_points, seed)
+        cs, ss = colours(ds, S, hull.size, True)
+        keep = ss.sum(axis=1) >= 2
+        cs, ss = cs[keep], ss[keep]
+        lum = np.nan_to_num(cs.mean(axis=2))
+        gains = estimate_gains(lum, ss)
+        cs /= gains[None, :, None]
+        cx, sx = colours(ds, X, hull.size, False)
+        cx /= gains[None, :, None]
+        keepx = sx.sum(axis=1) >= 2
+        loss = np.array([inconsistent(cs, ss, t).mean() for t in THRESHOLDS])
+        # an excess voxel that fewer than two views see cannot be judged: it counts as kept
+        rem = np.array([(inconsistent(cx[keepx], sx[keepx], t).sum()) / max(len(X), 1) for t in THRESHOLDS])
+        at = np.interp(np.log(t_cal), np.log(THRESHOLDS), loss), np.interp(np.log(t_cal), np.log(THRESHOLDS), rem)
+        # loss falls as the threshold rises: interpolate removal at a given loss on the reversed arrays
+        r1, r2 = (float(np.interp(q, loss[::-1], rem[::-1])) for q in (0.01, 0.02))
+        spec = ds.meta["scene"]
+        r = spec["rig"]
+        tex = f"{spec['texture']['kind']} {spec['texture'].get('name', '')}".strip()
+        print(
+            f"{seed} | {spec['object']['shape']}, {tex} | {len(ds)} at {r['width']}x{r['height']} | {t_cal:.4f} | "
+            f"{at[0]:.1%} / {at[1]:.1%} | {r1:.1%} / {r2:.1%}",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
