@@ -260,7 +260,7 @@ def test_patchmatch_folder_carries_normals_and_fuses_with_poisson(small_scene_di
     rec = json.loads(Path(f"{out}.run.json").read_text())
     # the consistent fusion's defaults (the sweep's fusion has no witness rule and a confidence floor of 0.1)
     assert rec["options"]["mesher"] == "poisson" and rec["options"]["witness_agree"] is True
-    assert rec["options"]["min_conf"] == 0.0
+    assert rec["options"]["min_conf"] is None
 
 
 def test_sweep_costs_share_one_vocabulary_and_options():

@@ -365,9 +365,15 @@ def test_witness_rule_keeps_a_surface_that_one_other_view_sees(slanted):
     assert (kept[2] > 0).mean() < 0.01
     # PatchMatch's confidence there is near 0 (its cost is the mean over the best two sources, one of which
     # cannot see the plane): the default keeps such depth for the agreement rules to judge, a floor drops it
-    low = DepthResult(depths, [np.full_like(g, 0.05) for g in gt], res.neighbors)
-    assert (consistent_depths(ds, low, ConsistentFuseOptions())[0][in3] > 0).mean() > 0.98
-    assert (consistent_depths(ds, low, ConsistentFuseOptions(min_conf=0.2))[0] > 0).mean() == 0
+    # in views with reliable masks; without them (this scene) the floor of UNMASKED_MIN_CONF stays
+    views = [mv.View(v.name, v.camera, image=v.image, mask=np.ones(gt[0].shape, bool)) for v in ds.views]
+    masked = mv.Dataset(views, bbox=ds.bbox)
+    for c in (0.0, 0.05):  # PatchMatch clips its confidence at 0
+        low = DepthResult(depths, [np.full_like(g, c) for g in gt], res.neighbors)
+        assert (consistent_depths(masked, low, ConsistentFuseOptions())[0][in3] > 0).mean() > 0.98
+        assert not (consistent_depths(masked, low, ConsistentFuseOptions(min_conf=0.2))[0] > 0).any()
+        assert not (consistent_depths(ds, low, ConsistentFuseOptions())[0] > 0).any()
+        assert (consistent_depths(ds, low, ConsistentFuseOptions(min_conf=0.0))[0][in3] > 0).mean() > 0.98
     # where view 1 sees through the plane instead (its depth behind it), it is a witness that disagrees:
     # one of two agreeing is not enough, with the rule too
     depths[1] = gt[1] * 1.5

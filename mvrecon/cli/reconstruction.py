@@ -333,7 +333,11 @@ def _fuse_parser(sub) -> None:
         output_args(s, "mesh file (.ply, .obj, .glb, .gltf, .stl)")
         s.add_argument("--voxel-size", type=positive_float, help="voxel edge in scene units (default box / 256)")
         s.add_argument("--truncation", type=positive_float, help="truncation in scene units (default 4 voxels)")
-        s.add_argument("--min-conf", type=float, help="drop depths with lower confidence (0.1; patchmatch: 0)")
+        s.add_argument(
+            "--min-conf",
+            type=float,
+            help="drop depths with lower confidence (0.1; patchmatch: 0 where masks are reliable, else 0.2)",
+        )
         s.add_argument(
             "--min-agree",
             type=int,

@@ -23,17 +23,24 @@ The rules (defaults in :class:`ConsistentFuseOptions`):
   ``rel_depth`` (less complete on six seeds, seed 8 99.80 to 99.76 %; it did restore seed 4's
   accuracy, 0.00220 to 0.00213, which a depth wrongly behind the surface costs when one other view
   agrees with it);
-- **confidence**: no depth is dropped for its confidence by default (``min_conf`` 0). PatchMatch's
-  confidence is one minus its cost, the mean over the best two sources, so a surface that only one
-  source sees (a wall inside a pocket) gets a confidence near 0 from the source that cannot see it
-  even where its depth is right; the agreement rules above judge such depth, and the confidence
-  still weights it in the TSDF. With a floor of 0.2, on tune seed 8, 149 of the 178 right depths on
-  the truth the fused mesh missed were below it. Chosen on the family's tune seeds 0-8: against 0.2,
-  more complete on seeds 1, 7 and 8 (99.80 to 99.92, 99.87 to 99.92, 99.80 to 99.90 %: past the
-  sweep's 99.85), the same on 0, 2, 3, 5 and 6 and 0.01 % less on seed 4, less accurate by 0.00001
-  on most and by 0.0001 on seed 4 (0.00230 against 0.00220). Lowering the floor only where fewer
-  than ``min_agree`` neighbours witness the point (a temporary change) gained less (seed 8 99.85 %,
-  seed 1 99.82 %);
+- **confidence**: in a view with a reliable mask no depth is dropped for its confidence by default
+  (``min_conf`` None: 0 there, :data:`UNMASKED_MIN_CONF` in views without one). PatchMatch's
+  confidence is one minus its cost, the mean over the best two sources of 1 - ZNCC plus, after the
+  geometric pass, 0.3 times the capped reprojection error (up to 0.9). A surface that only one
+  source sees (a wall inside a pocket) takes the second source's cost, one that cannot see it and
+  whose depth does not reproject, and gets a confidence near 0 even where its depth is right. The
+  agreement rules above judge such depth, and the confidence still weights it in the TSDF. With a
+  floor of 0.2, on tune seed 8, 149 of the 178 right depths on the truth the fused mesh missed
+  were below it. Chosen on the family's tune seeds 0-8: against 0.2, more complete on seeds 1, 7
+  and 8 (99.80 to 99.92, 99.87 to 99.92 and 99.80 to 99.90 %, seed 8 past the sweep's 99.85), the
+  same on 0, 2, 3, 5 and 6 and 0.01 % less on seed 4; at most 0.00002 less accurate, 0.0001 on seed
+  4 (0.00230 against 0.00220). Lowering the floor only where fewer than ``min_agree`` neighbours
+  witness the point (a temporary change) gained less (seed 8 99.85 %, seed 1 99.82 %). Those scenes
+  all have masks. Without them, neither the masks' drop nor the hull trim removes background
+  depth, and on the real ``colmap-video`` model (7 frames, no masks) dropping the floor there added
+  19 % more faces, farther from COLMAP's sparse points (median 0.0244 against 0.0206 of the box
+  diagonal), in 43 components against 15, for hardly more of the sparse points covered (63.6 against 63.5 %): views
+  without a reliable mask keep the earlier floor;
 - **weights**: a surviving depth enters the TSDF with weight ``confidence * cos(angle)`` between its
   normal and the viewing ray (at least ``min_weight_cos``), so grazing and doubtful samples count less;
   depth without normals (``res.normals`` None: plane sweep, old depth folders) is weighted by its
@@ -70,9 +77,11 @@ from ..mvs.filtering import agreement_and_witnesses
 from .meshing import keep_components, poisson_mesh
 from .tsdf import TSDFVolume
 
-__all__ = ["MESHERS", "ConsistentFuseOptions", "fuse_consistent", "hull_trim"]
+__all__ = ["MESHERS", "UNMASKED_MIN_CONF", "ConsistentFuseOptions", "fuse_consistent", "hull_trim"]
 
 MESHERS = ("tsdf", "poisson")
+#: The confidence floor of views without a reliable mask (the default before masked views lost theirs).
+UNMASKED_MIN_CONF = 0.2
 
 
 @dataclass(kw_only=True)
@@ -87,8 +96,9 @@ class ConsistentFuseOptions:
         TSDF voxel / Poisson point spacing in scene units (default 1/256 of the box's longest side).
     truncation : float, optional
         TSDF truncation (default 4 voxels).
-    min_conf : float
-        Depths with lower confidence are dropped first (0: none; see the module docstring).
+    min_conf : float, optional
+        Depths with lower confidence are dropped first. Default: none in views with a reliable mask,
+        :data:`UNMASKED_MIN_CONF` in the others (see the module docstring).
     min_agree : int
         Other views that must agree (2; fewer where fewer can see the point, with ``witness_agree``).
     max_reproj : float
@@ -120,7 +130,7 @@ class ConsistentFuseOptions:
     mesher: str = "tsdf"
     voxel_size: float | None = None
     truncation: float | None = None
-    min_conf: float = 0.0
+    min_conf: float | None = None
     min_agree: int = 2
     max_reproj: float = 2.0
     rel_depth: float = 0.01
@@ -140,7 +150,8 @@ class ConsistentFuseOptions:
             v = getattr(self, name)
             if v is not None:
                 check_range(name, v, 0, None, open_lo=True)
-        check_range("min_conf", self.min_conf, 0, 1)
+        if self.min_conf is not None:
+            check_range("min_conf", self.min_conf, 0, 1)
         check_positive_int("min_agree", self.min_agree, 0)
         check_range("max_reproj", self.max_reproj, 0, None, open_lo=True)
         check_range("rel_depth", self.rel_depth, 0, None, open_lo=True)
@@ -160,8 +171,10 @@ def consistent_depths(ds: Dataset, res: DepthResult, o: ConsistentFuseOptions) -
     """The depth maps after the confidence, mask and agreement rules (0 where dropped)."""
     first = []
     for i, v in enumerate(ds.views):
-        d = np.where(res.confs[i] >= o.min_conf, res.depths[i], 0).astype(np.float32)
-        if v.mask is not None and v.mask_reliable:
+        masked = v.mask is not None and v.mask_reliable
+        floor = o.min_conf if o.min_conf is not None else (0.0 if masked else UNMASKED_MIN_CONF)
+        d = np.where(res.confs[i] >= floor, res.depths[i], 0).astype(np.float32)
+        if masked:
             d[~v.mask] = 0
         first.append(d)
     out = []
