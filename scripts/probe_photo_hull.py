@@ -85,16 +85,20 @@ def colours(ds, points, voxel, normals=None):
     return out, ~np.isnan(out[..., 0])
 
 
-def inconsistent(col, seen, t):
-    """The robust measure with uniform weights, vectorised: (N,) bool."""
+def deviations(col, seen):
+    """Per point the brightness scale of the threshold (N,) and each view's largest channel deviation from
+    the views' median colour (N, V), inf where not seen: the robust measure's inputs, uniform weights."""
     # the lower middle value, as photo.weighted_median takes with uniform weights
     ref = np.nanpercentile(col, 50, axis=1, method="lower")  # (N, 3)
     b = np.nanmean(col, axis=(1, 2))
-    thr = t * (b + SHADE_OFFSET) / (0.5 + SHADE_OFFSET)
-    d = np.nanmax(np.abs(col - ref[:, None, :]), axis=2)  # (N, V)
-    agree = (d <= thr[:, None]) & seen
-    n = seen.sum(axis=1)
-    return (agree.sum(axis=1) < 2) | (agree.sum(axis=1) < AGREE * n)
+    d = np.max(np.abs(col - ref[:, None, :]), axis=2)  # nan where not seen
+    return (b + SHADE_OFFSET) / (0.5 + SHADE_OFFSET), np.where(seen, d, np.inf)
+
+
+def inconsistent(scale, dev, seen, t):
+    """The robust measure at threshold ``t``: fewer than 2 or than 60 % of the seeing views agree, (N,) bool."""
+    agree = (dev <= (t * scale)[:, None]).sum(axis=1)
+    return (agree < 2) | (agree < AGREE * seen.sum(axis=1))
 
 
 def main(argv=None) -> int:
@@ -125,9 +129,10 @@ def main(argv=None) -> int:
         cx, sx = colours(ds, X, hull.size)
         cx /= gains[None, :, None]
         keepx = sx.sum(axis=1) >= 2
-        loss = np.array([inconsistent(cs, ss, t).mean() for t in THRESHOLDS])
+        ds_, ss_ = deviations(cs, ss), deviations(cx[keepx], sx[keepx])
+        loss = np.array([inconsistent(*ds_, ss, t).mean() for t in THRESHOLDS])
         # an excess voxel that fewer than two views see cannot be judged: it counts as kept
-        rem = np.array([(inconsistent(cx[keepx], sx[keepx], t).sum()) / max(len(X), 1) for t in THRESHOLDS])
+        rem = np.array([inconsistent(*ss_, sx[keepx], t).sum() / max(len(X), 1) for t in THRESHOLDS])
         inside = THRESHOLDS[0] <= t_cal <= THRESHOLDS[-1]
         at = [float(np.interp(np.log(t_cal), np.log(THRESHOLDS), f)) if inside else np.nan for f in (loss, rem)]
         # loss falls as the threshold rises: interpolate removal at a given loss on the reversed arrays
