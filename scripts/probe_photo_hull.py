@@ -21,7 +21,9 @@ rule for the excess, voxel coloring's threshold for both carvers). Surface point
 inconsistent are not object lost: a carver loses a surface voxel only when every point of its
 re-test fails. The surface shares are over the points seen by at least two views; the excess
 shares over all of the far excess (a voxel seen by fewer than two views counts as consistent);
-"nan" where the thresholds tried (0.005-0.4) do not reach the figure.
+"nan" where the thresholds tried (0.005-0.4) do not reach the figure. The blur's width in a view
+follows the median depth of the point set seen there, so surface points and excess voxels may be
+blurred a little differently. It needs the true depth maps: family scenes only.
 
     NUMBA_NUM_THREADS=2 .venv/bin/python scripts/probe_photo_hull.py --seed 105 [--seed 110 ...]
 """

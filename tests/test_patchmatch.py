@@ -368,11 +368,17 @@ def test_witness_rule_keeps_a_surface_that_one_other_view_sees(slanted):
     # in views with reliable masks; without them (this scene) the floor of UNMASKED_MIN_CONF stays
     views = [mv.View(v.name, v.camera, image=v.image, mask=np.ones(gt[0].shape, bool)) for v in ds.views]
     masked = mv.Dataset(views, bbox=ds.bbox)
+    # a mask the dataset marks unusable (as Middlebury views outside the good-silhouette list) is no mask here
+    views = [
+        mv.View(v.name, v.camera, image=v.image, mask=np.ones(gt[0].shape, bool), mask_reliable=False) for v in ds.views
+    ]
+    unreliable = mv.Dataset(views, bbox=ds.bbox)
     for c in (0.0, 0.05):  # PatchMatch clips its confidence at 0
         low = DepthResult(depths, [np.full_like(g, c) for g in gt], res.neighbors)
         assert (consistent_depths(masked, low, ConsistentFuseOptions())[0][in3] > 0).mean() > 0.98
         assert not (consistent_depths(masked, low, ConsistentFuseOptions(min_conf=0.2))[0] > 0).any()
         assert not (consistent_depths(ds, low, ConsistentFuseOptions())[0] > 0).any()
+        assert not (consistent_depths(unreliable, low, ConsistentFuseOptions())[0] > 0).any()
         assert (consistent_depths(ds, low, ConsistentFuseOptions(min_conf=0.0))[0][in3] > 0).mean() > 0.98
     # where view 1 sees through the plane instead (its depth behind it), it is a witness that disagrees:
     # one of two agreeing is not enough, with the rule too

@@ -97,8 +97,10 @@ class ConsistentFuseOptions:
     truncation : float, optional
         TSDF truncation (default 4 voxels).
     min_conf : float, optional
-        Depths with lower confidence are dropped first. Default: none in views with a reliable mask,
-        :data:`UNMASKED_MIN_CONF` in the others (see the module docstring).
+        Depths with lower confidence are dropped first; a value given applies to every view. Default
+        None: no floor in views with a reliable mask (``View.mask_reliable``: a mask the dataset does not
+        mark unusable, as Middlebury views outside the good-silhouette list are), :data:`UNMASKED_MIN_CONF`
+        in the others (see the module docstring).
     min_agree : int
         Other views that must agree (2; fewer where fewer can see the point, with ``witness_agree``).
     max_reproj : float
