@@ -186,9 +186,11 @@ def test_narrow_lens_turntable_maps_with_a_pinhole(tmp_path):
     d.mkdir()
     for i, v in enumerate(ds):
         write_image(d / f"{i:03d}.png", v.image)
+    # one matching thread: with two, the matches' order varies with the load (the suite runs on two workers),
+    # and once in a loaded CI run the radial model registered enough views not to fail
     with pytest.raises(DatasetError, match="of 24 images registered"):
-        run_sfm(d, tmp_path / "radial", max_features=256, camera_model="SIMPLE_RADIAL", progress=False)
-    report = run_sfm(d, tmp_path / "ws", max_features=256, progress=False)
+        run_sfm(d, tmp_path / "radial", max_features=256, camera_model="SIMPLE_RADIAL", threads=1, progress=False)
+    report = run_sfm(d, tmp_path / "ws", max_features=256, threads=1, progress=False)
     assert report.camera_model == "SIMPLE_PINHOLE" and "narrow lens" in report.camera_note
     assert report.registered == 24
     rec = mv.load(tmp_path / "ws")
