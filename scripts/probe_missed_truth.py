@@ -26,7 +26,7 @@ import bench_mvs as B  # noqa: E402
 
 from mvrecon.evaluate.raycast import MeshCaster  # noqa: E402
 from mvrecon.evaluate.surface import _distance_to, sample_surface, seen_by  # noqa: E402
-from mvrecon.fusion.consistent import ConsistentFuseOptions, consistent_depths  # noqa: E402
+from mvrecon.fusion.consistent import UNMASKED_MIN_CONF, ConsistentFuseOptions, consistent_depths  # noqa: E402
 from mvrecon.mvs.patchmatch import PatchMatchOptions, patchmatch_all  # noqa: E402
 
 
@@ -66,6 +66,7 @@ def main(argv=None) -> int:
     kept = consistent_depths(ds, res, fo)
     seen, raw, fused, swept = (np.zeros(len(P), int) for _ in range(4))
     errors = []
+    right = low = 0
     for i, v in enumerate(ds.views):
         uv, z = v.camera.project(P)
         u = np.clip(np.round(uv[:, 0]).astype(int), 0, v.camera.width - 1)
@@ -74,11 +75,18 @@ def main(argv=None) -> int:
         vis = v.camera.in_image(uv) & (z > 0) & (g > 0) & (np.abs(g - z) < 0.005)
         d = res.depths[i][w, u]
         seen += vis
-        raw += vis & (np.abs(d - z) < thr)
+        ok = vis & (np.abs(d - z) < thr)
+        raw += ok
+        right += int(ok.sum())
+        low += int((ok & (res.confs[i][w, u] < UNMASKED_MIN_CONF)).sum())
         fused += vis & (kept[i][w, u] > 0) & (np.abs(kept[i][w, u] - z) < thr)
         swept += vis & (np.abs(sweep.depths[i][w, u] - z) < thr)
         errors.append((d - z)[vis & (d > 0)])
     e = np.concatenate(errors)
+    print(
+        f"right raw PatchMatch depths there (point-view pairs): {right}, of which {low} have a confidence "
+        f"under {UNMASKED_MIN_CONF} (the fusion's floor in views without a reliable mask)"
+    )
     print(
         f"views seeing them: median {np.median(seen):.0f}; views with a correct depth, mean: PatchMatch raw "
         f"{raw.mean():.2f}, after the agreement rules {fused.mean():.2f}, sweep {swept.mean():.2f}"

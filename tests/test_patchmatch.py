@@ -363,16 +363,19 @@ def test_witness_rule_keeps_a_surface_that_one_other_view_sees(slanted):
     assert in3.mean() > 0.5
     assert (kept[0][in3] > 0).mean() > 0.98 and (kept[0][~in3] > 0).mean() < 0.01
     assert (kept[2] > 0).mean() < 0.01
+
     # PatchMatch's confidence there is near 0 (its cost is the mean over the best two sources, one of which
     # cannot see the plane): the default keeps such depth for the agreement rules to judge, a floor drops it
     # in views with reliable masks; without them (this scene) the floor of UNMASKED_MIN_CONF stays
-    views = [mv.View(v.name, v.camera, image=v.image, mask=np.ones(gt[0].shape, bool)) for v in ds.views]
-    masked = mv.Dataset(views, bbox=ds.bbox)
+    def full_masks(reliable):
+        views = [
+            mv.View(v.name, v.camera, image=v.image, mask=np.ones(gt[0].shape, bool), mask_reliable=reliable)
+            for v in ds.views
+        ]
+        return mv.Dataset(views, bbox=ds.bbox)
+
     # a mask the dataset marks unusable (as Middlebury views outside the good-silhouette list) is no mask here
-    views = [
-        mv.View(v.name, v.camera, image=v.image, mask=np.ones(gt[0].shape, bool), mask_reliable=False) for v in ds.views
-    ]
-    unreliable = mv.Dataset(views, bbox=ds.bbox)
+    masked, unreliable = full_masks(True), full_masks(False)
     for c in (0.0, 0.05):  # PatchMatch clips its confidence at 0
         low = DepthResult(depths, [np.full_like(g, c) for g in gt], res.neighbors)
         assert (consistent_depths(masked, low, ConsistentFuseOptions())[0][in3] > 0).mean() > 0.98
@@ -383,7 +386,7 @@ def test_witness_rule_keeps_a_surface_that_one_other_view_sees(slanted):
     # where view 1 sees through the plane instead (its depth behind it), it is a witness that disagrees:
     # one of two agreeing is not enough, with the rule too
     depths[1] = gt[1] * 1.5
-    res = DepthResult(depths, [np.ones_like(g) for g in gt], [[1, 3], [0, 2], [1, 3], [2, 4], [3, 2]])
+    res = DepthResult(depths, res.confs, res.neighbors)
     kept = consistent_depths(ds, res, ConsistentFuseOptions(min_conf=0.0, witness_agree=True))
     assert (_inner(kept[0], 12) > 0).mean() < 0.02
     with pytest.raises(InputError, match="witness_agree"):
